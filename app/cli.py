@@ -1,0 +1,82 @@
+"""The ``suitlink`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from ._version import __version__
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be greater than zero")
+    return value
+
+
+def _rate(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of Hz") from None
+    if not 1 <= value <= 2000:
+        raise argparse.ArgumentTypeError(f"rate {value} Hz is outside 1..2000")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 1)")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="suitlink",
+        description="Protocol stack and tools for a 17-sensor inertial motion-capture suit.",
+    )
+    parser.add_argument("--version", action="version", version=f"suitlink {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    spec = sub.add_parser("spec", help="print the protocol's message table")
+    spec.add_argument("--markdown", action="store_true",
+                      help="print every message's field table as in docs/protocol.md")
+
+    lb = sub.add_parser(
+        "loopback",
+        help="run a host and a device session through the codec in simulated time",
+    )
+    lb.add_argument("--seconds", type=_positive_float, default=5.0, help="simulated seconds")
+    lb.add_argument("--rate", type=_rate, default=240, help="sample rate to configure, Hz")
+    lb.add_argument("--loss", type=_probability, default=0.0,
+                    help="probability that the link drops a device frame")
+    lb.add_argument("--seed", type=int, default=1)
+    lb.add_argument("--json", action="store_true", help="print the report as JSON")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "spec":
+        from .protocol.spec import markdown_messages, message_table
+
+        print(markdown_messages() if args.markdown else message_table())
+        return 0
+    if args.command == "loopback":
+        from .loopback import format_report, run_loopback
+
+        report = run_loopback(args.seconds, args.rate, args.loss, args.seed)
+        print(format_report(report, args.json))
+        return 0 if report.host_state == "streaming" else 1
+    parser.print_help(sys.stderr)
+    return 2
