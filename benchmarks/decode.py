@@ -2,9 +2,14 @@
 
 Each contender parses a stream of its own frames of about the same size: suitlink RAW_FRAMEs with
 17 sensors (346 bytes on the wire), MAVLink 2 FILE_TRANSFER_PROTOCOL messages (266 bytes, the
-largest common MAVLink frame) through pymavlink's parser, and the same suitlink frames through the
-construct definitions of the spec (protocol/declarative.py). The stream is fed in 4096-byte chunks,
-as a serial port delivers it. Prints frames/s, MB/s and the ratios.
+largest common MAVLink frame) through pymavlink's parser — as installed (CRC in fastcrc's native
+code) and with its pure-Python CRC (the configuration of the published ~23 k messages/s) — and the
+same suitlink frames through the construct definitions of the spec (protocol/declarative.py).
+
+Streams are fed in chunks of 4096 bytes (what a pty or USB-serial read returns) and of 65536 bytes
+(a host that reads whatever has accumulated). suitlink is measured through ``Decoder.feed`` (one
+Frame object per frame) and ``Decoder.feed_batch`` (complete RAW_FRAMEs as one numpy array per
+chunk). Best of ``--repeat`` runs. Prints frames/s, MB/s and the ratios.
 
     python benchmarks/decode.py [--frames N] [--repeat R] [--json FILE]
 """
@@ -25,8 +30,9 @@ from suitlink.protocol import Decoder, RawFrame, encode
 CHUNK = 4096
 
 
-def chunks(stream: bytes) -> list[bytes]:
-    return [stream[i:i + CHUNK] for i in range(0, len(stream), CHUNK)]
+def chunks(stream: bytes, size: int | None = None) -> list[bytes]:
+    size = size or CHUNK
+    return [stream[i:i + size] for i in range(0, len(stream), size)]
 
 
 def suitlink_stream(n: int) -> bytes:
@@ -52,14 +58,16 @@ def best_of(repeat: int, fn: Callable[[], int]) -> tuple[float, int]:
     return best, count
 
 
-def bench_suitlink(stream: bytes, repeat: int) -> dict[str, float]:
+def bench_suitlink(stream: bytes, repeat: int, batch: bool = False) -> dict[str, float]:
     parts = chunks(stream)
 
     def run() -> int:
         dec = Decoder()
+        feed = dec.feed_batch if batch else dec.feed
         n = 0
         for c in parts:
-            n += len(dec.feed(c))
+            n += len(feed(c))
+        assert dec.stats.frames == n
         return n
 
     dt, n = best_of(repeat, run)
@@ -96,12 +104,15 @@ def bench_construct(stream: bytes, repeat: int) -> dict[str, float]:
             "bytes_per_frame": len(stream) / n}
 
 
-def bench_pymavlink(n_frames: int, repeat: int) -> dict[str, float] | None:
+def bench_pymavlink(n_frames: int, repeat: int, native_crc: bool) -> dict[str, float] | None:
     os.environ.setdefault("MAVLINK20", "1")
     try:
         from pymavlink.dialects.v20 import common as mavlink2
     except ImportError:
         return None
+    fast_crc = mavlink2.x25crc
+    if not native_crc:
+        mavlink2.x25crc = mavlink2._x25crc_slow
     rng = np.random.default_rng(1)
     sender = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     out = bytearray()
@@ -123,40 +134,54 @@ def bench_pymavlink(n_frames: int, repeat: int) -> dict[str, float] | None:
         return n
 
     dt, n = best_of(repeat, run)
+    mavlink2.x25crc = fast_crc
     return {"frames": n, "seconds": dt, "frames_per_s": n / dt, "mb_per_s": len(stream) / dt / 1e6,
             "bytes_per_frame": len(stream) / n}
 
 
 def main() -> int:
+    global CHUNK
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=50_000)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
     stream = suitlink_stream(args.frames)
-    ours = bench_suitlink(stream, args.repeat)
-    mav = bench_pymavlink(max(2000, args.frames // 10), max(1, args.repeat // 2))
-    con = bench_construct(stream[: len(stream) // 25], max(1, args.repeat // 2))
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")
-    print(f"{'parser':<34} {'frames/s':>12} {'MB/s':>8} {'bytes/frame':>12}")
-    rows = [("suitlink Decoder (RAW_FRAME, 17)", ours), ("pymavlink (MAVLink 2, 254-byte)", mav),
-            ("construct (same suitlink frames)", con)]
-    for name, r in rows:
-        if r is None:
-            print(f"{name:<34} {'not installed (pip install .[bench])':>34}")
-            continue
-        print(f"{name:<34} {r['frames_per_s']:>12,.0f} {r['mb_per_s']:>8.1f} "
-              f"{r['bytes_per_frame']:>12.0f}")
-    print(f"target: ≥ 300,000 frames/s -> {'met' if ours['frames_per_s'] >= 3e5 else 'MISSED'}")
-    result: dict[str, object] = {"suitlink": ours, "pymavlink": mav, "construct": con}
-    if mav is not None:
-        ratio = ours["frames_per_s"] / mav["frames_per_s"]
-        bratio = ours["mb_per_s"] / mav["mb_per_s"]
-        print(f"suitlink / pymavlink: {ratio:.1f}× frames/s, {bratio:.1f}× MB/s "
-              f"(target ≥ 10× -> {'met' if ratio >= 10 else 'MISSED'})")
-        result["ratio_vs_pymavlink_frames"] = ratio
-        result["ratio_vs_pymavlink_bytes"] = bratio
-    print(f"suitlink / construct: {ours['frames_per_s'] / con['frames_per_s']:.0f}× frames/s")
+    print(f"machine: {platform.machine()}, Python {platform.python_version()}, "
+          f"{os.cpu_count()} cores")
+    result: dict[str, object] = {}
+    for size in (4096, 65536):
+        CHUNK = size
+        ours = bench_suitlink(stream, args.repeat)
+        ours_b = bench_suitlink(stream, args.repeat, batch=True)
+        mav = bench_pymavlink(max(5000, args.frames // 5), args.repeat, native_crc=True)
+        mav_py = bench_pymavlink(2000, 1, native_crc=False)
+        con = bench_construct(stream[: len(stream) // 25], 1)
+        rows = [("suitlink Decoder.feed", ours), ("suitlink Decoder.feed_batch", ours_b),
+                ("pymavlink, native CRC (fastcrc)", mav), ("pymavlink, pure-Python CRC", mav_py),
+                ("construct (same suitlink frames)", con)]
+        print(f"\nchunks of {size} bytes")
+        print(f"{'parser':<34} {'frames/s':>12} {'MB/s':>8} {'bytes/frame':>12}")
+        for name, r in rows:
+            if r is None:
+                print(f"{name:<34} not installed (pip install '.[bench]')")
+                continue
+            print(f"{name:<34} {r['frames_per_s']:>12,.0f} {r['mb_per_s']:>8.1f} "
+                  f"{r['bytes_per_frame']:>12.0f}")
+        best = max(ours["frames_per_s"], ours_b["frames_per_s"])
+        print(f"target ≥ 300,000 frames/s: feed {'met' if ours['frames_per_s'] >= 3e5 else 'MISSED'}, "
+              f"feed_batch {'met' if ours_b['frames_per_s'] >= 3e5 else 'MISSED'}")
+        entry: dict[str, object] = {"feed": ours, "feed_batch": ours_b, "pymavlink": mav,
+                                    "pymavlink_pure_python_crc": mav_py, "construct": con}
+        if mav is not None and mav_py is not None:
+            for label, ref in (("native CRC", mav), ("pure-Python CRC", mav_py)):
+                ratio = best / ref["frames_per_s"]
+                bratio = max(ours["mb_per_s"], ours_b["mb_per_s"]) / ref["mb_per_s"]
+                print(f"best suitlink / pymavlink ({label}): {ratio:.1f}× frames/s, "
+                      f"{bratio:.1f}× MB/s (target ≥ 10×: {'met' if ratio >= 10 else 'MISSED'})")
+                entry[f"ratio_frames_vs_pymavlink_{label.split()[0].lower()}"] = ratio
+        print(f"suitlink feed / construct: {ours['frames_per_s'] / con['frames_per_s']:.0f}×")
+        result[str(size)] = entry
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=2)

@@ -20,12 +20,13 @@ every valid frame from the very ``feed`` call that delivers the frame's closing 
 
 from __future__ import annotations
 
+import functools
 import struct
 import zlib
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from enum import IntFlag
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -64,6 +65,7 @@ __all__ = [
     "PROTOCOL_MAJOR",
     "PROTOCOL_MINOR",
     "PROTOCOL_VERSION",
+    "Batch",
     "Capture",
     "Decoder",
     "DecoderStats",
@@ -233,6 +235,59 @@ class DecoderStats:
         return asdict(self)
 
 
+@functools.cache
+def _full_frame_dtype(slots: int) -> np.dtype[Any]:
+    """A whole decoded RAW_FRAME with every one of ``slots`` sensors present."""
+    return np.dtype([
+        ("head", "<u4"),  # version, msg_type, flags, reserved
+        ("seq", "<u2"), ("ref_seq", "<u2"), ("time_us", "<u4"), ("mask", "<u4"),
+        ("entries", RAW_ENTRY, (slots,)), ("crc", "<u4"),
+    ])
+
+
+@dataclass(frozen=True)
+class Batch:
+    """What :meth:`Decoder.feed_batch` returns: complete RAW_FRAMEs as arrays, the rest as frames.
+
+    ``entries`` is (n, slots) of :data:`RAW_ENTRY` (fields ``acc``, ``gyr``, ``mag``, ``status``);
+    ``other`` holds every other frame (other messages, RAW_FRAMEs with sensors missing), in order.
+    """
+
+    entries: npt.NDArray[Any]
+    seq: npt.NDArray[np.uint16]
+    time_us: npt.NDArray[np.uint32]
+    flags: npt.NDArray[np.uint8]
+    other: tuple[Frame, ...]
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def samples(self) -> npt.NDArray[np.int16]:
+        """(n, slots, 9) int16: acc xyz, gyr xyz, mag xyz."""
+        e = self.entries
+        return np.concatenate([e["acc"], e["gyr"], e["mag"]], axis=-1)
+
+    @classmethod
+    def empty(cls, slots: int) -> Batch:
+        return cls(np.zeros((0, slots), RAW_ENTRY), np.zeros(0, np.uint16), np.zeros(0, np.uint32),
+                   np.zeros(0, np.uint8), ())
+
+    @classmethod
+    def from_frames(cls, frames: list[Frame], slots: int) -> Batch:
+        full = (1 << slots) - 1
+        raw = [f for f in frames if isinstance(f.message, RawFrame) and f.message.mask == full]
+        other = tuple(f for f in frames
+                      if not (isinstance(f.message, RawFrame) and f.message.mask == full))
+        if not raw:
+            return cls(np.zeros((0, slots), RAW_ENTRY), np.zeros(0, np.uint16),
+                       np.zeros(0, np.uint32), np.zeros(0, np.uint8), other)
+        blob = b"".join(f.message.entries.tobytes() for f in raw)  # type: ignore[union-attr]
+        entries = np.frombuffer(blob, RAW_ENTRY).reshape(len(raw), slots)
+        return cls(entries, np.array([f.seq for f in raw], np.uint16),
+                   np.array([f.time_us for f in raw], np.uint32),
+                   np.array([f.flags for f in raw], np.uint8), other)
+
+
 class Decoder:
     """Incremental, sans-IO frame decoder.
 
@@ -274,14 +329,78 @@ class Decoder:
         self.sequence = SequenceTracker(window=self.sequence.window)
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
+        """The frames completed by ``data``, in order."""
         out: list[Frame] = []
+        pieces = self._split(data)
+        if pieces:
+            self._decode_pieces(pieces, out)
+        return out
+
+    def feed_batch(self, data: bytes | bytearray | memoryview, slots: int = SENSOR_SLOTS) -> Batch:
+        """Like :meth:`feed`, but RAW_FRAMEs with all ``slots`` sensors come back as one array.
+
+        The common case — a run of complete, in-order RAW_FRAMEs — is checked and decoded with a
+        handful of numpy calls for the whole chunk. Anything else in the chunk (other messages,
+        frames with sensors missing, CRC failures, gaps) makes the chunk take the per-frame path;
+        the result and every counter are the same either way.
+        """
+        pieces = self._split(data)
+        if not pieces:
+            return Batch.empty(slots)
+        pieces = [p for p in pieces if p]
+        fast = self._fast_batch(pieces, slots)
+        if fast is not None:
+            return fast
+        out: list[Frame] = []
+        self._decode_pieces(pieces, out)
+        return Batch.from_frames(out, slots)
+
+    def _fast_batch(self, pieces: list[bytes], slots: int) -> Batch | None:
+        """The whole chunk as one array, or None if anything in it needs the per-frame path."""
+        if not pieces:
+            return Batch.empty(slots)
+        dtype = _full_frame_dtype(slots)
+        try:
+            bodies = list(map(_cobs_c.decode, pieces))
+        except _cobs_c.DecodeError:
+            return None
+        if set(map(len, bodies)) != {dtype.itemsize}:
+            return None
+        if set(map(zlib.crc32, bodies)) != {CRC_RESIDUE}:
+            return None
+        rows = np.frombuffer(b"".join(bodies), dtype)
+        # version 1.0, RAW_FRAME, no flags (the reserved byte is ignored), every sensor present
+        head = rows["head"] & 0x00FFFFFF
+        if not (np.all(head == 0x9010) and np.all(rows["mask"] == (1 << slots) - 1)):
+            return None
+        seq = rows["seq"]
+        tracker = self.sequence if self._track else None
+        if tracker is not None:
+            newest = tracker.newest
+            if newest is None or tracker.open_gaps:
+                return None
+            first, last = int(seq[0]), int(seq[-1])
+            n = len(seq)
+            if first != (newest + 1) & 0xFFFF or last != (newest + n) & 0xFFFF:
+                return None
+            if n > 1 and not np.all(((seq[1:].astype(np.int32) - seq[:-1]) & 0xFFFF) == 1):
+                return None
+            tracker.newest = last
+        stats = self._stats
+        stats.frames += len(pieces)
+        stats.frame_bytes += sum(map(len, pieces))
+        return Batch(rows["entries"], seq, rows["time_us"], (rows["head"] >> 16).astype(np.uint8),
+                     ())
+
+    def _split(self, data: bytes | bytearray | memoryview) -> list[bytes] | None:
+        """Complete pieces between delimiters; keeps the unfinished tail (bounded)."""
         if not data:
-            return out
+            return None
         chunk = bytes(data)
         if b"\x00" not in chunk:
             if self._discarding:
                 self._stats.junk_bytes += len(chunk)
-                return out
+                return None
             pending = self._pending + chunk
             if len(pending) > MAX_WIRE:
                 self._stats.junk_bytes += len(pending)
@@ -290,7 +409,7 @@ class Decoder:
                 self._discarding = True
             else:
                 self._pending = pending
-            return out
+            return None
         pieces = (self._pending + chunk).split(b"\x00") if self._pending else chunk.split(b"\x00")
         tail = pieces.pop()
         if self._discarding:
@@ -299,6 +418,15 @@ class Decoder:
                 self._stats.junk_bytes += len(first)
             pieces[0] = b""
             self._discarding = False
+        if len(tail) > MAX_WIRE:
+            self._stats.junk_bytes += len(tail)
+            self._stats.oversize += 1
+            tail = b""
+            self._discarding = True
+        self._pending = tail
+        return pieces
+
+    def _decode_pieces(self, pieces: list[bytes], out: list[Frame]) -> None:
         # The hot loop: RAW_FRAMEs are decoded inline; everything else goes through _slow().
         stats = self._stats
         crc32 = zlib.crc32
@@ -349,13 +477,6 @@ class Decoder:
             _set_mask(msg, mask)
             _set_entries(msg, frombuffer(body, RAW_ENTRY, count, 16))
             append(tuple_new(Frame, (msg, seq, time_us, flags, ref_seq, version)))
-        if len(tail) > MAX_WIRE:
-            self._stats.junk_bytes += len(tail)
-            self._stats.oversize += 1
-            tail = b""
-            self._discarding = True
-        self._pending = tail
-        return out
 
     def _slow(self, piece: bytes, out: list[Frame]) -> None:
         """Any piece the hot loop did not take: check size, COBS and CRC, then :meth:`_valid`."""

@@ -298,3 +298,55 @@ def test_crc_is_zlib_crc32_little_endian() -> None:
     body = __import__("cobs.cobs").cobs.decode(wire[1:-1])
     assert struct.unpack("<I", body[-4:])[0] == zlib.crc32(body[:-4])
     assert body[:12] == bytes([0x10, 0x04, 0, 0, 0x34, 0x12, 0, 0, 0xEF, 0xBE, 0xAD, 0xDE])
+
+
+@st.composite
+def raw_streams(draw):
+    """Mostly complete in-order RAW_FRAMEs, sometimes with a gap, a partial mask, another
+    message, a corrupted byte or junk in between."""
+    n = draw(st.integers(1, 40))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    out = bytearray()
+    seq = draw(st.integers(0, 0xFFFF))
+    for _ in range(n):
+        event = draw(st.sampled_from(["raw"] * 6 + ["gap", "partial", "other", "flip", "junk"]))
+        present = np.ones(17, bool)
+        if event == "partial":
+            present[rng.integers(0, 17)] = False
+        if event == "gap":
+            seq = (seq + 2) & 0xFFFF
+        if event == "other":
+            wire = encode(SetRate(100), seq=seq)
+        else:
+            wire = encode(RawFrame.from_slots(rng.integers(-32768, 32768, (17, 9)), None, present),
+                          seq=seq, time_us=int(rng.integers(0, 2**32)))
+        if event == "flip":
+            b = bytearray(wire)
+            b[int(rng.integers(1, len(b) - 1))] ^= 0x20
+            wire = bytes(b)
+        if event == "junk":
+            out += rng.integers(0, 256, 50).astype(np.uint8).tobytes()
+        out += wire
+        seq = (seq + 1) & 0xFFFF
+    cuts = sorted(draw(st.lists(st.integers(0, len(out)), max_size=8)))
+    return bytes(out), cuts
+
+
+@given(case=raw_streams())
+def test_feed_batch_gives_what_feed_gives(case) -> None:
+    stream, cuts = case
+    chunks = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)]
+    plain = Decoder()
+    frames = [f for c in chunks for f in plain.feed(c)]
+    batched = Decoder()
+    batches = [batched.feed_batch(c) for c in chunks]
+    full = [f for f in frames if isinstance(f.message, RawFrame) and f.message.mask == (1 << 17) - 1]
+    rest = [f for f in frames if f not in full]
+    assert [int(s) for b in batches for s in b.seq] == [f.seq for f in full]
+    assert [int(t) for b in batches for t in b.time_us] == [f.time_us for f in full]
+    got = np.concatenate([b.samples() for b in batches]) if batches else np.zeros((0, 17, 9))
+    want = np.array([f.message.to_slots()[0] for f in full]).reshape(-1, 17, 9)
+    assert np.array_equal(got, want)
+    assert [f for b in batches for f in b.other] == rest
+    assert batched.stats == plain.stats
