@@ -1,0 +1,311 @@
+"""The main orientation filter: a multiplicative (error-state) EKF, one step for N sensors at once.
+
+State per sensor: the orientation ``q`` (sensor → ENU, w first) and the gyroscope bias ``b``
+(rad/s). The filter's covariance ``P`` (6 × 6) is over the error state ``[δθ, δb]``, where δθ is a
+small rotation in the *sensor* frame: ``q_true = q ⊗ exp(δθ)``.
+
+One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
+
+1. **predict** with the gyroscope: ``q ← q ⊗ exp((ω − b)·dt)``, ``P ← Φ P Φᵀ + Q``;
+2. **inclination** from the accelerometer, three *scalar* updates of the measured gravity
+   direction (no matrix inverse); de-weighted as the specific force departs from 1 g and as the
+   rate grows, skipped beyond a bound (strong linear acceleration);
+3. **heading** from the magnetometer, one scalar update of the horizontal field's angle in the
+   earth frame. Its Jacobian only has a component along earth-up, so a disturbed field can turn
+   the heading but never tilt the estimate. It is skipped while the field's norm or dip departs
+   from a reference learned while undisturbed; a disturbance that lasts is eventually accepted
+   as the new field;
+4. **rest**: when rate and specific force have been still for a while, the raw gyroscope is a
+   direct measurement of the bias (three scalar updates), so the bias is learned fast at rest.
+
+``P`` is symmetrised after each step and its diagonal clamped. Parameters, state and derived
+coefficients are kept apart: :class:`EkfParams` is frozen, :class:`EkfState` is snapshot and
+restored as a whole.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .quaternion import from_matrix, mul, normalize, rotate, rotate_inverse
+
+__all__ = ["GRAVITY_M_S2", "Ekf", "EkfParams", "EkfState", "initial_orientation"]
+
+Array = npt.NDArray[np.float64]
+GRAVITY_M_S2 = 9.80665
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Tuning, in physical units. Defaults are tuned on the BROAD development trials."""
+
+    gyr_noise_rad_s: float = 0.005  #: gyro white noise, rad/s/√Hz
+    bias_walk_rad_s2: float = 2e-5  #: bias random walk, rad/s²/√Hz
+    acc_noise: float = 0.05  #: noise of the measured gravity direction (unit vector)
+    acc_dynamic_gain: float = 0.5  #: σ grows by this × |(|a|/g − 1)|
+    acc_rate_gain_s: float = 0.1  #: σ grows by this × |ω| (centripetal acceleration)
+    acc_reject: float = 0.25  #: skip when | |a|/g − 1 | exceeds this
+    sigma_max: float = 1.5  #: cap of every measurement σ (unit vector or rad)
+    acc_lowpass_tau_s: float = 3.0  #: low-pass of the specific force in the earth frame (0: off)
+    mag_heading_noise_rad: float = 1.0  #: σ of the heading measured from one sample
+    mag_norm_tol: float = 0.08  #: reject when |m|/ref departs from 1 by more
+    mag_dip_sin_tol: float = 0.1  #: reject when the sine of the dip departs by more
+    mag_ref_tau_s: float = 20.0  #: time constant of the learned field reference
+    mag_accept_after_s: float = 60.0  #: a disturbance this long becomes the new reference
+    rest_gyr_rad_s: float = 0.04  #: rest if |ω| stays below this ...
+    rest_acc_m_s2: float = 0.4  #: ... and | |a| − g | below this ...
+    rest_time_s: float = 1.0  #: ... for this long
+    rest_bias_noise_rad_s: float = 0.02  #: σ of the raw gyro as a bias measurement at rest
+    init_angle_rad: float = np.radians(10.0)
+    init_bias_rad_s: float = np.radians(1.0)
+    max_angle_var: float = 0.06  #: clamp of the angle variances, rad² (σ ≈ 14°)
+    max_bias_var: float = 3.1e-4  #: clamp of the bias variances, (rad/s)² (σ ≈ 1°/s)
+
+
+@dataclass
+class EkfState:
+    """Everything the filter carries from one step to the next, for N sensors."""
+
+    q: Array  #: (N, 4)
+    bias: Array  #: (N, 3) rad/s
+    p: Array  #: (N, 6, 6)
+    initialised: npt.NDArray[np.bool_]  #: (N,)
+    mag_norm_ref: Array  #: (N,) µT (any consistent unit)
+    mag_dip_ref: Array  #: (N,) sine of the dip angle
+    mag_ref_known: npt.NDArray[np.bool_]  #: (N,)
+    mag_disturbed_s: Array  #: (N,) how long the field has been rejected
+    rest_s: Array  #: (N,) how long the sensor has been still
+    acc_lp_earth: Array  #: (N, 3) low-passed specific force in the earth frame, m/s²
+    mag_disturbed: npt.NDArray[np.bool_]  #: (N,) last step's verdict
+    at_rest: npt.NDArray[np.bool_]  #: (N,)
+
+    @classmethod
+    def empty(cls, n: int) -> EkfState:
+        return cls(
+            q=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+            bias=np.zeros((n, 3)),
+            p=np.zeros((n, 6, 6)),
+            initialised=np.zeros(n, bool),
+            mag_norm_ref=np.zeros(n),
+            mag_dip_ref=np.zeros(n),
+            mag_ref_known=np.zeros(n, bool),
+            mag_disturbed_s=np.zeros(n),
+            rest_s=np.zeros(n),
+            acc_lp_earth=np.zeros((n, 3)),
+            mag_disturbed=np.zeros(n, bool),
+            at_rest=np.zeros(n, bool),
+        )
+
+    def copy(self) -> EkfState:
+        return dataclasses.replace(self, **{f.name: np.copy(getattr(self, f.name))
+                                            for f in dataclasses.fields(self)})
+
+
+def initial_orientation(acc: npt.ArrayLike, mag: npt.ArrayLike) -> Array:
+    """Orientation (sensor → ENU) from one accelerometer and magnetometer sample (TRIAD)."""
+    a = np.asarray(acc, np.float64)
+    m = np.asarray(mag, np.float64)
+    up = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    east = np.cross(m, up)
+    bad = np.linalg.norm(east, axis=-1, keepdims=True) < 1e-9
+    east = np.where(bad, np.cross(np.array([0.0, 1.0, 0.0]), up), east)
+    east = east / np.linalg.norm(east, axis=-1, keepdims=True)
+    north = np.cross(up, east)
+    r = np.stack([east, north, up], axis=-2)  # rows: earth axes in sensor coordinates
+    return from_matrix(r)
+
+
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+def _skew(v: Array) -> Array:
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
+                     np.stack([-y, x, z], -1)], -2)
+
+
+class Ekf:
+    """The filter for N sensors. Not thread-safe; one instance per stream."""
+
+    def __init__(self, n: int, params: EkfParams | None = None) -> None:
+        if n < 1:
+            raise ValueError(f"need at least one sensor, got {n}")
+        self.n = n
+        self.params = params or EkfParams()
+        self.state = EkfState.empty(n)
+
+    def snapshot(self) -> EkfState:
+        return self.state.copy()
+
+    def restore(self, state: EkfState) -> None:
+        if state.q.shape != (self.n, 4):
+            raise ValueError(f"state is for {state.q.shape[0]} sensors, filter has {self.n}")
+        self.state = state.copy()
+
+    @property
+    def quaternion(self) -> Array:
+        return self.state.q
+
+    def _init(self, idx: npt.NDArray[np.intp], acc: Array, mag: Array | None) -> None:
+        s, p = self.state, self.params
+        if mag is None or not np.all(np.isfinite(mag[idx])):
+            # No field: any heading will do; take the sensor's y axis (or x) as north.
+            up = acc[idx] / np.linalg.norm(acc[idx], axis=1, keepdims=True)
+            m = np.where(np.abs(up[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+        else:
+            m = mag[idx]
+        s.q[idx] = initial_orientation(acc[idx], m)
+        s.bias[idx] = 0.0
+        s.p[idx] = np.diag([p.init_angle_rad**2] * 3 + [p.init_bias_rad_s**2] * 3)
+        s.acc_lp_earth[idx] = rotate(s.q[idx], acc[idx])
+        s.initialised[idx] = True
+
+    def step(self, gyr_rad_s: npt.ArrayLike, acc_m_s2: npt.ArrayLike,
+             mag: npt.ArrayLike | None, dt_s: float) -> Array:
+        """Advance every sensor by one sample; returns the (N, 4) orientations.
+
+        ``gyr_rad_s`` and ``acc_m_s2`` are (N, 3); ``mag`` (N, 3) in any unit (µT) or None for
+        a 6-axis update. Rows with NaN are skipped for that sensor kind.
+        """
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        s, p = self.state, self.params
+        gyr = np.asarray(gyr_rad_s, np.float64).reshape(self.n, 3)
+        acc = np.asarray(acc_m_s2, np.float64).reshape(self.n, 3)
+        m = None if mag is None else np.asarray(mag, np.float64).reshape(self.n, 3)
+        acc_ok = np.all(np.isfinite(acc), axis=1) & \
+            (np.linalg.norm(np.nan_to_num(acc), axis=1) > 0.1 * GRAVITY_M_S2)
+        if not np.all(s.initialised):
+            fresh = np.flatnonzero(~s.initialised & acc_ok)
+            if fresh.size:
+                self._init(fresh, acc, m)
+        live = s.initialised
+        gyr_ok = np.all(np.isfinite(gyr), axis=1) & live
+        gyr_c = np.where(gyr_ok[:, None], gyr, 0.0)
+
+        # -- 1. predict ------------------------------------------------------------------------
+        omega = gyr_c - s.bias
+        # first-order increment, then normalise: what the fixed-point twin does, exactly
+        half = 0.5 * omega * dt_s
+        s.q = normalize(mul(s.q, np.concatenate([np.ones((self.n, 1)), half], axis=1)))
+        phi = np.zeros((self.n, 6, 6))
+        phi[:, :3, :3] = np.eye(3) - _skew(omega * dt_s)
+        phi[:, :3, 3:] = -np.eye(3) * dt_s
+        phi[:, 3:, 3:] = np.eye(3)
+        q_diag = np.array([p.gyr_noise_rad_s**2 * dt_s] * 3 + [p.bias_walk_rad_s2**2 * dt_s] * 3)
+        s.p = phi @ s.p @ phi.transpose(0, 2, 1) + np.diag(q_diag)
+
+        dx = np.zeros((self.n, 6))
+
+        def scalar_update(h: Array, y: Array, r: Array, use: npt.NDArray[np.bool_],
+                          along: Array | None = None) -> None:
+            # One scalar measurement row per sensor: h (N, 6), innovation y (N,), variance r (N,).
+            # With ``along`` (N, 3), the gain may only rotate about that sensor-frame axis and
+            # not touch the bias (the heading update); P then takes the Joseph form.
+            ph = np.einsum("nij,nj->ni", s.p, h)
+            ss = np.einsum("ni,ni->n", h, ph) + r
+            k = ph / ss[:, None]
+            k[~use] = 0.0
+            innov = y - np.einsum("ni,ni->n", h, dx)
+            if along is None:
+                dx[:] += k * innov[:, None]
+                s.p -= k[:, :, None] * ph[:, None, :]
+                return
+            kk = np.zeros_like(k)
+            kk[:, :3] = along * np.einsum("ni,ni->n", along, k[:, :3])[:, None]
+            dx[:] += kk * innov[:, None]
+            a = np.eye(6) - kk[:, :, None] * h[:, None, :]
+            s.p = a @ s.p @ a.transpose(0, 2, 1) + r[:, None, None] * kk[:, :, None] * kk[:, None, :]
+
+        # -- 2. inclination ----------------------------------------------------------------------
+        # The specific force is low-passed in the earth frame, where linear acceleration averages
+        # out and gravity does not; the result, seen from the sensor, is the gravity measurement.
+        acc0 = np.nan_to_num(acc)
+        a_norm = np.linalg.norm(acc0, axis=1)
+        if p.acc_lowpass_tau_s > 0:
+            a_e = rotate(s.q, acc0)
+            k_lp = min(1.0, dt_s / p.acc_lowpass_tau_s)
+            s.acc_lp_earth = np.where(acc_ok[:, None],
+                                      s.acc_lp_earth + k_lp * (a_e - s.acc_lp_earth), s.acc_lp_earth)
+            g_s = rotate_inverse(s.q, s.acc_lp_earth)
+        else:
+            g_s = acc0
+        g_norm = np.linalg.norm(g_s, axis=1)
+        dev = np.abs(g_norm / GRAVITY_M_S2 - 1.0)
+        use_acc = acc_ok & live & (dev < p.acc_reject)
+        z = np.where(use_acc[:, None], g_s / np.maximum(g_norm, 1e-9)[:, None], 0.0)
+        h_up = rotate_inverse(s.q, _EZ)  # earth-up seen in the sensor frame
+        sigma = p.acc_noise + p.acc_dynamic_gain * np.abs(a_norm / GRAVITY_M_S2 - 1.0) + \
+            p.acc_rate_gain_s * np.linalg.norm(omega, axis=1)
+        r_acc = np.minimum(sigma, p.sigma_max) ** 2
+        jac = _skew(h_up)  # h(δθ) ≈ h + [h×] δθ
+        for i in range(3):
+            h = np.zeros((self.n, 6))
+            h[:, :3] = jac[:, i, :]
+            scalar_update(h, z[:, i] - h_up[:, i], r_acc, use_acc)
+
+        # -- 3. heading --------------------------------------------------------------------------
+        if m is not None:
+            self._heading(m, live, dt_s, scalar_update)
+
+        # -- 4. rest -----------------------------------------------------------------------------
+        still = gyr_ok & acc_ok & (np.linalg.norm(gyr_c - s.bias, axis=1) < p.rest_gyr_rad_s) & \
+            (np.abs(a_norm - GRAVITY_M_S2) < p.rest_acc_m_s2)
+        s.rest_s = np.where(still, s.rest_s + dt_s, 0.0)
+        s.at_rest = s.rest_s >= p.rest_time_s
+        if np.any(s.at_rest):
+            r_rest = np.full(self.n, p.rest_bias_noise_rad_s**2)
+            for i in range(3):
+                h = np.zeros((self.n, 6))
+                h[:, 3 + i] = 1.0
+                scalar_update(h, gyr_c[:, i] - s.bias[:, i], r_rest, s.at_rest)
+
+        # -- inject and tidy -------------------------------------------------------------------
+        s.q = normalize(mul(s.q, np.concatenate([np.ones((self.n, 1)), 0.5 * dx[:, :3]], axis=1)))
+        s.bias = s.bias + dx[:, 3:]
+        s.p = 0.5 * (s.p + s.p.transpose(0, 2, 1))
+        d = np.einsum("nii->ni", s.p)
+        clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
+        np.einsum("nii->ni", s.p)[:] = np.clip(d, 1e-12, clamp)
+        return s.q
+
+    def _heading(self, m: Array, live: npt.NDArray[np.bool_], dt_s: float,
+                 scalar_update: object) -> None:
+        s, p = self.state, self.params
+        ok = np.all(np.isfinite(m), axis=1) & live
+        mm = np.where(ok[:, None], m, 0.0)
+        norm = np.linalg.norm(mm, axis=1)
+        ok &= norm > 1e-6
+        m_e = rotate(s.q, mm)
+        dip = -m_e[:, 2] / np.maximum(norm, 1e-9)  # sine of the dip angle
+        known = s.mag_ref_known
+        disturbed = known & ((np.abs(norm / np.maximum(s.mag_norm_ref, 1e-9) - 1.0) > p.mag_norm_tol)
+                             | (np.abs(dip - s.mag_dip_ref) > p.mag_dip_sin_tol))
+        s.mag_disturbed_s = np.where(ok & disturbed, s.mag_disturbed_s + dt_s, 0.0)
+        accept_new = s.mag_disturbed_s > p.mag_accept_after_s
+        # learn the reference while undisturbed (or adopt a lasting new field)
+        alpha = min(1.0, dt_s / p.mag_ref_tau_s)
+        learn = ok & (~known | ~disturbed)
+        s.mag_norm_ref = np.where(~known & ok, norm, np.where(
+            learn, s.mag_norm_ref + alpha * (norm - s.mag_norm_ref), s.mag_norm_ref))
+        s.mag_dip_ref = np.where(~known & ok, dip, np.where(
+            learn, s.mag_dip_ref + alpha * (dip - s.mag_dip_ref), s.mag_dip_ref))
+        s.mag_norm_ref = np.where(accept_new, norm, s.mag_norm_ref)
+        s.mag_dip_ref = np.where(accept_new, dip, s.mag_dip_ref)
+        s.mag_disturbed_s = np.where(accept_new, 0.0, s.mag_disturbed_s)
+        s.mag_ref_known = known | ok
+        s.mag_disturbed = disturbed & ~accept_new
+        use = ok & ~s.mag_disturbed
+        horiz = np.hypot(m_e[:, 0], m_e[:, 1])
+        use &= horiz > 0.05 * np.maximum(norm, 1e-9)
+        psi = np.arctan2(m_e[:, 0], m_e[:, 1])  # field east of north: heading error
+        up_s = rotate_inverse(s.q, _EZ)
+        h = np.zeros((self.n, 6))
+        h[:, :3] = -up_s
+        r = np.minimum(p.mag_heading_noise_rad * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
+        scalar_update(h, -psi, r, use, up_s)  # type: ignore[operator]
