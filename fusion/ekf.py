@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .quaternion import from_matrix, mul, normalize, rotate, rotate_inverse
+from .quaternion import from_matrix, mul, rotate
 
 __all__ = ["GRAVITY_M_S2", "Ekf", "EkfParams", "EkfState", "initial_orientation"]
 
@@ -119,14 +119,49 @@ def initial_orientation(acc: npt.ArrayLike, mag: npt.ArrayLike) -> Array:
     return from_matrix(r)
 
 
-_EZ = np.array([0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
+_EYE6 = np.eye(6)
+_D6 = np.arange(6)
 
 
 def _skew(v: Array) -> Array:
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
-                     np.stack([-y, x, z], -1)], -2)
+    """[v×] for (N, 3) vectors."""
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1] = -v[:, 2]
+    out[:, 0, 2] = v[:, 1]
+    out[:, 1, 0] = v[:, 2]
+    out[:, 1, 2] = -v[:, 0]
+    out[:, 2, 0] = -v[:, 1]
+    out[:, 2, 1] = v[:, 0]
+    return out
+
+
+def _norm3(v: Array) -> Array:
+    out: Array = np.sqrt(np.einsum("ni,ni->n", v, v))
+    return out
+
+
+def _normalize4(q: Array) -> Array:
+    out: Array = q / np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
+    return out
+
+
+def _matrix(q: Array) -> Array:
+    """R(q) of unit quaternions, (N, 3, 3)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    r = np.empty((q.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (yy + zz)
+    r[:, 0, 1] = 2 * (xy - wz)
+    r[:, 0, 2] = 2 * (xz + wy)
+    r[:, 1, 0] = 2 * (xy + wz)
+    r[:, 1, 1] = 1 - 2 * (xx + zz)
+    r[:, 1, 2] = 2 * (yz - wx)
+    r[:, 2, 0] = 2 * (xz - wy)
+    r[:, 2, 1] = 2 * (yz + wx)
+    r[:, 2, 2] = 1 - 2 * (xx + yy)
+    return r
 
 
 class Ekf:
@@ -138,6 +173,9 @@ class Ekf:
         self.n = n
         self.params = params or EkfParams()
         self.state = EkfState.empty(n)
+        self._phi = np.tile(np.eye(6), (n, 1, 1))
+        p = self.params
+        self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
 
     def snapshot(self) -> EkfState:
         return self.state.copy()
@@ -174,33 +212,38 @@ class Ekf:
         """
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
-        s, p = self.state, self.params
-        gyr = np.asarray(gyr_rad_s, np.float64).reshape(self.n, 3)
-        acc = np.asarray(acc_m_s2, np.float64).reshape(self.n, 3)
-        m = None if mag is None else np.asarray(mag, np.float64).reshape(self.n, 3)
-        acc_ok = np.all(np.isfinite(acc), axis=1) & \
-            (np.linalg.norm(np.nan_to_num(acc), axis=1) > 0.1 * GRAVITY_M_S2)
-        if not np.all(s.initialised):
+        s, p, n = self.state, self.params, self.n
+        gyr = np.asarray(gyr_rad_s, np.float64).reshape(n, 3)
+        acc = np.asarray(acc_m_s2, np.float64).reshape(n, 3)
+        m = None if mag is None else np.asarray(mag, np.float64).reshape(n, 3)
+        acc_fin = np.asarray(np.isfinite(acc).all(axis=1))
+        acc0 = acc if acc_fin.all() else np.where(acc_fin[:, None], acc, 0.0)
+        a_norm = _norm3(acc0)
+        acc_ok = acc_fin & (a_norm > 0.1 * GRAVITY_M_S2)
+        if not s.initialised.all():
             fresh = np.flatnonzero(~s.initialised & acc_ok)
             if fresh.size:
-                self._init(fresh, acc, m)
+                self._init(fresh, acc0, m)
         live = s.initialised
-        gyr_ok = np.all(np.isfinite(gyr), axis=1) & live
-        gyr_c = np.where(gyr_ok[:, None], gyr, 0.0)
+        gyr_ok = np.isfinite(gyr).all(axis=1) & live
+        gyr_c = gyr if gyr_ok.all() else np.where(gyr_ok[:, None], gyr, 0.0)
 
         # -- 1. predict ------------------------------------------------------------------------
         omega = gyr_c - s.bias
         # first-order increment, then normalise: what the fixed-point twin does, exactly
-        half = 0.5 * omega * dt_s
-        s.q = normalize(mul(s.q, np.concatenate([np.ones((self.n, 1)), half], axis=1)))
-        phi = np.zeros((self.n, 6, 6))
-        phi[:, :3, :3] = np.eye(3) - _skew(omega * dt_s)
-        phi[:, :3, 3:] = -np.eye(3) * dt_s
-        phi[:, 3:, 3:] = np.eye(3)
-        q_diag = np.array([p.gyr_noise_rad_s**2 * dt_s] * 3 + [p.bias_walk_rad_s2**2 * dt_s] * 3)
-        s.p = phi @ s.p @ phi.transpose(0, 2, 1) + np.diag(q_diag)
+        inc = np.empty((n, 4))
+        inc[:, 0] = 1.0
+        inc[:, 1:] = (0.5 * dt_s) * omega
+        s.q = _normalize4(mul(s.q, inc))
+        phi = self._phi
+        phi[:, :3, :3] = _EYE3 - _skew(omega * dt_s)
+        phi[:, :3, 3:] = -dt_s * _EYE3
+        s.p = phi @ s.p @ phi.transpose(0, 2, 1)
+        s.p[:, _D6, _D6] += np.array([p.gyr_noise_rad_s**2 * dt_s] * 3
+                                     + [p.bias_walk_rad_s2**2 * dt_s] * 3)
+        rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 
-        dx = np.zeros((self.n, 6))
+        dx = np.zeros((n, 6))
 
         def scalar_update(h: Array, y: Array, r: Array, use: npt.NDArray[np.bool_],
                           along: Array | None = None) -> None:
@@ -210,7 +253,8 @@ class Ekf:
             ph = np.einsum("nij,nj->ni", s.p, h)
             ss = np.einsum("ni,ni->n", h, ph) + r
             k = ph / ss[:, None]
-            k[~use] = 0.0
+            if not use.all():
+                k[~use] = 0.0
             innov = y - np.einsum("ni,ni->n", h, dx)
             if along is None:
                 dx[:] += k * innov[:, None]
@@ -219,69 +263,72 @@ class Ekf:
             kk = np.zeros_like(k)
             kk[:, :3] = along * np.einsum("ni,ni->n", along, k[:, :3])[:, None]
             dx[:] += kk * innov[:, None]
-            a = np.eye(6) - kk[:, :, None] * h[:, None, :]
+            a = _EYE6 - kk[:, :, None] * h[:, None, :]
             s.p = a @ s.p @ a.transpose(0, 2, 1) + r[:, None, None] * kk[:, :, None] * kk[:, None, :]
 
         # -- 2. inclination ----------------------------------------------------------------------
         # The specific force is low-passed in the earth frame, where linear acceleration averages
         # out and gravity does not; the result, seen from the sensor, is the gravity measurement.
-        acc0 = np.nan_to_num(acc)
-        a_norm = np.linalg.norm(acc0, axis=1)
         if p.acc_lowpass_tau_s > 0:
-            a_e = rotate(s.q, acc0)
+            a_e = np.einsum("nij,nj->ni", rot, acc0)
             k_lp = min(1.0, dt_s / p.acc_lowpass_tau_s)
-            s.acc_lp_earth = np.where(acc_ok[:, None],
-                                      s.acc_lp_earth + k_lp * (a_e - s.acc_lp_earth), s.acc_lp_earth)
-            g_s = rotate_inverse(s.q, s.acc_lp_earth)
+            upd = acc_ok & live
+            if upd.all():
+                s.acc_lp_earth += k_lp * (a_e - s.acc_lp_earth)
+            else:
+                s.acc_lp_earth = np.where(upd[:, None], s.acc_lp_earth + k_lp *
+                                          (a_e - s.acc_lp_earth), s.acc_lp_earth)
+            g_s = np.einsum("nji,nj->ni", rot, s.acc_lp_earth)
         else:
             g_s = acc0
-        g_norm = np.linalg.norm(g_s, axis=1)
+        g_norm = _norm3(g_s)
         dev = np.abs(g_norm / GRAVITY_M_S2 - 1.0)
         use_acc = acc_ok & live & (dev < p.acc_reject)
-        z = np.where(use_acc[:, None], g_s / np.maximum(g_norm, 1e-9)[:, None], 0.0)
-        h_up = rotate_inverse(s.q, _EZ)  # earth-up seen in the sensor frame
+        z = g_s / np.maximum(g_norm, 1e-9)[:, None]
+        h_up = rot[:, 2, :]  # earth-up seen in the sensor frame
+        w_norm = _norm3(omega)
         sigma = p.acc_noise + p.acc_dynamic_gain * np.abs(a_norm / GRAVITY_M_S2 - 1.0) + \
-            p.acc_rate_gain_s * np.linalg.norm(omega, axis=1)
+            p.acc_rate_gain_s * w_norm
         r_acc = np.minimum(sigma, p.sigma_max) ** 2
         jac = _skew(h_up)  # h(δθ) ≈ h + [h×] δθ
-        for i in range(3):
-            h = np.zeros((self.n, 6))
-            h[:, :3] = jac[:, i, :]
-            scalar_update(h, z[:, i] - h_up[:, i], r_acc, use_acc)
+        if use_acc.any():
+            h = np.zeros((n, 6))
+            for i in range(3):
+                h[:, :3] = jac[:, i, :]
+                scalar_update(h, z[:, i] - h_up[:, i], r_acc, use_acc)
 
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
-            self._heading(m, live, dt_s, scalar_update)
+            self._heading(m, rot, h_up, live, dt_s, scalar_update)
 
         # -- 4. rest -----------------------------------------------------------------------------
-        still = gyr_ok & acc_ok & (np.linalg.norm(gyr_c - s.bias, axis=1) < p.rest_gyr_rad_s) & \
+        still = gyr_ok & acc_ok & (w_norm < p.rest_gyr_rad_s) & \
             (np.abs(a_norm - GRAVITY_M_S2) < p.rest_acc_m_s2)
         s.rest_s = np.where(still, s.rest_s + dt_s, 0.0)
         s.at_rest = s.rest_s >= p.rest_time_s
-        if np.any(s.at_rest):
-            r_rest = np.full(self.n, p.rest_bias_noise_rad_s**2)
+        if s.at_rest.any():
+            r_rest = np.full(n, p.rest_bias_noise_rad_s**2)
             for i in range(3):
-                h = np.zeros((self.n, 6))
+                h = np.zeros((n, 6))
                 h[:, 3 + i] = 1.0
                 scalar_update(h, gyr_c[:, i] - s.bias[:, i], r_rest, s.at_rest)
 
         # -- inject and tidy -------------------------------------------------------------------
-        s.q = normalize(mul(s.q, np.concatenate([np.ones((self.n, 1)), 0.5 * dx[:, :3]], axis=1)))
+        inc[:, 1:] = 0.5 * dx[:, :3]
+        s.q = _normalize4(mul(s.q, inc))
         s.bias = s.bias + dx[:, 3:]
         s.p = 0.5 * (s.p + s.p.transpose(0, 2, 1))
-        d = np.einsum("nii->ni", s.p)
-        clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
-        np.einsum("nii->ni", s.p)[:] = np.clip(d, 1e-12, clamp)
+        s.p[:, _D6, _D6] = np.clip(s.p[:, _D6, _D6], 1e-12, self._clamp)
         return s.q
 
-    def _heading(self, m: Array, live: npt.NDArray[np.bool_], dt_s: float,
-                 scalar_update: object) -> None:
+    def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],
+                 dt_s: float, scalar_update: object) -> None:
         s, p = self.state, self.params
-        ok = np.all(np.isfinite(m), axis=1) & live
-        mm = np.where(ok[:, None], m, 0.0)
-        norm = np.linalg.norm(mm, axis=1)
+        ok = np.isfinite(m).all(axis=1) & live
+        mm = m if ok.all() else np.where(ok[:, None], m, 0.0)
+        norm = _norm3(mm)
         ok &= norm > 1e-6
-        m_e = rotate(s.q, mm)
+        m_e = np.einsum("nij,nj->ni", rot, mm)
         dip = -m_e[:, 2] / np.maximum(norm, 1e-9)  # sine of the dip angle
         known = s.mag_ref_known
         disturbed = known & ((np.abs(norm / np.maximum(s.mag_norm_ref, 1e-9) - 1.0) > p.mag_norm_tol)
@@ -304,7 +351,6 @@ class Ekf:
         horiz = np.hypot(m_e[:, 0], m_e[:, 1])
         use &= horiz > 0.05 * np.maximum(norm, 1e-9)
         psi = np.arctan2(m_e[:, 0], m_e[:, 1])  # field east of north: heading error
-        up_s = rotate_inverse(s.q, _EZ)
         h = np.zeros((self.n, 6))
         h[:, :3] = -up_s
         r = np.minimum(p.mag_heading_noise_rad * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
