@@ -8,8 +8,11 @@ One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
 
 1. **predict** with the gyroscope: ``q ← q ⊗ exp((ω − b)·dt)``, ``P ← Φ P Φᵀ + Q``;
 2. **inclination** from the accelerometer, three *scalar* updates of the measured gravity
-   direction (no matrix inverse); de-weighted as the specific force departs from 1 g and as the
-   rate grows, skipped beyond a bound (strong linear acceleration);
+   direction (no matrix inverse). The specific force is first low-passed in the earth frame,
+   where linear acceleration averages out and gravity does not; the filtered vector is turned
+   with every correction, so it follows the gyroscope's integration and the correction does not
+   feed back through it (the idea of VQF's inclination filter). De-weighted as the specific
+   force departs from 1 g and as the rate grows, skipped beyond a bound (strong linear acceleration);
 3. **heading** from the magnetometer, one scalar update of the horizontal field's angle in the
    earth frame. Its Jacobian only has a component along earth-up, so a disturbed field can turn
    the heading but never tilt the estimate. It is skipped while the field's norm or dip departs
@@ -314,6 +317,11 @@ class Ekf:
                 scalar_update(h, gyr_c[:, i] - s.bias[:, i], r_rest, s.at_rest)
 
         # -- inject and tidy -------------------------------------------------------------------
+        if p.acc_lowpass_tau_s > 0:
+            # The low-passed force turns with the correction (δθ seen in the earth frame), so it
+            # stays tied to the gyroscope's own integration: no feedback loop through it.
+            e = np.einsum("nij,nj->ni", rot, dx[:, :3])
+            s.acc_lp_earth = s.acc_lp_earth + np.cross(e, s.acc_lp_earth)
         inc[:, 1:] = 0.5 * dx[:, :3]
         s.q = _normalize4(mul(s.q, inc))
         s.bias = s.bias + dx[:, 3:]

@@ -417,6 +417,9 @@ class EkfFixed:
                 update(h, (gyr[:, i] - s.bias[:, i]) << 5, r_rest, s.at_rest)
 
         # -- inject and tidy -------------------------------------------------------------------
+        if c.acc_tau_us > 0:
+            e = _apply(rot, dx[:, :3] << (30 - 15 - ANGLE_UNIT_BITS))  # Q30 rad, earth frame
+            s.acc_lp = s.acc_lp + _cross(e, s.acc_lp, 30)
         corr = np.concatenate([np.full((n, 1), ONE, np.int64),
                                dx[:, :3] << (30 - 15 - ANGLE_UNIT_BITS - 1)], axis=1)
         s.q = np.where(live[:, None], _qnormalize(_qmul(s.q, corr)), s.q)

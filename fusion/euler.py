@@ -9,7 +9,8 @@ From the rotation matrix R of an orientation (sensor → earth)::
 which equals scipy's ``Rotation.as_euler("ZYX")`` read as (yaw, pitch, roll). Near pitch ±90°
 (gimbal lock) roll and yaw are no longer separable: only their sum or difference is defined. In
 the band |pitch| > 89.9° (|R31| > cos 0.1°) the split returned is arbitrary but consistent
-(roll absorbs it, yaw is set from R12 and R22); the matrix they rebuild is still right.
+(yaw is set to 0, roll is taken from R23 and R22); the rotation they rebuild is exact at ±90°
+and within the band's width (0.1°) inside it.
 """
 
 from __future__ import annotations

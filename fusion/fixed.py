@@ -119,7 +119,10 @@ def sqrt_q30(x: npt.ArrayLike) -> I64:
 
 
 def atan2_q30(y: npt.ArrayLike, x: npt.ArrayLike) -> I64:
-    """atan2(y, x) in Q30 rad, in [−π, π]; inputs of any common scale, |x|, |y| < 2^31."""
+    """atan2(y, x) in Q30 rad, in [−π, π]; inputs of any common scale, |x|, |y| < 2^31.
+
+    An odd degree-13 polynomial on [0, 1] after octant folding: error below 8e-7 rad (0.00005°).
+    """
     y = np.asarray(y, np.int64)
     x = np.asarray(x, np.int64)
     ax = np.abs(x)

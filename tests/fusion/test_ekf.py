@@ -1,0 +1,216 @@
+"""The multiplicative EKF against synthetic IMU traces with a known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from suitlink.fusion import quaternion as qt
+from suitlink.fusion.ekf import Ekf, EkfParams, initial_orientation
+from suitlink.fusion.metrics import orientation_errors
+from suitlink.fusion.synthetic import EARTH_FIELD_UT, ImuTrace, imu_from_rates
+
+DT = 0.01  # 100 Hz
+
+
+def run(ekf: Ekf, traces: list[ImuTrace], *, mag: bool = True,
+        start: int = 0, stop: int | None = None) -> np.ndarray:
+    """Step ``ekf`` (one sensor per trace) and return the (T, N, 4) estimates."""
+    t = traces[0].gyr_rad_s.shape[0] if stop is None else stop
+    out = np.empty((t - start, len(traces), 4))
+    for k in range(start, t):
+        g = np.stack([tr.gyr_rad_s[k] for tr in traces])
+        a = np.stack([tr.acc_m_s2[k] for tr in traces])
+        m = np.stack([tr.mag_ut[k] for tr in traces]) if mag else None
+        out[k - start] = ekf.step(g, a, m, DT)
+    return out
+
+
+def wobble(seconds: float, seed: int, amp: float = 1.5) -> np.ndarray:
+    """Smooth random body rates (rad/s): a sum of sines per axis."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds / DT)) * DT
+    f = rng.uniform(0.1, 1.0, (3, 3))
+    ph = rng.uniform(0, 2 * np.pi, (3, 3))
+    return amp * np.stack([np.sin(2 * np.pi * f[i, :, None] * t + ph[i, :, None]).sum(0) / 3
+                           for i in range(3)], axis=1)
+
+
+def deg(x: np.ndarray) -> np.ndarray:
+    return np.degrees(x)
+
+
+def test_first_sample_gives_the_true_orientation() -> None:
+    q = qt.normalize(np.random.default_rng(1).standard_normal((50, 4)))
+    g = qt.rotate_inverse(q, [0.0, 0.0, 9.81])
+    m = qt.rotate_inverse(q, EARTH_FIELD_UT)
+    err = qt.angle_between(initial_orientation(g, m), q)
+    assert deg(err).max() < 1e-6
+
+
+def test_tracks_motion_with_noise_and_bias() -> None:
+    rng = np.random.default_rng(3)
+    traces = [imu_from_rates(wobble(60, s), DT, qt.normalize(rng.standard_normal(4)),
+                             gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05,
+                             mag_noise=0.5, seed=s) for s in range(4)]
+    est = run(Ekf(4), traces)
+    truth = np.stack([tr.q_true for tr in traces], axis=1)
+    total, _, incl = orientation_errors(est, truth)
+    settled = slice(1000, None)
+    assert deg(np.sqrt(np.mean(incl[settled] ** 2))) < 1.5
+    assert deg(np.sqrt(np.mean(total[settled] ** 2))) < 3.0
+
+
+def test_converges_from_a_wrong_start() -> None:
+    # The first sample is taken mid-jolt, beside a magnet: the start is 16° tilted and 25° off
+    # in heading; the filter must recover from the following, honest samples.
+    n = 9000
+    lin = np.zeros((n, 3))
+    lin[0] = [3.0, -1.0, 0.0]
+    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([1, 1, 0], 0.5), lin_acc_enu=lin,
+                        acc_noise=0.05, mag_noise=0.5)
+    mag = tr.mag_ut.copy()
+    mag[0] = qt.rotate_inverse(tr.q_true[0], qt.rotate(qt.from_axis_angle([0, 0, 1], 0.45),
+                                                       EARTH_FIELD_UT))
+    est = run(Ekf(1), [ImuTrace(tr.q_true, tr.gyr_rad_s, tr.acc_m_s2, mag, DT)])
+    _, heading, incl = orientation_errors(est[:, 0], tr.q_true)
+    assert deg(incl[0]) > 10 and deg(heading[0]) > 10  # it really started wrong
+    assert deg(incl[-1000:]).max() < 0.5
+    assert deg(heading[-1000:]).max() < 3.0
+
+
+def test_a_magnet_cannot_tilt_the_estimate() -> None:
+    n = 4000
+    tr = imu_from_rates(wobble(n * DT, 9, amp=0.8), DT, acc_noise=0.05, mag_noise=0.3)
+    mag = tr.mag_ut.copy()
+    mag[1000:3000] += np.array([80.0, -40.0, 60.0])  # a magnet strapped to the sensor
+    disturbed = ImuTrace(tr.q_true, tr.gyr_rad_s, tr.acc_m_s2, mag, DT)
+    ekf = Ekf(1)
+    est = run(ekf, [disturbed])
+    ref = run(Ekf(1), [tr])
+    _, heading, incl = orientation_errors(est[:, 0], tr.q_true)
+    _, _, incl_ref = orientation_errors(ref[:, 0], tr.q_true)
+    window = slice(1000, 3000)
+    assert deg(incl[window]).max() < deg(incl_ref[window]).max() + 0.2
+    assert deg(heading[window]).max() < 5.0  # the disturbed field was rejected
+
+
+def test_a_field_that_passes_the_gates_turns_but_never_tilts() -> None:
+    # A field rotated about earth-up keeps its norm and dip: the gates accept it, the heading
+    # follows it, and the inclination must not move.
+    n = 3000
+    turned = qt.rotate(qt.from_axis_angle([0, 0, 1], np.radians(40)), EARTH_FIELD_UT)
+    q0 = qt.from_axis_angle([1, 2, 0.5], 0.7)
+    tr = imu_from_rates(np.zeros((n, 3)), DT, q0, field_enu=turned)
+    ekf = Ekf(1)
+    ekf.step(tr.gyr_rad_s[0], tr.acc_m_s2[0], qt.rotate_inverse(q0, EARTH_FIELD_UT), DT)
+    est = run(ekf, [tr], start=1)
+    _, heading, incl = orientation_errors(est[:, 0], tr.q_true[1:])
+    assert deg(heading[0]) < 1.0  # the truth never moves ...
+    assert deg(heading[-1]) > 10  # ... but the estimate follows the turned field
+    assert deg(incl).max() < 0.05  # and never tilts
+
+
+def test_linear_acceleration_is_de_weighted() -> None:
+    n = 3000
+    lin = np.zeros((n, 3))
+    lin[1000:1300, 0] = 4.0  # 0.4 g sideways for 3 s
+    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([0, 1, 0], 0.3),
+                        lin_acc_enu=lin, acc_noise=0.05)
+    est = run(Ekf(1), [tr])
+    _, _, incl = orientation_errors(est[:, 0], tr.q_true)
+    naive = np.degrees(np.arctan(4.0 / 9.81))  # what trusting the accelerometer would give
+    peak = int(np.argmax(incl))
+    assert deg(incl[peak]) < 0.6 * naive
+    # no ringing: once past its peak the error only decays (the low-pass is not in a loop)
+    assert np.all(np.diff(deg(incl[peak::50])) < 0.05)
+
+
+def test_learns_gyro_bias_at_rest() -> None:
+    bias = np.array([0.02, -0.015, 0.01])
+    tr = imu_from_rates(np.zeros((2000, 3)), DT, qt.from_axis_angle([1, 0, 0], 0.4),
+                        gyr_bias=bias, gyr_noise=0.005, acc_noise=0.03, mag_noise=0.3)
+    ekf = Ekf(1)
+    run(ekf, [tr], stop=120)
+    assert not ekf.state.at_rest[0]  # not yet still for rest_time_s
+    run(ekf, [tr], start=120)
+    assert ekf.state.at_rest[0]
+    np.testing.assert_allclose(ekf.state.bias[0], bias, atol=0.002)
+
+
+def test_bias_is_learned_faster_with_the_rest_detector() -> None:
+    bias = np.array([0.0, 0.0, 0.02])  # a yaw bias: only the magnetometer or rest can see it
+    tr = imu_from_rates(np.zeros((1000, 3)), DT, gyr_bias=bias, gyr_noise=0.005, mag_noise=0.3)
+    slow = Ekf(1, EkfParams(rest_gyr_rad_s=0.0))  # the detector never fires
+    fast = Ekf(1)
+    run(slow, [tr])
+    run(fast, [tr])
+    err_slow = abs(slow.state.bias[0, 2] - bias[2])
+    err_fast = abs(fast.state.bias[0, 2] - bias[2])
+    assert err_fast < 0.002 < err_slow
+
+
+def test_covariance_stays_symmetric_positive_definite() -> None:
+    rng = np.random.default_rng(5)
+    traces = [imu_from_rates(wobble(30, s, amp=3.0), DT, qt.normalize(rng.standard_normal(4)),
+                             gyr_noise=0.02, acc_noise=0.2, mag_noise=2.0, seed=s) for s in range(3)]
+    ekf = Ekf(3)
+    for k in range(3000):
+        ekf.step(np.stack([t.gyr_rad_s[k] for t in traces]),
+                 np.stack([t.acc_m_s2[k] for t in traces]),
+                 np.stack([t.mag_ut[k] for t in traces]), DT)
+        if k % 100 == 0:
+            p = ekf.state.p
+            np.testing.assert_allclose(p, p.transpose(0, 2, 1), atol=1e-15)
+            assert np.linalg.eigvalsh(p).min() > 0
+
+
+def test_sensors_are_independent_and_vectorised() -> None:
+    rng = np.random.default_rng(8)
+    traces = [imu_from_rates(wobble(10, s), DT, qt.normalize(rng.standard_normal(4)),
+                             gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5, seed=s) for s in range(3)]
+    together = run(Ekf(3), traces)
+    for i, tr in enumerate(traces):
+        alone = run(Ekf(1), [tr])
+        np.testing.assert_allclose(together[:, i], alone[:, 0], atol=1e-12)
+
+
+def test_nan_rows_skip_only_that_sensor() -> None:
+    traces = [imu_from_rates(wobble(5, s), DT, seed=s) for s in range(2)]
+    ekf, ref = Ekf(2), Ekf(1)
+    for k in range(500):
+        g = np.stack([t.gyr_rad_s[k] for t in traces])
+        a = np.stack([t.acc_m_s2[k] for t in traces])
+        m = np.stack([t.mag_ut[k] for t in traces])
+        if 200 <= k < 210:
+            g[0] = a[0] = m[0] = np.nan
+        out = ekf.step(g, a, m, DT)
+        expect = ref.step(g[1], a[1], m[1], DT)
+        assert np.all(np.isfinite(out))
+        np.testing.assert_allclose(out[1], expect[0], atol=1e-12)
+
+
+def test_snapshot_restore_replays_exactly() -> None:
+    tr = imu_from_rates(wobble(4, 2), DT, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+    ekf = Ekf(1)
+    run(ekf, [tr], stop=200)
+    snap = ekf.snapshot()
+    first = run(ekf, [tr], start=200)
+    ekf.restore(snap)
+    again = run(ekf, [tr], start=200)
+    np.testing.assert_array_equal(first, again)
+    with pytest.raises(ValueError, match="1 sensors, filter has 2"):
+        Ekf(2).restore(snap)
+
+
+def test_six_axis_mode_keeps_inclination() -> None:
+    tr = imu_from_rates(wobble(20, 4), DT, gyr_noise=0.01, acc_noise=0.05)
+    est = run(Ekf(1), [tr], mag=False)
+    _, _, incl = orientation_errors(est[:, 0], tr.q_true)
+    assert deg(np.sqrt(np.mean(incl[500:] ** 2))) < 1.5
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan")])
+def test_bad_dt_is_refused(dt: float) -> None:
+    with pytest.raises(ValueError, match="dt_s"):
+        Ekf(1).step(np.zeros(3), [0, 0, 9.81], None, dt)

@@ -1,0 +1,108 @@
+"""The integer twin: bit-exact vectors, determinism, and agreement with the float filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from suitlink.fusion import quaternion as qt
+from suitlink.fusion.ekf import Ekf
+from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
+from suitlink.fusion.metrics import orientation_errors
+from suitlink.fusion.offline import fuse, quantise
+from suitlink.fusion.synthetic import imu_from_rates
+from suitlink.fusion.vectors import build_vectors, check_vector, load_vectors
+
+SHIPPED = load_vectors()
+SCENARIOS = SHIPPED["scenarios"]
+
+
+def test_shipped_vectors_are_the_generator_output() -> None:
+    assert build_vectors() == SHIPPED, (
+        "fusion/vectors/ekf-v1/vectors.json is stale: run python -m suitlink.fusion.vectors")
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS, ids=[s["name"] for s in SCENARIOS])
+def test_twin_reproduces_the_vectors_bit_for_bit(scenario: dict) -> None:
+    assert check_vector(scenario, SHIPPED["coefficients"]) == []
+
+
+def test_vectors_exercise_rest_and_disturbance() -> None:
+    by_name = {s["name"]: s for s in SCENARIOS}
+    bias = by_name["rest_bias"]["steps"][-1]["out"]["bias"]
+    assert max(abs(b) for b in bias) > 0.005 * 2**25  # the rest detector learned the bias
+    assert by_name["six_axis"]["steps"][0]["in"]["mag"] is None
+
+
+def test_check_vector_finds_a_flipped_bit() -> None:
+    s = SCENARIOS[0]
+    steps = [dict(st) for st in s["steps"]]
+    out = dict(steps[5]["out"])
+    out["q"] = [out["q"][0] ^ 1, *out["q"][1:]]
+    steps[5] = dict(steps[5], out=out)
+    problems = check_vector(dict(s, steps=steps))
+    assert problems and "step 5: q" in problems[0]
+
+
+def test_state_words_are_int32() -> None:
+    for s in SCENARIOS:
+        for st in s["steps"]:
+            for words in st["out"].values():
+                assert all(-(2**31) <= w < 2**31 for w in words)
+
+
+def wobble(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.01
+    f = rng.uniform(0.1, 0.8, 3)
+    return np.stack([1.5 * np.sin(2 * np.pi * f[i] * t + i) for i in range(3)], axis=1)
+
+
+def test_float_and_fixed_agree_on_quantised_input() -> None:
+    sc = SensorScales()
+    rng = np.random.default_rng(4)
+    traces = [imu_from_rates(wobble(3000, s), 0.01, qt.normalize(rng.standard_normal(4)),
+                             gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05,
+                             mag_noise=0.5, seed=s) for s in range(3)]
+    # the float filter sees exactly the values the counts stand for
+    gyr = np.stack([quantise(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], 1)
+    acc = np.stack([quantise(t.acc_m_s2, sc.acc_lsb_g * 9.80665) for t in traces], 1)
+    mag = np.stack([quantise(t.mag_ut, sc.mag_lsb_ut) for t in traces], 1)
+    fl, fx = Ekf(3), EkfFixed(3, scales=sc)
+    worst = 0.0
+    for k in range(3000):
+        qf = fl.step(gyr[k] * np.radians(sc.gyr_lsb_dps), acc[k] * sc.acc_lsb_g * 9.80665,
+                     mag[k] * sc.mag_lsb_ut, 0.01)
+        fx.step(gyr[k], acc[k], mag[k], 10_000)
+        worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
+    assert worst < 0.1
+
+
+def test_fixed_tracks_the_truth() -> None:
+    tr = imu_from_rates(wobble(3000, 9), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+    q = fuse(tr.gyr_rad_s, tr.acc_m_s2, tr.mag_ut, 100.0, "ekf-fixed")
+    _, _, incl = orientation_errors(q, tr.q_true)
+    assert np.degrees(np.sqrt(np.mean(incl[500:] ** 2))) < 1.5
+
+
+def test_twin_is_deterministic_and_restorable() -> None:
+    tr = imu_from_rates(wobble(300, 2), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+    sc = SensorScales()
+    g = quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps))
+    a = quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665)
+    m = quantise(tr.mag_ut, sc.mag_lsb_ut)
+    f = EkfFixed(1)
+    for k in range(150):
+        f.step(g[k], a[k], m[k], 10_000)
+    snap = f.snapshot()
+    first = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(150, 300)]
+    f.restore(snap)
+    again = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(150, 300)]
+    np.testing.assert_array_equal(np.array(first), np.array(again))
+    assert np.array(first).dtype == np.int64
+
+
+@pytest.mark.parametrize("dt", [0, -5, 1.5, 1_000_000])
+def test_bad_dt_is_refused(dt: object) -> None:
+    with pytest.raises(ValueError, match="dt_us"):
+        EkfFixed(1).step([0, 0, 0], [0, 0, 2048], None, dt)  # type: ignore[arg-type]
