@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from ._version import __version__
+from .fusion.offline import FILTERS
 
 
 def _positive_float(text: str) -> float:
@@ -61,6 +63,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="probability that the link drops a device frame")
     lb.add_argument("--seed", type=int, default=1)
     lb.add_argument("--json", action="store_true", help="print the report as JSON")
+
+    fu = sub.add_parser("fuse", help="orientations from a single-IMU recording (.npz or .csv)",
+                        description="Run a recording through one orientation filter. Input: .npz "
+                        "with imu_gyr (rad/s), imu_acc (m/s²), optional imu_mag (µT), "
+                        "sampling_rate (Hz); or .csv with columns gyr_x..z, acc_x..z, optional "
+                        "mag_x..z and time_s. Output: quat (w first, sensor → ENU) and euler_deg.")
+    fu.add_argument("input", type=Path, help="recording, .npz or .csv")
+    fu.add_argument("output", type=Path, help="result, .npz or .csv")
+    fu.add_argument("--filter", choices=FILTERS, default="ekf",
+                    help="ekf (default), ekf-fixed (the integer twin), euler6 (the paper's)")
+    fu.add_argument("--rate", type=_positive_float, help="sampling rate in Hz (overrides the file)")
     return parser
 
 
@@ -78,5 +91,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = run_loopback(args.seconds, args.rate, args.loss, args.seed)
         print(format_report(report, args.json))
         return 0 if report.host_state == "streaming" else 1
+    if args.command == "fuse":
+        from .fuse import InputError, run_fuse
+
+        try:
+            print(run_fuse(args.input, args.output, args.filter, args.rate))
+        except InputError as e:
+            print(f"suitlink fuse: {e}", file=sys.stderr)
+            return 2
+        return 0
     parser.print_help(sys.stderr)
     return 2

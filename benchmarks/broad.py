@@ -12,7 +12,8 @@ Contenders, all 9-axis, all in this one run:
 * ``euler6``          — the seed paper's Euler-angle EKF
 * ``vqf``             — PyPI ``vqf``, default parameters (``VQF(Ts).updateBatch``)
 * ``imufusion``       — PyPI ``imufusion`` (x-io Fusion), ENU, default gains
-* ``ahrs-ekf``        — PyPI ``ahrs``, ``filters.EKF``, ENU, default noises (slow: ~3 min)
+* ``ahrs-ekf``        — PyPI ``ahrs``, ``filters.EKF``, ENU, default noises, the field's dip
+  from the first sample (slow: ~2 min)
 
     python benchmarks/broad.py [--only NAME,...] [--trials 01,24] [--json FILE]
 """
@@ -102,10 +103,18 @@ def imufusion_9d(t: Trial) -> Array:
 
 
 def ahrs_ekf(t: Trial) -> Array:
+    """ahrs's ENU EKF reads the accelerometer as gravity pointing down (fed +specific force it
+    turns upside down) and wants the field's dip angle: we pass −acc and the dip of the first
+    sample, the best configuration we found for it."""
     from ahrs.filters import EKF
 
-    f = EKF(gyr=t["imu_gyr"], acc=t["imu_acc"], mag=t["imu_mag"],
-            frequency=float(t["sampling_rate"]), frame="ENU")
+    from suitlink.fusion.ekf import initial_orientation
+    from suitlink.fusion.quaternion import rotate
+
+    m_e = rotate(initial_orientation(t["imu_acc"][0], t["imu_mag"][0]), t["imu_mag"][0])
+    dip_deg = float(np.degrees(np.arctan2(-m_e[2], np.hypot(m_e[0], m_e[1]))))
+    f = EKF(gyr=t["imu_gyr"], acc=-t["imu_acc"], mag=t["imu_mag"],
+            frequency=float(t["sampling_rate"]), frame="ENU", magnetic_ref=dip_deg)
     return np.asarray(f.Q)
 
 

@@ -6,13 +6,14 @@ small rotation in the *sensor* frame: ``q_true = q ⊗ exp(δθ)``.
 
 One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
 
-1. **predict** with the gyroscope: ``q ← q ⊗ exp((ω − b)·dt)``, ``P ← Φ P Φᵀ + Q``;
-2. **inclination** from the accelerometer, three *scalar* updates of the measured gravity
-   direction (no matrix inverse). The specific force is first low-passed in the earth frame,
-   where linear acceleration averages out and gravity does not; the filtered vector is turned
-   with every correction, so it follows the gyroscope's integration and the correction does not
-   feed back through it (the idea of VQF's inclination filter). De-weighted as the specific
-   force departs from 1 g and as the rate grows, skipped beyond a bound (strong linear acceleration);
+1. **predict** with the gyroscope: ``q ← normalise(q ⊗ [1, (ω − b)·dt/2])``, ``P ← Φ P Φᵀ + Q``;
+2. **inclination** from the accelerometer, two *scalar* updates (no matrix inverse): the east
+   and north components of the measured gravity direction, which should be zero. The specific
+   force is first low-passed in the earth frame, where linear acceleration averages out and
+   gravity does not; the filtered vector is turned with every correction, so it follows the
+   gyroscope's integration and the correction does not feed back through it (the idea of VQF's
+   inclination filter). De-weighted as the specific force departs from 1 g and as the rate
+   grows, skipped beyond a bound (strong linear acceleration);
 3. **heading** from the magnetometer, one scalar update of the horizontal field's angle in the
    earth frame. Its Jacobian only has a component along earth-up, so a disturbed field can turn
    the heading but never tilt the estimate. It is skipped while the field's norm or dip departs
@@ -34,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .quaternion import from_matrix, mul, rotate
+from .quaternion import from_matrix, rotate
 
 __all__ = ["GRAVITY_M_S2", "Ekf", "EkfParams", "EkfState", "initial_orientation"]
 
@@ -123,19 +124,32 @@ def initial_orientation(acc: npt.ArrayLike, mag: npt.ArrayLike) -> Array:
 
 
 _EYE3 = np.eye(3)
-_EYE6 = np.eye(6)
-_D6 = np.arange(6)
+_DIAG6 = slice(None, None, 7)  # the diagonal of a 6 × 6 matrix flattened to 36
+
+# Constant tables that turn the small per-sensor algebra into one numpy call each (numpy's cost
+# here is per call, not per element: N = 17 is tiny).
+# Left-multiplication matrix of a quaternion: q ⊗ p = L(q) p with L = q[_L_IDX] * _L_SGN.
+_L_IDX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_L_SGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], np.float64)
+# R(q) as a linear map of the outer product q qᵀ (exact for unit q): R = (q qᵀ)_flat @ _R_OF_QQ.
+_R_OF_QQ = np.zeros((16, 9))
+for _r, _terms in enumerate((
+    ((0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)), ((1, 2, 2), (0, 3, -2)), ((1, 3, 2), (0, 2, 2)),
+    ((1, 2, 2), (0, 3, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)), ((2, 3, 2), (0, 1, -2)),
+    ((1, 3, 2), (0, 2, -2)), ((2, 3, 2), (0, 1, 2)), ((0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)),
+)):
+    for _a, _b, _c in _terms:
+        _R_OF_QQ[4 * _a + _b, _r] += _c
+# [v×] as a linear map of v: skew_flat = v @ _SKEW_OF_V.
+_SKEW_OF_V = np.zeros((3, 9))
+for _k, _row, _col, _sign in ((2, 0, 1, -1), (1, 0, 2, 1), (2, 1, 0, 1), (0, 1, 2, -1),
+                              (1, 2, 0, -1), (0, 2, 1, 1)):
+    _SKEW_OF_V[_k, 3 * _row + _col] = _sign
 
 
 def _skew(v: Array) -> Array:
     """[v×] for (N, 3) vectors."""
-    out = np.zeros((v.shape[0], 3, 3))
-    out[:, 0, 1] = -v[:, 2]
-    out[:, 0, 2] = v[:, 1]
-    out[:, 1, 0] = v[:, 2]
-    out[:, 1, 2] = -v[:, 0]
-    out[:, 2, 0] = -v[:, 1]
-    out[:, 2, 1] = v[:, 0]
+    out: Array = (v @ _SKEW_OF_V).reshape(-1, 3, 3)
     return out
 
 
@@ -149,22 +163,22 @@ def _normalize4(q: Array) -> Array:
     return out
 
 
+def _mul_increment(q: Array, v: Array) -> Array:
+    """q ⊗ [1, v] for (N, 4) q and (N, 3) v (a first-order rotation increment)."""
+    left = q[:, _L_IDX] * _L_SGN
+    out: Array = q + np.einsum("nij,nj->ni", left[:, :, 1:], v)
+    return out
+
+
 def _matrix(q: Array) -> Array:
     """R(q) of unit quaternions, (N, 3, 3)."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    r = np.empty((q.shape[0], 3, 3))
-    r[:, 0, 0] = 1 - 2 * (yy + zz)
-    r[:, 0, 1] = 2 * (xy - wz)
-    r[:, 0, 2] = 2 * (xz + wy)
-    r[:, 1, 0] = 2 * (xy + wz)
-    r[:, 1, 1] = 1 - 2 * (xx + zz)
-    r[:, 1, 2] = 2 * (yz - wx)
-    r[:, 2, 0] = 2 * (xz - wy)
-    r[:, 2, 1] = 2 * (yz + wx)
-    r[:, 2, 2] = 1 - 2 * (xx + yy)
-    return r
+    out: Array = (np.einsum("ni,nj->nij", q, q).reshape(-1, 16) @ _R_OF_QQ).reshape(-1, 3, 3)
+    return out
+
+
+def _apply(r: Array, v: Array) -> Array:
+    out: Array = np.einsum("nij,nj->ni", r, v)
+    return out
 
 
 class Ekf:
@@ -179,6 +193,7 @@ class Ekf:
         self._phi = np.tile(np.eye(6), (n, 1, 1))
         p = self.params
         self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
+        self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
 
     def snapshot(self) -> EkfState:
         return self.state.copy()
@@ -234,16 +249,13 @@ class Ekf:
         # -- 1. predict ------------------------------------------------------------------------
         omega = gyr_c - s.bias
         # first-order increment, then normalise: what the fixed-point twin does, exactly
-        inc = np.empty((n, 4))
-        inc[:, 0] = 1.0
-        inc[:, 1:] = (0.5 * dt_s) * omega
-        s.q = _normalize4(mul(s.q, inc))
+        s.q = _normalize4(_mul_increment(s.q, (0.5 * dt_s) * omega))
         phi = self._phi
         phi[:, :3, :3] = _EYE3 - _skew(omega * dt_s)
         phi[:, :3, 3:] = -dt_s * _EYE3
-        s.p = phi @ s.p @ phi.transpose(0, 2, 1)
-        s.p[:, _D6, _D6] += np.array([p.gyr_noise_rad_s**2 * dt_s] * 3
-                                     + [p.bias_walk_rad_s2**2 * dt_s] * 3)
+        pp = phi @ s.p @ phi.transpose(0, 2, 1)
+        pp.reshape(n, 36)[:, _DIAG6] += self._process_noise * dt_s
+        s.p = pp
         rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 
         dx = np.zeros((n, 6))
@@ -255,50 +267,49 @@ class Ekf:
             # not touch the bias (the heading update); P then takes the Joseph form.
             ph = np.einsum("nij,nj->ni", s.p, h)
             ss = np.einsum("ni,ni->n", h, ph) + r
-            k = ph / ss[:, None]
-            if not use.all():
-                k[~use] = 0.0
+            gain = use / ss
             innov = y - np.einsum("ni,ni->n", h, dx)
             if along is None:
+                k = ph * gain[:, None]
                 dx[:] += k * innov[:, None]
                 s.p -= k[:, :, None] * ph[:, None, :]
                 return
-            kk = np.zeros_like(k)
-            kk[:, :3] = along * np.einsum("ni,ni->n", along, k[:, :3])[:, None]
+            kk = np.zeros((n, 6))
+            kk[:, :3] = along * (np.einsum("ni,ni->n", along, ph[:, :3]) * gain)[:, None]
             dx[:] += kk * innov[:, None]
-            a = _EYE6 - kk[:, :, None] * h[:, None, :]
-            s.p = a @ s.p @ a.transpose(0, 2, 1) + r[:, None, None] * kk[:, :, None] * kk[:, None, :]
+            # Joseph form (I − K h)P(I − K h)ᵀ + K r Kᵀ, expanded: P − K phᵀ − ph Kᵀ + S K Kᵀ
+            kp = kk[:, :, None] * ph[:, None, :]
+            s.p = s.p - kp - kp.transpose(0, 2, 1) + (ss[:, None] * kk)[:, :, None] * kk[:, None, :]
 
         # -- 2. inclination ----------------------------------------------------------------------
         # The specific force is low-passed in the earth frame, where linear acceleration averages
         # out and gravity does not; the result, seen from the sensor, is the gravity measurement.
+        upd = acc_ok & live
         if p.acc_lowpass_tau_s > 0:
-            a_e = np.einsum("nij,nj->ni", rot, acc0)
             k_lp = min(1.0, dt_s / p.acc_lowpass_tau_s)
-            upd = acc_ok & live
-            if upd.all():
-                s.acc_lp_earth += k_lp * (a_e - s.acc_lp_earth)
-            else:
-                s.acc_lp_earth = np.where(upd[:, None], s.acc_lp_earth + k_lp *
-                                          (a_e - s.acc_lp_earth), s.acc_lp_earth)
+            s.acc_lp_earth += (k_lp * upd)[:, None] * (_apply(rot, acc0) - s.acc_lp_earth)
             g_s = np.einsum("nji,nj->ni", rot, s.acc_lp_earth)
         else:
             g_s = acc0
         g_norm = _norm3(g_s)
-        dev = np.abs(g_norm / GRAVITY_M_S2 - 1.0)
-        use_acc = acc_ok & live & (dev < p.acc_reject)
+        use_acc = upd & (np.abs(g_norm - GRAVITY_M_S2) < p.acc_reject * GRAVITY_M_S2)
         z = g_s / np.maximum(g_norm, 1e-9)[:, None]
         h_up = rot[:, 2, :]  # earth-up seen in the sensor frame
         w_norm = _norm3(omega)
-        sigma = p.acc_noise + p.acc_dynamic_gain * np.abs(a_norm / GRAVITY_M_S2 - 1.0) + \
+        sigma = p.acc_noise + p.acc_dynamic_gain * np.abs(a_norm * (1 / GRAVITY_M_S2) - 1.0) + \
             p.acc_rate_gain_s * w_norm
         r_acc = np.minimum(sigma, p.sigma_max) ** 2
-        jac = _skew(h_up)  # h(δθ) ≈ h + [h×] δθ
         if use_acc.any():
+            # The measured up direction should have no east or north component. Those two
+            # components are the two scalar updates (a unit vector has two degrees of freedom);
+            # their rows are −north and east seen from the sensor: e · ([up×] δθ) = δθ · (e × up).
+            z_e = _apply(rot, z)
             h = np.zeros((n, 6))
-            for i in range(3):
-                h[:, :3] = jac[:, i, :]
-                scalar_update(h, z[:, i] - h_up[:, i], r_acc, use_acc)
+            h[:, :3] = -rot[:, 1, :]
+            scalar_update(h, z_e[:, 0], r_acc, use_acc)
+            h = np.zeros((n, 6))
+            h[:, :3] = rot[:, 0, :]
+            scalar_update(h, z_e[:, 1], r_acc, use_acc)
 
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
@@ -307,7 +318,7 @@ class Ekf:
         # -- 4. rest -----------------------------------------------------------------------------
         still = gyr_ok & acc_ok & (w_norm < p.rest_gyr_rad_s) & \
             (np.abs(a_norm - GRAVITY_M_S2) < p.rest_acc_m_s2)
-        s.rest_s = np.where(still, s.rest_s + dt_s, 0.0)
+        s.rest_s = (s.rest_s + dt_s) * still
         s.at_rest = s.rest_s >= p.rest_time_s
         if s.at_rest.any():
             r_rest = np.full(n, p.rest_bias_noise_rad_s**2)
@@ -320,44 +331,44 @@ class Ekf:
         if p.acc_lowpass_tau_s > 0:
             # The low-passed force turns with the correction (δθ seen in the earth frame), so it
             # stays tied to the gyroscope's own integration: no feedback loop through it.
-            e = np.einsum("nij,nj->ni", rot, dx[:, :3])
-            s.acc_lp_earth = s.acc_lp_earth + np.cross(e, s.acc_lp_earth)
-        inc[:, 1:] = 0.5 * dx[:, :3]
-        s.q = _normalize4(mul(s.q, inc))
+            e = _apply(rot, dx[:, :3])
+            s.acc_lp_earth = s.acc_lp_earth + _apply(_skew(e), s.acc_lp_earth)
+        s.q = _normalize4(_mul_increment(s.q, 0.5 * dx[:, :3]))
         s.bias = s.bias + dx[:, 3:]
-        s.p = 0.5 * (s.p + s.p.transpose(0, 2, 1))
-        s.p[:, _D6, _D6] = np.clip(s.p[:, _D6, _D6], 1e-12, self._clamp)
+        pp = 0.5 * (s.p + s.p.transpose(0, 2, 1))
+        d = pp.reshape(n, 36)[:, _DIAG6]
+        np.clip(d, 1e-12, self._clamp, out=d)  # d is a view: this clamps pp's diagonal
+        s.p = pp
         return s.q
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],
                  dt_s: float, scalar_update: object) -> None:
         s, p = self.state, self.params
-        ok = np.isfinite(m).all(axis=1) & live
-        mm = m if ok.all() else np.where(ok[:, None], m, 0.0)
+        fin = np.asarray(np.isfinite(m).all(axis=1))
+        mm = m if fin.all() else np.where(fin[:, None], m, 0.0)
         norm = _norm3(mm)
-        ok &= norm > 1e-6
-        m_e = np.einsum("nij,nj->ni", rot, mm)
-        dip = -m_e[:, 2] / np.maximum(norm, 1e-9)  # sine of the dip angle
+        ok = fin & live & (norm > 1e-6)
+        m_e = _apply(rot, mm)
+        inv_norm = 1.0 / np.maximum(norm, 1e-9)
+        dip = -m_e[:, 2] * inv_norm  # sine of the dip angle
         known = s.mag_ref_known
         disturbed = known & ((np.abs(norm / np.maximum(s.mag_norm_ref, 1e-9) - 1.0) > p.mag_norm_tol)
                              | (np.abs(dip - s.mag_dip_ref) > p.mag_dip_sin_tol))
-        s.mag_disturbed_s = np.where(ok & disturbed, s.mag_disturbed_s + dt_s, 0.0)
+        s.mag_disturbed_s = (s.mag_disturbed_s + dt_s) * (ok & disturbed)
+        # learn the reference while undisturbed; the first good sample sets it
+        alpha = min(1.0, dt_s / p.mag_ref_tau_s) * (ok & ~disturbed) + (ok & ~known)
+        alpha = np.minimum(alpha, 1.0)
+        s.mag_norm_ref = s.mag_norm_ref + alpha * (norm - s.mag_norm_ref)
+        s.mag_dip_ref = s.mag_dip_ref + alpha * (dip - s.mag_dip_ref)
         accept_new = s.mag_disturbed_s > p.mag_accept_after_s
-        # learn the reference while undisturbed (or adopt a lasting new field)
-        alpha = min(1.0, dt_s / p.mag_ref_tau_s)
-        learn = ok & (~known | ~disturbed)
-        s.mag_norm_ref = np.where(~known & ok, norm, np.where(
-            learn, s.mag_norm_ref + alpha * (norm - s.mag_norm_ref), s.mag_norm_ref))
-        s.mag_dip_ref = np.where(~known & ok, dip, np.where(
-            learn, s.mag_dip_ref + alpha * (dip - s.mag_dip_ref), s.mag_dip_ref))
-        s.mag_norm_ref = np.where(accept_new, norm, s.mag_norm_ref)
-        s.mag_dip_ref = np.where(accept_new, dip, s.mag_dip_ref)
-        s.mag_disturbed_s = np.where(accept_new, 0.0, s.mag_disturbed_s)
+        if accept_new.any():  # a disturbance that lasts becomes the new reference
+            s.mag_norm_ref = np.where(accept_new, norm, s.mag_norm_ref)
+            s.mag_dip_ref = np.where(accept_new, dip, s.mag_dip_ref)
+            s.mag_disturbed_s = np.where(accept_new, 0.0, s.mag_disturbed_s)
         s.mag_ref_known = known | ok
         s.mag_disturbed = disturbed & ~accept_new
-        use = ok & ~s.mag_disturbed
         horiz = np.hypot(m_e[:, 0], m_e[:, 1])
-        use &= horiz > 0.05 * np.maximum(norm, 1e-9)
+        use = ok & ~s.mag_disturbed & (horiz > 0.05 * norm)
         psi = np.arctan2(m_e[:, 0], m_e[:, 1])  # field east of north: heading error
         h = np.zeros((self.n, 6))
         h[:, :3] = -up_s

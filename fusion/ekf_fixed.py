@@ -46,7 +46,7 @@ from .fixed import (
     mul_shift,
     rshift,
     sat32,
-    sqrt_q30,
+    sqrt_wide_q30,
 )
 
 __all__ = ["EkfFixed", "FixedCoefficients", "FixedState", "SensorScales"]
@@ -305,7 +305,7 @@ class EkfFixed:
         dt = int(dt_us)
         dt_q31 = (dt * (1 << 31) + 500_000) // 1_000_000
 
-        a_n2 = np.minimum(rshift(np.sum(acc * acc, axis=1), 22), 63 << 30)  # Q30 g², ≤ 63
+        a_n2 = rshift(np.sum(acc * acc, axis=1), 22)  # Q30 g²
         acc_ok = a_n2 > (1 << 30) // 100  # |a| > 0.1 g
         if not np.all(s.initialised):
             fresh = ~s.initialised & acc_ok
@@ -328,14 +328,15 @@ class EkfFixed:
         inc = np.concatenate([np.full((n, 1), ONE, np.int64), half], axis=1)
         s.q = np.where(live[:, None], _qnormalize(_qmul(s.q, inc)), s.q)
         wdt = rshift(omega * dt_q31, 26)  # ω dt, Q30
-        phi = np.zeros((n, 6, 6), np.int64)
-        phi[:, :3, :3] = np.eye(3, dtype=np.int64) * ONE - _skew(wdt)
+        # Φ = I + D, applied as P + D P (and again from the right): the products stay within
+        # int64 even with P at its clamp, which I·P with I in Q30 would not.
+        d = np.zeros((n, 6, 6), np.int64)
+        d[:, :3, :3] = -_skew(wdt)
         # δθ [2^-10 rad] responds to δb [2^-13 rad/s] by −dt · 2^-3
         for i in range(3):
-            phi[:, i, 3 + i] = -rshift(np.int64(dt_q31), 1 + 3)
-            phi[:, 3 + i, 3 + i] = ONE
-        p = rshift(np.einsum("nij,njk->nik", phi, s.p), 30)
-        p = rshift(np.einsum("nij,nkj->nik", p, phi), 30)
+            d[:, i, 3 + i] = -rshift(np.int64(dt_q31), 1 + 3)
+        p = s.p + rshift(np.einsum("nij,njk->nik", d, s.p), 30)
+        p = p + rshift(np.einsum("nij,nkj->nik", p, d), 30)
         # process noise through a Q30 carry, so that sub-LSB increments still add up
         qn = np.array([c.gyr_var_q50] * 3 + [c.bias_var_q56] * 3, np.int64) * dt_q31 >> 31
         carry = s.q_carry + qn
@@ -363,16 +364,15 @@ class EkfFixed:
             proj = rshift(np.einsum("ni,ni->n", along, k[:, :3]), 30)  # Q15
             kk[:, :3] = rshift(along * proj[:, None], 30)
             dx[:] += rshift(kk * innov[:, None], 30)
-            a = np.eye(6, dtype=np.int64)[None] * ONE - rshift(kk[:, :, None] * h[:, None, :], 15)
-            pa = rshift(np.einsum("nij,njk->nik", a, s.p), 30)
-            pa = rshift(np.einsum("nij,nkj->nik", pa, a), 30)
-            rk = rshift(r[:, None] * kk, 23)  # Q15
-            s.p = pa + rshift(rk[:, :, None] * kk[:, None, :], 15)
+            # Joseph form (I − K h)P(I − K h)ᵀ + K r Kᵀ, expanded: P − K phᵀ − ph Kᵀ + S K Kᵀ
+            kp = rshift(kk[:, :, None] * ph[:, None, :], 15)
+            sk = rshift(ss[:, None] * kk, 23)  # Q15
+            s.p = s.p - kp - kp.transpose(0, 2, 1) + rshift(sk[:, :, None] * kk[:, None, :], 15)
 
         rot = _matrix(s.q)
 
         # -- 2. inclination --------------------------------------------------------------------
-        a_norm = sqrt_q30(a_n2)  # Q30 g
+        a_norm = sqrt_wide_q30(a_n2)  # Q30 g
         if c.acc_tau_us > 0:
             a_e = _apply(rot, acc)
             k_lp = min(ONE, int(div_round(np.int64(dt) << 30, np.int64(c.acc_tau_us))))
@@ -389,16 +389,17 @@ class EkfFixed:
         z = rshift(g_s * g_inv[:, None], 26)  # unit, Q30
         h_up = rot[:, 2, :]
         w2 = rshift(np.sum(omega * omega, axis=1), 20)  # Q30 (rad/s)²
-        w_norm = sqrt_q30(np.minimum(w2, (63 << 30)))
+        w_norm = sqrt_wide_q30(w2)
         sigma = c.acc_noise_q30 + mul_shift(c.acc_dynamic_gain_q30, np.abs(a_norm - ONE), 30) + \
             mul_shift(c.acc_rate_gain_q30, w_norm, 30)
         sigma = np.minimum(sigma, c.sigma_max_q30)
         r_acc = rshift(sigma * sigma, 37)
-        jac = rshift(_skew(h_up), ANGLE_UNIT_BITS)
-        for i in range(3):
+        # east and north components of the measured up direction; rows −north and east
+        z_e = _apply(rot, z)  # Q30
+        for row, sign, comp in ((1, -1, 0), (0, 1, 1)):
             h = np.zeros((n, 6), np.int64)
-            h[:, :3] = jac[:, i, :]
-            update(h, z[:, i] - h_up[:, i], r_acc, use_acc)
+            h[:, :3] = sign * rshift(rot[:, row, :], ANGLE_UNIT_BITS)
+            update(h, z_e[:, comp], r_acc, use_acc)
 
         # -- 3. heading ------------------------------------------------------------------------
         if mag is not None:
@@ -465,6 +466,10 @@ class EkfFixed:
         h = np.zeros((n, 6), np.int64)
         h[:, :3] = -rshift(up_s, ANGLE_UNIT_BITS)
         ratio_nh = div_round(norm16 << 30, np.maximum(horiz16, 1))  # Q30
-        sig = np.minimum(mul_shift(c.mag_noise_q30, ratio_nh, 30), c.sigma_max_q30)
+        # σ = min(noise · |m| / horiz, σ_max); the ratio is capped first so the product cannot
+        # leave int64 (it reaches 20 at the horizontal-field gate)
+        ratio_cap = (c.sigma_max_q30 << 30) // max(c.mag_noise_q30, 1) + 1
+        sig = np.minimum(mul_shift(c.mag_noise_q30, np.minimum(ratio_nh, ratio_cap), 30),
+                         c.sigma_max_q30)
         r = rshift(sig * sig, 37)
         update(h, -psi, r, use, up_s)  # type: ignore[operator]

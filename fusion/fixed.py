@@ -23,6 +23,7 @@ __all__ = [
     "rshift",
     "sat32",
     "sqrt_q30",
+    "sqrt_wide_q30",
 ]
 
 I64 = npt.NDArray[np.int64]
@@ -116,6 +117,15 @@ def sqrt_q30(x: npt.ArrayLike) -> I64:
     """√v in Q30 for v = x / 2^30 in [0, 64), as v · (1/√v)."""
     x = np.asarray(x, np.int64)
     return mul_shift(x, inv_sqrt_q30(x), 30)
+
+
+def sqrt_wide_q30(x: npt.ArrayLike) -> I64:
+    """√v in Q30 for any v = x / 2^30 ≥ 0 (x < 2^62): v is scaled by 4^-s into the range of
+    :func:`sqrt_q30` and the root scaled back by 2^s, so about 30 significant bits remain."""
+    x = np.asarray(x, np.int64)
+    over = np.maximum(bit_length(np.maximum(x, 1)) - 36, 0)  # bits above 64 in Q30
+    s = (over + 1) >> 1
+    return sqrt_q30(rshift_var(x, 2 * s)) << s
 
 
 def atan2_q30(y: npt.ArrayLike, x: npt.ArrayLike) -> I64:

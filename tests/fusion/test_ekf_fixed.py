@@ -106,3 +106,48 @@ def test_twin_is_deterministic_and_restorable() -> None:
 def test_bad_dt_is_refused(dt: object) -> None:
     with pytest.raises(ValueError, match="dt_us"):
         EkfFixed(1).step([0, 0, 0], [0, 0, 2048], None, dt)  # type: ignore[arg-type]
+
+
+def corner_run(rates: np.ndarray, field: np.ndarray | None, magnet: bool, jolt: bool) -> float:
+    """Largest float–fixed gap (degrees) over a run, checking the twin's words stay sane."""
+    sc = SensorScales()
+    n = rates.shape[0]
+    lin = np.zeros((n, 3))
+    if jolt:
+        lin[n // 3:n // 3 + 100] = [60.0, -40.0, 30.0]  # a 9 g jolt
+    tr = imu_from_rates(rates, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
+                        lin_acc_enu=lin, field_enu=field, seed=3)
+    mag = tr.mag_ut.copy()
+    if magnet:
+        mag[n // 2:n // 2 + 500] += [900.0, -700.0, 500.0]
+    g = quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps))
+    a = quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665)
+    m = quantise(mag, sc.mag_lsb_ut)
+    fl, fx = Ekf(1), EkfFixed(1, scales=sc)
+    worst = 0.0
+    for k in range(n):
+        qf = fl.step(g[k] * np.radians(sc.gyr_lsb_dps), a[k] * sc.acc_lsb_g * 9.80665,
+                     m[k] * sc.mag_lsb_ut, 0.004)
+        fx.step(g[k], a[k], m[k], 4000)
+        assert np.all(np.diag(fx.state.p[0]) > 0)
+        assert abs(int(np.sum(fx.state.q.astype(object) ** 2)) / 2**60 - 1) < 1e-6
+        worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
+    return worst
+
+
+T = np.arange(2000) * 0.004
+
+
+def test_twin_follows_the_float_at_full_scale_spins_and_jolts() -> None:
+    # Rates up to 30 rad/s (the 2000 °/s range is 35) and a 9 g jolt: the corners where an
+    # int64 product could overflow or a capped square root could change a weight.
+    rates = np.stack([30 * np.sin(2 * np.pi * 0.5 * T), 12 * np.cos(2 * np.pi * 0.3 * T),
+                      20 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    assert corner_run(rates, None, magnet=False, jolt=True) < 0.5
+
+
+def test_twin_follows_the_float_in_a_steep_field_with_a_magnet() -> None:
+    # Dip 84°: the heading σ hits its cap; then a strong magnet (about 1200 µT).
+    rates = np.stack([2 * np.sin(2 * np.pi * 0.5 * T), np.cos(2 * np.pi * 0.3 * T),
+                      1.5 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    assert corner_run(rates, np.array([0.0, 5.0, -48.0]), magnet=True, jolt=False) < 0.5

@@ -63,3 +63,10 @@ def test_mul_shift() -> None:
     a = np.array([3 << 30, -(5 << 29), 12345], np.int64)
     b = np.array([1 << 29, 1 << 30, -(1 << 30)], np.int64)
     np.testing.assert_array_equal(fixed.mul_shift(a, b, 30), [3 << 29, -(5 << 29), -12345])
+
+
+def test_sqrt_wide_q30() -> None:
+    xi = np.unique(np.geomspace(2**10, 2**61, 5000).astype(np.int64))
+    got = fixed.sqrt_wide_q30(xi) / 2**30
+    np.testing.assert_allclose(got, np.sqrt(xi / 2**30), rtol=3e-7, atol=2e-9)
+    assert int(fixed.sqrt_wide_q30(np.int64(0))) == 0

@@ -1,0 +1,238 @@
+"""Calibration: gyroscope bias at rest, magnetometer hard and soft iron, sensor-to-segment
+alignment from a static pose, and the heading reset. Pure numpy; every function takes what was
+recorded and returns a frozen result, or raises :class:`CalibrationError` saying what was wrong
+with the recording.
+
+Frames: sensor orientations are sensor → ENU (:mod:`.quaternion`). The body frame is x forward,
+y left, z up. A segment's frame is the body frame in the N-pose (standing, arms down, palms in):
+in that pose every segment's orientation is the body's heading alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from .quaternion import conj, from_axis_angle, mul, normalize, rotate
+
+__all__ = [
+    "CalibrationError",
+    "GyroBias",
+    "MagCalibration",
+    "SensorToSegment",
+    "facing_from_poses",
+    "fit_magnetometer",
+    "gyro_bias",
+    "heading_of",
+    "heading_reset",
+    "pose_orientations",
+]
+
+Array = npt.NDArray[np.float64]
+Pose = Literal["npose", "tpose"]
+
+
+class CalibrationError(ValueError):
+    """The recording cannot give a calibration; the message says why."""
+
+
+# -- gyroscope ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GyroBias:
+    bias_rad_s: Array  #: (..., 3)
+    noise_rad_s: Array  #: (..., 3) standard deviation per axis during the rest period
+    samples: int
+
+
+def gyro_bias(gyr_rad_s: npt.ArrayLike, max_noise_rad_s: float = 0.02) -> GyroBias:
+    """The mean rate over a rest period of shape (T, 3) or (T, N, 3).
+
+    Refuses a period in which any sensor moved (a standard deviation above ``max_noise_rad_s``):
+    a bias taken while moving would be wrong by the motion.
+    """
+    g = np.asarray(gyr_rad_s, np.float64)
+    if g.ndim < 2 or g.shape[-1] != 3:
+        raise CalibrationError(f"gyroscope samples must be (T, 3) or (T, N, 3), got {g.shape}")
+    if g.shape[0] < 10:
+        raise CalibrationError(f"need at least 10 samples at rest, got {g.shape[0]}")
+    if not np.all(np.isfinite(g)):
+        raise CalibrationError("the rest period contains NaN or infinite samples")
+    std = g.std(axis=0)
+    moving = std.max(axis=-1) > max_noise_rad_s
+    if np.any(moving):
+        which = np.flatnonzero(np.atleast_1d(moving)).tolist()
+        raise CalibrationError(
+            f"not at rest: rate standard deviation up to {float(std.max()):.4f} rad/s exceeds "
+            f"{max_noise_rad_s} rad/s (sensor index {which})")
+    return GyroBias(g.mean(axis=0), std, g.shape[0])
+
+
+# -- magnetometer ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MagCalibration:
+    """``m_cal = soft_iron @ (m_raw − hard_iron)``, scaled so that |m_cal| is ``field_ut``."""
+
+    hard_iron_ut: Array  #: (3,)
+    soft_iron: Array  #: (3, 3), symmetric positive definite
+    field_ut: float  #: the field strength the calibrated samples have
+    residual_pct: float  #: RMS of (|m_cal| / field − 1) over the sweep, in percent
+    coverage: float  #: 0..1: how evenly the sweep covered all directions (1: a whole sphere)
+
+    def apply(self, mag_raw: npt.ArrayLike) -> Array:
+        m = np.asarray(mag_raw, np.float64)
+        out: Array = (m - self.hard_iron_ut) @ self.soft_iron.T
+        return out
+
+    @property
+    def good(self) -> bool:
+        """Fit within 2 % and a sweep covering a reasonable part of the sphere."""
+        return self.residual_pct < 2.0 and self.coverage > 0.3
+
+
+def fit_magnetometer(mag_raw: npt.ArrayLike, field_ut: float | None = None,
+                     min_samples: int = 50) -> MagCalibration:
+    """Hard- and soft-iron calibration from a rotation sweep, by an ellipsoid fit.
+
+    Fits the quadric ``mᵀ A m + bᵀ m = 1`` by linear least squares, takes its centre as the
+    hard-iron offset and the symmetric square root of its shape as the soft-iron matrix. The
+    scale is ``field_ut`` if given (the local field, say from a geomagnetic model), else the
+    mean radius of the raw samples about the centre, so a good sensor stays near its own scale.
+    """
+    m = np.asarray(mag_raw, np.float64)
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise CalibrationError(f"magnetometer samples must be (T, 3), got {m.shape}")
+    m = m[np.all(np.isfinite(m), axis=1)]
+    if m.shape[0] < min_samples:
+        raise CalibrationError(f"need at least {min_samples} finite samples, got {m.shape[0]}")
+    # normalise for conditioning; undo afterwards
+    c0 = m.mean(axis=0)
+    s0 = float(np.sqrt(np.mean(np.sum((m - c0) ** 2, axis=1)))) or 1.0
+    x, y, z = ((m - c0) / s0).T
+    d = np.column_stack([x * x, y * y, z * z, 2 * y * z, 2 * x * z, 2 * x * y, 2 * x, 2 * y, 2 * z])
+    v, *_ = np.linalg.lstsq(d, np.ones(m.shape[0]), rcond=None)
+    a = np.array([[v[0], v[5], v[4]], [v[5], v[1], v[3]], [v[4], v[3], v[2]]])
+    lin = v[6:]
+    try:
+        centre = -np.linalg.solve(a, lin)
+    except np.linalg.LinAlgError:
+        raise CalibrationError("the sweep is degenerate: rotate the sensor through more "
+                               "orientations") from None
+    k = 1.0 + centre @ a @ centre
+    shape = a / k
+    w, vec = np.linalg.eigh(shape)
+    if not (k > 0 and np.all(w > 0)):
+        raise CalibrationError("the samples do not lie on an ellipsoid: the sweep covered too "
+                               "few orientations, or the field changed during it")
+    sqrt_shape = (vec * np.sqrt(w)) @ vec.T  # unit-radius map, in normalised units
+    hard = c0 + s0 * centre
+    unit = (m - hard) @ (sqrt_shape / s0).T
+    radius = float(np.mean(np.linalg.norm(m - hard, axis=1)))
+    scale = field_ut if field_ut is not None else radius
+    if not scale > 0:
+        raise CalibrationError(f"field strength must be positive, got {scale}")
+    soft = sqrt_shape / s0 * scale
+    norms = np.linalg.norm(unit, axis=1)
+    residual = float(np.sqrt(np.mean((norms - 1.0) ** 2)) * 100)
+    dirs = unit / norms[:, None]
+    cov = dirs.T @ dirs / dirs.shape[0]  # a whole sphere gives I/3
+    coverage = float(np.clip(3 * np.linalg.eigvalsh(cov).min(), 0, 1))
+    return MagCalibration(hard, soft, float(scale), residual, coverage)
+
+
+# -- sensor to segment -------------------------------------------------------------------------
+
+
+def heading_of(q: npt.ArrayLike) -> Array:
+    """Heading (rad, counter-clockwise from east) of a frame's x axis projected on the ground."""
+    x = rotate(q, np.array([1.0, 0.0, 0.0]))
+    out: Array = np.arctan2(x[..., 1], x[..., 0])
+    return out
+
+
+def _yaw(psi: npt.ArrayLike) -> Array:
+    return from_axis_angle(np.array([0.0, 0.0, 1.0]), np.asarray(psi, np.float64)[..., None])
+
+
+def pose_orientations(n_segments: int, pose: Pose, right_arm: npt.ArrayLike = (),
+                      left_arm: npt.ArrayLike = ()) -> Array:
+    """Each segment's orientation in the body frame during a calibration pose, (n, 4).
+
+    In the N-pose all are identity. In the T-pose the arm segments (indices given) are raised
+    sideways: a rotation about the body's forward axis, −90° on the right and +90° on the left.
+    """
+    out = np.tile([1.0, 0.0, 0.0, 0.0], (n_segments, 1))
+    if pose == "tpose":
+        out[np.asarray(right_arm, int)] = from_axis_angle([1.0, 0.0, 0.0], -np.pi / 2)
+        out[np.asarray(left_arm, int)] = from_axis_angle([1.0, 0.0, 0.0], np.pi / 2)
+    elif pose != "npose":
+        raise CalibrationError(f"unknown pose {pose!r}; use 'npose' or 'tpose'")
+    return out
+
+
+def facing_from_poses(q_npose: npt.ArrayLike, q_tpose: npt.ArrayLike,
+                      right_arm: npt.ArrayLike, left_arm: npt.ArrayLike) -> float:
+    """The body's heading (rad) from an N-pose and a T-pose, whatever the sensors' mounting.
+
+    Raising the arms turns each arm segment about the body's forward axis (see
+    :func:`pose_orientations`); the axis of that turn, seen by any sensor fixed to the arm,
+    points forward on the left and backward on the right.
+    """
+    qn = np.asarray(q_npose, np.float64)
+    qt = np.asarray(q_tpose, np.float64)
+    axes = []
+    for idx, sign in ((np.asarray(left_arm, int), 1.0), (np.asarray(right_arm, int), -1.0)):
+        d = mul(qt[idx], conj(qn[idx]))  # earth-frame rotation from N to T
+        d = np.where(d[:, :1] < 0, -d, d)
+        s = np.linalg.norm(d[:, 1:], axis=1)
+        if np.any(s < np.sin(np.radians(30) / 2)):
+            raise CalibrationError("the arms barely moved between the N-pose and the T-pose")
+        axes.append(sign * (d[:, 1:] / s[:, None]).sum(axis=0))
+    fwd = np.sum(axes, axis=0)
+    if np.hypot(fwd[0], fwd[1]) < 0.5 * len(np.atleast_1d(right_arm)):
+        raise CalibrationError("the arms did not turn about a horizontal axis: was it a T-pose?")
+    return float(np.arctan2(fwd[1], fwd[0]))
+
+
+@dataclass(frozen=True)
+class SensorToSegment:
+    """Fixed rotations from each segment to the sensor strapped on it: ``q_seg = q_sensor ⊗ r``."""
+
+    segment_in_sensor: Array  #: (N, 4) segment → sensor
+
+    @classmethod
+    def from_pose(cls, q_sensors: npt.ArrayLike, facing_rad: float, pose: Pose = "npose",
+                  pose_segments: npt.ArrayLike | None = None) -> SensorToSegment:
+        """From the sensors' orientations (N, 4) during a known static pose.
+
+        ``pose_segments`` (N, 4) are the segments' orientations in the body frame during the
+        pose (:func:`pose_orientations`; identity, the N-pose, if None); ``facing_rad`` is the
+        body's heading (from :func:`facing_from_poses`, or the direction the subject was told
+        to face).
+        """
+        q = normalize(np.asarray(q_sensors, np.float64))
+        if q.ndim != 2 or q.shape[1] != 4 or not np.all(np.isfinite(q)):
+            raise CalibrationError(f"sensor orientations must be finite (N, 4), got {q.shape}")
+        body = pose_orientations(q.shape[0], "npose") if pose_segments is None else \
+            np.asarray(pose_segments, np.float64)
+        seg = mul(_yaw(facing_rad), body)  # segment → ENU during the pose
+        return cls(normalize(mul(conj(q), seg)))
+
+    def apply(self, q_sensors: npt.ArrayLike) -> Array:
+        """Segment orientations (…, N, 4) from sensor orientations (…, N, 4)."""
+        return normalize(mul(q_sensors, self.segment_in_sensor))
+
+
+def heading_reset(q_reference: npt.ArrayLike, facing_rad: float = np.pi / 2) -> Array:
+    """The earth-frame yaw that turns ``q_reference`` (a segment, usually the pelvis) to face
+    ``facing_rad`` (default north, which the Unity conversion maps to forward). Left-multiply
+    every segment by the result: ``q ← reset ⊗ q``. Only the heading changes, never the tilt."""
+    psi = heading_of(q_reference)
+    return _yaw(facing_rad - psi)
+
