@@ -191,6 +191,9 @@ class Ekf:
         self.params = params or EkfParams()
         self.state = EkfState.empty(n)
         self._phi = np.tile(np.eye(6), (n, 1, 1))
+        self._phi_t = self._phi.transpose(0, 2, 1)  # a view: follows every write to Φ
+        self._phi_dt = 0.0
+        self._all = np.ones(n, bool)
         p = self.params
         self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
@@ -234,8 +237,11 @@ class Ekf:
         gyr = np.asarray(gyr_rad_s, np.float64).reshape(n, 3)
         acc = np.asarray(acc_m_s2, np.float64).reshape(n, 3)
         m = None if mag is None else np.asarray(mag, np.float64).reshape(n, 3)
-        acc_fin = np.asarray(np.isfinite(acc).all(axis=1))
-        acc0 = acc if acc_fin.all() else np.where(acc_fin[:, None], acc, 0.0)
+        if np.isfinite(acc).all():  # the common case, in one call
+            acc_fin, acc0 = self._all, acc
+        else:
+            acc_fin = np.asarray(np.isfinite(acc).all(axis=1))
+            acc0 = np.where(acc_fin[:, None], acc, 0.0)
         a_norm = _norm3(acc0)
         acc_ok = acc_fin & (a_norm > 0.1 * GRAVITY_M_S2)
         if not s.initialised.all():
@@ -243,8 +249,11 @@ class Ekf:
             if fresh.size:
                 self._init(fresh, acc0, m)
         live = s.initialised
-        gyr_ok = np.isfinite(gyr).all(axis=1) & live
-        gyr_c = gyr if gyr_ok.all() else np.where(gyr_ok[:, None], gyr, 0.0)
+        if np.isfinite(gyr).all():
+            gyr_ok, gyr_c = live, gyr
+        else:
+            gyr_ok = np.isfinite(gyr).all(axis=1) & live
+            gyr_c = np.where(gyr_ok[:, None], gyr, 0.0)
 
         # -- 1. predict ------------------------------------------------------------------------
         omega = gyr_c - s.bias
@@ -252,13 +261,16 @@ class Ekf:
         s.q = _normalize4(_mul_increment(s.q, (0.5 * dt_s) * omega))
         phi = self._phi
         phi[:, :3, :3] = _EYE3 - _skew(omega * dt_s)
-        phi[:, :3, 3:] = -dt_s * _EYE3
-        pp = phi @ s.p @ phi.transpose(0, 2, 1)
+        if dt_s != self._phi_dt:
+            phi[:, :3, 3:] = -dt_s * _EYE3
+            self._phi_dt = dt_s
+        pp = phi @ s.p @ self._phi_t
         pp.reshape(n, 36)[:, _DIAG6] += self._process_noise * dt_s
         s.p = pp
         rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 
         dx = np.zeros((n, 6))
+        updated = False  # dx is still zero (saves the h·dx term of the first update)
 
         def scalar_update(h: Array, y: Array, r: Array, use: npt.NDArray[np.bool_],
                           along: Array | None = None) -> None:
@@ -268,7 +280,7 @@ class Ekf:
             ph = np.einsum("nij,nj->ni", s.p, h)
             ss = np.einsum("ni,ni->n", h, ph) + r
             gain = use / ss
-            innov = y - np.einsum("ni,ni->n", h, dx)
+            innov = y - np.einsum("ni,ni->n", h, dx) if updated else y
             if along is None:
                 k = ph * gain[:, None]
                 dx[:] += k * innov[:, None]
@@ -307,6 +319,7 @@ class Ekf:
             h = np.zeros((n, 6))
             h[:, :3] = -rot[:, 1, :]
             scalar_update(h, z_e[:, 0], r_acc, use_acc)
+            updated = True
             h = np.zeros((n, 6))
             h[:, :3] = rot[:, 0, :]
             scalar_update(h, z_e[:, 1], r_acc, use_acc)
@@ -314,6 +327,7 @@ class Ekf:
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
             self._heading(m, rot, h_up, live, dt_s, scalar_update)
+            updated = True
 
         # -- 4. rest -----------------------------------------------------------------------------
         still = gyr_ok & acc_ok & (w_norm < p.rest_gyr_rad_s) & \
@@ -321,11 +335,15 @@ class Ekf:
         s.rest_s = (s.rest_s + dt_s) * still
         s.at_rest = s.rest_s >= p.rest_time_s
         if s.at_rest.any():
-            r_rest = np.full(n, p.rest_bias_noise_rad_s**2)
-            for i in range(3):
-                h = np.zeros((n, 6))
-                h[:, 3 + i] = 1.0
-                scalar_update(h, gyr_c[:, i] - s.bias[:, i], r_rest, s.at_rest)
+            # h is a unit row here: P h is a column of P, h·dx an element of dx
+            r_rest = p.rest_bias_noise_rad_s**2
+            y_rest = gyr_c - s.bias
+            for j in range(3, 6):
+                ph = s.p[:, :, j].copy()
+                gain = s.at_rest / (ph[:, j] + r_rest)
+                k = ph * gain[:, None]
+                dx += k * (y_rest[:, j - 3] - dx[:, j])[:, None]
+                s.p -= k[:, :, None] * ph[:, None, :]
 
         # -- inject and tidy -------------------------------------------------------------------
         if p.acc_lowpass_tau_s > 0:
