@@ -74,6 +74,26 @@ def build_parser() -> argparse.ArgumentParser:
     fu.add_argument("--filter", choices=FILTERS, default="ekf",
                     help="ekf (default), ekf-fixed (the integer twin), euler6 (the paper's)")
     fu.add_argument("--rate", type=_positive_float, help="sampling rate in Hz (overrides the file)")
+
+    em = sub.add_parser("emulate", help="the suit's router in software, on a pty or TCP port",
+                        description="Serve the protocol as a 17-sensor router would, fed by "
+                        "procedural motion or a BVH file. Prints where to connect first.")
+    where = em.add_mutually_exclusive_group()
+    where.add_argument("--pty", action="store_true", help="serve on a new pty (the default)")
+    where.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP (socket:// for pyserial)")
+    em.add_argument("--rate", type=_rate, default=100, help="sample rate, Hz (default 100)")
+    em.add_argument("--motion", default="idle",
+                    help="npose, tpose, idle, walk, arms, squat, turn; a script such as "
+                         "npose:3,walk:20; or bvh:FILE (default idle)")
+    em.add_argument("--map", type=Path, dest="bvh_map",
+                    help="joint map for --motion bvh:FILE (default: the CMU map)")
+    em.add_argument("--faults", default="", help="e.g. bitflip=1e-4,linkdrop=2@10,reboot@20 "
+                    "(see docs/emulator.md) or @FILE")
+    em.add_argument("--mode", choices=("raw", "orientation", "both"), default="raw",
+                    help="output mode at power-up (the host may change it)")
+    em.add_argument("--seed", type=int, default=0)
+    em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
+    em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     return parser
 
 
@@ -91,6 +111,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = run_loopback(args.seconds, args.rate, args.loss, args.seed)
         print(format_report(report, args.json))
         return 0 if report.host_state == "streaming" else 1
+    if args.command == "emulate":
+        from .emulate import run_emulate
+
+        return run_emulate(pty=args.pty, tcp=args.tcp, rate=args.rate, motion=args.motion,
+                           bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
+                           truth=args.truth, duration=args.duration, mode=args.mode)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

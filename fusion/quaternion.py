@@ -64,8 +64,15 @@ def rotate(q: npt.ArrayLike, v: npt.ArrayLike) -> Array:
     v = np.asarray(v, np.float64)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a × b over the last axis, broadcasting (np.cross is slow on small arrays)."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
 
 
 def rotate_inverse(q: npt.ArrayLike, v: npt.ArrayLike) -> Array:

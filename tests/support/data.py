@@ -15,3 +15,13 @@ def broad_trial(name: str) -> dict[str, np.ndarray]:
         pytest.skip(f"BROAD data not found at {path} (../shared is not checked out beside the repo)")
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+SHARED_BVH = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
+
+
+def cmu_bvh() -> Path:
+    path = SHARED_BVH / "cmu_131_01_walk.bvh"
+    if not path.exists():
+        pytest.skip(f"CMU BVH not found at {path} (../shared is not checked out beside the repo)")
+    return path

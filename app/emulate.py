@@ -1,0 +1,74 @@
+"""``suitlink emulate``: the suit's router in software, on a pty or a TCP port.
+
+The first line printed says where to connect (``pty: /dev/pts/N`` or ``tcp: socket://H:P``);
+a summary of what was sent and injected is printed when it stops (duration reached, SIGINT or
+SIGTERM). ``--truth FILE.npz`` saves the ground truth of every sample sent.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from .emulator.bvh import BvhError
+from .emulator.faults import FaultError, FaultPlan
+from .emulator.motion import MotionError
+from .emulator.router import Router, RouterConfig
+from .emulator.runner import motion_source, serve
+from .protocol.catalogue import OutputMode
+from .transport import LinkError, PtyEndpoint, TcpEndpoint
+
+__all__ = ["run_emulate"]
+
+MODES = {"raw": OutputMode.RAW, "orientation": OutputMode.ORIENTATION, "both": OutputMode.BOTH}
+
+
+def _parse_tcp(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise LinkError(f"--tcp {text!r}: expected HOST:PORT") from None
+    if not 0 <= p < 65536:
+        raise LinkError(f"--tcp {text!r}: port out of range")
+    return host or "127.0.0.1", p
+
+
+def run_emulate(*, pty: bool, tcp: str | None, rate: int, motion: str, bvh_map: Path | None,
+                faults: str, seed: int, truth: Path | None, duration: float | None,
+                mode: str) -> int:
+    try:
+        source = motion_source(motion, bvh_map)
+        plan = FaultPlan.parse(faults) if faults else FaultPlan()
+        router = Router(source, RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode],
+                                             record_truth=truth is not None), plan)
+        endpoint: PtyEndpoint | TcpEndpoint
+        if tcp is not None:
+            endpoint = TcpEndpoint(*_parse_tcp(tcp))
+            print(f"tcp: {endpoint.url}", flush=True)
+        else:
+            endpoint = PtyEndpoint()
+            print(f"pty: {endpoint.path}", flush=True)
+    except (BvhError, MotionError, FaultError, LinkError) as e:
+        print(f"suitlink emulate: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    with endpoint:
+        report = serve(router, endpoint, duration_s=duration, stop=stop)
+    summary = {"seconds": round(report.seconds, 3), "bytes_out": report.bytes_out,
+               "bytes_in": report.bytes_in, "faults": router.counters.as_dict()}
+    if truth is not None:
+        summary["truth_samples"] = router.save_truth(truth)
+        summary["truth"] = str(truth)
+    print(json.dumps(summary), flush=True)
+    return 0

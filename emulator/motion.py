@@ -1,0 +1,267 @@
+"""Motion that looks like a person: procedural moves, scripted sequences, and the clip they make.
+
+A :class:`MotionClip` holds, at a fixed rate, every segment's orientation (23 × w-first
+quaternion, segment → ENU, the segment frames of :mod:`suitlink.fusion.skeleton`) and the pelvis
+position (ENU metres). Procedural moves are built from joint angles on the N-pose, start and end
+in the N-pose (their amplitudes ramp in and out), keep the lower foot on the ground, and carry
+the heading and position on from one move to the next, so a script such as
+``"npose:3,walk:20,turn:4"`` is one continuous motion. A clip that runs out loops, continuing
+from where it ended (a walk keeps walking forward, not back to its start).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.quaternion import from_axis_angle, mul, normalize, rotate
+from ..fusion.skeleton import SEGMENTS, BodyModel, forward_kinematics, global_rotations, slerp
+
+__all__ = ["MOVES", "MotionClip", "MotionError", "build_script", "move"]
+
+Array = npt.NDArray[np.float64]
+_S = {name: i for i, name in enumerate(SEGMENTS)}
+X, Y, Z = np.eye(3)
+
+
+class MotionError(ValueError):
+    """A motion or script that cannot be built; the message names the problem."""
+
+
+@dataclass(frozen=True)
+class MotionClip:
+    rate_hz: float
+    q: Array  #: (T, 23, 4) segment → ENU
+    root_m: Array  #: (T, 3) pelvis origin, ENU metres
+    name: str = "motion"
+
+    @property
+    def frames(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return self.frames / self.rate_hz
+
+    def resample(self, rate_hz: float) -> MotionClip:
+        """The same motion at another rate (slerp for orientations, linear for positions)."""
+        if not rate_hz > 0:
+            raise MotionError(f"rate must be positive, got {rate_hz}")
+        t_new = np.arange(int(np.floor(self.duration_s * rate_hz))) / rate_hz
+        f = np.clip(t_new * self.rate_hz, 0, self.frames - 1)
+        i0 = np.floor(f).astype(int)
+        i1 = np.minimum(i0 + 1, self.frames - 1)
+        w = f - i0
+        q = np.empty((t_new.size, len(SEGMENTS), 4))
+        for k in range(t_new.size):  # per output frame, vectorised over segments
+            q[k] = slerp(self.q[i0[k]], self.q[i1[k]], float(w[k]))
+        root = self.root_m[i0] * (1 - w)[:, None] + self.root_m[i1] * w[:, None]
+        return MotionClip(rate_hz, q, root, self.name)
+
+    def loop_offset(self) -> tuple[Array, Array]:
+        """(yaw quaternion, displacement) from the first frame to the last: what each loop adds."""
+        heading0 = _heading(self.q[0, 0])
+        heading1 = _heading(self.q[-1, 0])
+        yaw = from_axis_angle(Z, heading1 - heading0)
+        d = self.root_m[-1] - rotate(yaw, self.root_m[0])
+        d[2] = 0.0
+        return yaw, d
+
+    def frame(self, k: int) -> tuple[Array, Array]:
+        """Frame ``k`` of the endless motion: (23, 4) orientations and (3,) root."""
+        loops, i = divmod(k, self.frames)
+        if loops == 0:
+            return self.q[i], self.root_m[i]
+        yaw_n, shift = self._loop(loops)
+        return mul(yaw_n, self.q[i]), rotate(yaw_n, self.root_m[i]) + shift
+
+    def _loop(self, loops: int) -> tuple[Array, Array]:
+        """Heading and displacement after ``loops`` whole loops (cached: one entry per loop)."""
+        cache: dict[int, tuple[Array, Array]] = self.__dict__.setdefault("_loops", {})
+        if loops not in cache:
+            yaw, d = self.loop_offset()
+            angle = 2 * np.arctan2(yaw[3], yaw[0])
+            done = max((n for n in cache if n < loops), default=0)
+            shift = cache[done][1] if done else np.zeros(3)
+            for n in range(done + 1, loops + 1):
+                shift = rotate(yaw, shift) + d
+                cache[n] = (from_axis_angle(Z, angle * n), shift)
+        return cache[loops]
+
+
+def _heading(q: Array) -> float:
+    x = rotate(q, X)
+    return float(np.arctan2(x[1], x[0]))
+
+
+# -- joint-angle building blocks --------------------------------------------------------------
+
+def _rot(axis: Array, angle: Array) -> Array:
+    return from_axis_angle(axis, np.asarray(angle, np.float64))
+
+
+def _ramp(t: Array, duration: float, ramp_s: float = 0.5) -> Array:
+    """0 → 1 → 0 with smoothstep ends: moves start and end in the N-pose."""
+    r = min(ramp_s, duration / 2)
+    a = np.clip(t / r, 0, 1)
+    b = np.clip((duration - t) / r, 0, 1)
+    return (a * a * (3 - 2 * a)) * (b * b * (3 - 2 * b))
+
+
+class _Pose:
+    """Local rotations (T, 23, 4), identity (the N-pose) until set."""
+
+    def __init__(self, n: int) -> None:
+        self.local = np.tile([1.0, 0.0, 0.0, 0.0], (n, len(SEGMENTS), 1))
+
+    def turn(self, segment: str, axis: Array, angle: Array) -> None:
+        i = _S[segment]
+        self.local[:, i] = mul(self.local[:, i], _rot(axis, angle))
+
+
+def _finish(pose: _Pose, t: Array, rate_hz: float, model: BodyModel, heading: Array,
+            forward_m: Array, name: str, bob_m: Array | None = None) -> MotionClip:
+    """Yaw the whole body, walk it forward, and keep the lower foot on the ground."""
+    pose.local[:, 0] = mul(_rot(Z, heading), pose.local[:, 0])
+    q = normalize(global_rotations(pose.local))
+    fk = forward_kinematics(q, model, root_m=np.zeros(3))
+    foot_z = np.minimum(fk[:, _S["LeftFoot"], 2], fk[:, _S["RightFoot"], 2])
+    # the ankle's height in the N-pose (pelvis height plus the leg offsets, which are negative)
+    ankle_h = model.offsets_m[0, 2] + model.offsets_m[_S["RightLowerLeg"], 2] + \
+        model.offsets_m[_S["RightFoot"], 2]
+    root = np.zeros((t.size, 3))
+    root[:, 2] = ankle_h - foot_z + (0 if bob_m is None else bob_m)
+    root[:, 0] = np.cos(heading) * forward_m
+    root[:, 1] = np.sin(heading) * forward_m
+    return MotionClip(rate_hz, q, root, name)
+
+
+MoveFn = Callable[[Array, float, _Pose], tuple[Array, Array, Array | None]]
+
+
+def _npose(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    return np.zeros_like(t), np.zeros_like(t), None
+
+
+def _tpose(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    up = np.pi / 2 * _ramp(t, d, min(1.0, d / 3))
+    for side, sign in (("Right", -1.0), ("Left", 1.0)):
+        pose.turn(f"{side}UpperArm", X, sign * up)
+    return np.zeros_like(t), np.zeros_like(t), None
+
+
+def _idle(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    e = _ramp(t, d)
+    pose.turn("Pelvis", Y, e * np.radians(2.0) * np.sin(2 * np.pi * 0.25 * t))
+    pose.turn("Pelvis", X, e * np.radians(1.5) * np.sin(2 * np.pi * 0.17 * t + 1.0))
+    pose.turn("T8", Z, e * np.radians(5.0) * np.sin(2 * np.pi * 0.1 * t))
+    pose.turn("Head", Z, e * np.radians(25.0) * np.sin(2 * np.pi * 0.07 * t + 0.5))
+    pose.turn("Head", Y, e * np.radians(8.0) * np.sin(2 * np.pi * 0.13 * t))
+    for side, sign in (("Right", -1.0), ("Left", 1.0)):
+        pose.turn(f"{side}UpperArm", X, sign * e * np.radians(6.0))
+        pose.turn(f"{side}ForeArm", Y, -e * np.radians(15.0 + 5 * np.sin(2 * np.pi * 0.2 * t)))
+    return np.zeros_like(t), np.zeros_like(t), None
+
+
+def _walk(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    e = _ramp(t, d, 1.0)
+    f = 0.9  # strides per second (a step every 0.55 s)
+    ph = 2 * np.pi * f * t
+    for side, shift, arm in (("Right", 0.0, 1.0), ("Left", np.pi, -1.0)):
+        p = ph + shift
+        hip = np.radians(22.0) * np.sin(p) + np.radians(5.0)
+        knee = np.radians(55.0) * np.maximum(np.sin(p + np.pi / 2), 0.0) ** 2 + np.radians(5.0)
+        ankle = np.radians(10.0) * np.sin(p - np.pi / 3)
+        pose.turn(f"{side}UpperLeg", Y, -e * hip)
+        pose.turn(f"{side}LowerLeg", Y, e * knee)
+        pose.turn(f"{side}Foot", Y, -e * ankle)
+        pose.turn(f"{side}UpperArm", Y, e * arm * np.radians(18.0) * np.sin(p))
+        pose.turn(f"{side}ForeArm", Y, -e * np.radians(20.0))
+    pose.turn("Pelvis", Z, e * np.radians(5.0) * np.sin(ph))
+    pose.turn("T8", Z, -e * np.radians(6.0) * np.sin(ph))
+    pose.turn("Pelvis", X, e * np.radians(3.0) * np.sin(2 * ph))
+    speed = 1.25  # m/s at full swing
+    forward = np.cumsum(e * speed) * (t[1] - t[0])
+    bob = e * 0.02 * np.cos(2 * ph)
+    return np.zeros_like(t), forward, bob
+
+
+def _arm_raise(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    cycle = 0.5 - 0.5 * np.cos(2 * np.pi * t / 3.0)  # up and down every 3 s
+    e = _ramp(t, d)
+    for side in ("Right", "Left"):
+        pose.turn(f"{side}UpperArm", Y, -e * cycle * np.radians(165.0))
+        pose.turn(f"{side}ForeArm", Y, -e * cycle * np.radians(10.0))
+    return np.zeros_like(t), np.zeros_like(t), None
+
+
+def _squat(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    c = (0.5 - 0.5 * np.cos(2 * np.pi * t / 3.0)) * _ramp(t, d)
+    for side in ("Right", "Left"):
+        pose.turn(f"{side}UpperLeg", Y, -c * np.radians(95.0))
+        pose.turn(f"{side}LowerLeg", Y, c * np.radians(115.0))
+        pose.turn(f"{side}Foot", Y, -c * np.radians(20.0))
+        pose.turn(f"{side}UpperArm", Y, -c * np.radians(80.0))
+    pose.turn("Pelvis", Y, c * np.radians(30.0))
+    return np.zeros_like(t), np.zeros_like(t), None
+
+
+def _turn(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+    """Fast turns on the spot: a full turn in about 1.2 s, every 2 s."""
+    cycle = np.floor(t / 2.0)
+    local = np.clip((t - 2.0 * cycle) / 1.2, 0, 1)
+    s = local * local * (3 - 2 * local)
+    heading = 2 * np.pi * (cycle + s) * (t < np.floor(d / 2.0) * 2.0)
+    heading = np.where(t >= np.floor(d / 2.0) * 2.0, 2 * np.pi * np.floor(d / 2.0), heading)
+    e = _ramp(t, d)
+    pose.turn("Head", Z, e * np.radians(10.0) * np.sin(2 * np.pi * t / 2.0))
+    for side, sign in (("Right", -1.0), ("Left", 1.0)):
+        pose.turn(f"{side}UpperArm", X, sign * e * np.radians(20.0))
+    return heading, np.zeros_like(t), None
+
+
+MOVES: dict[str, MoveFn] = {
+    "npose": _npose, "tpose": _tpose, "idle": _idle, "walk": _walk, "arms": _arm_raise,
+    "squat": _squat, "turn": _turn,
+}
+
+
+def move(name: str, duration_s: float, rate_hz: float, model: BodyModel | None = None,
+         heading_rad: float = np.pi / 2) -> MotionClip:
+    """One procedural move, facing ``heading_rad`` (counter-clockwise from east; default north)."""
+    if name not in MOVES:
+        raise MotionError(f"unknown motion {name!r}; choose from {', '.join(MOVES)}")
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise MotionError(f"duration of {name!r} must be positive, got {duration_s}")
+    model = model or BodyModel.from_height(1.75)
+    t = np.arange(max(2, round(duration_s * rate_hz))) / rate_hz
+    pose = _Pose(t.size)
+    turn, forward, bob = MOVES[name](t, duration_s, pose)
+    return _finish(pose, t, rate_hz, model, heading_rad + turn, forward, name, bob)
+
+
+def build_script(script: str, rate_hz: float, model: BodyModel | None = None,
+                 heading_rad: float = np.pi / 2) -> MotionClip:
+    """``"npose:3,walk:20"`` — moves with durations in seconds, one continuous clip."""
+    clips: list[MotionClip] = []
+    heading = heading_rad
+    origin = np.zeros(3)
+    for n, item in enumerate(filter(None, (s.strip() for s in script.split(","))), start=1):
+        name, _, secs = item.partition(":")
+        try:
+            duration = float(secs) if secs else 5.0
+        except ValueError:
+            raise MotionError(f"script item {n} ({item!r}): {secs!r} is not a number of "
+                              "seconds") from None
+        c = move(name.strip(), duration, rate_hz, model, heading)
+        root = c.root_m + np.array([origin[0], origin[1], 0.0])
+        clips.append(MotionClip(rate_hz, c.q, root, c.name))
+        heading = _heading(c.q[-1, 0])
+        origin = root[-1]
+    if not clips:
+        raise MotionError("empty motion script")
+    return MotionClip(rate_hz, np.concatenate([c.q for c in clips]),
+                      np.concatenate([c.root_m for c in clips]), script)

@@ -1,0 +1,183 @@
+"""Seventeen IMUs strapped on a moving body: what each would read, as int16 counts.
+
+From a :class:`~.motion.MotionClip` (segment orientations and pelvis position):
+
+* each sensor sits on its segment at a **mounting** rotation (not aligned with the segment) and
+  a position on the segment (half way down the bone, a few centimetres off its axis);
+* **gyroscope** = the sensor's body angular rate (the rate that carries one frame to the next);
+* **accelerometer** = specific force in sensor axes: gravity plus the sensor's own linear
+  acceleration, from the second difference of its forward-kinematics position;
+* **magnetometer** = the site's earth field (strength and dip, configurable) plus any
+  disturbance, in sensor axes;
+
+then per sensor and axis: white noise at a noise density, a constant bias plus a bias random
+walk (gyroscope), scale-factor and misalignment errors, saturation at the configured full scale
+and int16 quantisation. Everything is drawn from one seed, so a seed gives the same counts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.ekf import GRAVITY_M_S2
+from ..fusion.quaternion import conj, from_rotvec, mul, normalize, rotate, rotate_inverse, to_rotvec
+from ..fusion.skeleton import PARENTS, SENSOR_SEGMENTS, BodyModel, forward_kinematics
+from .motion import MotionClip
+
+__all__ = ["Ranges", "SensorErrors", "Site", "Suit", "SuitSample"]
+
+Array = npt.NDArray[np.float64]
+N_SENSORS = 17
+
+
+@dataclass(frozen=True)
+class Site:
+    """The local geomagnetic field."""
+
+    field_ut: float = 49.0
+    dip_deg: float = 65.0
+    declination_deg: float = 0.0
+
+    def field_enu(self) -> Array:
+        d, i = np.radians(self.declination_deg), np.radians(self.dip_deg)
+        h = self.field_ut * np.cos(i)
+        return np.array([h * np.sin(d), h * np.cos(d), -self.field_ut * np.sin(i)])
+
+
+@dataclass(frozen=True)
+class SensorErrors:
+    """Error model, the same kind of MEMS part on every sensor (values drawn per sensor)."""
+
+    gyr_noise_density: float = 1.75e-4  #: rad/s/√Hz (0.01 °/s/√Hz)
+    gyr_bias_sigma: float = np.radians(0.5)  #: rad/s, per axis at power-up
+    gyr_bias_walk: float = 2e-5  #: rad/s/√s
+    acc_noise_density: float = 1.5e-3  #: m/s²/√Hz (150 µg/√Hz)
+    acc_bias_sigma: float = 0.05  #: m/s²
+    mag_noise_ut: float = 0.3  #: µT RMS per sample
+    mag_hard_iron_sigma_ut: float = 2.0
+    scale_sigma: float = 0.005  #: scale-factor error, fraction
+    misalignment_sigma_rad: float = np.radians(0.3)
+    mount_max_deg: float = 30.0  #: sensors are strapped on up to this far from the segment axes
+    mount_offset_m: float = 0.04  #: and this far off the bone
+
+    @classmethod
+    def ideal(cls) -> SensorErrors:
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Ranges:
+    acc_g: int = 16
+    gyr_dps: int = 2000
+    mag_ut: int = 4900
+
+    @property
+    def lsb(self) -> tuple[float, float, float]:
+        """Physical value of one count: (m/s², rad/s, µT)."""
+        return (self.acc_g * GRAVITY_M_S2 / 32768, np.radians(self.gyr_dps) / 32768,
+                self.mag_ut / 32768)
+
+
+@dataclass(frozen=True)
+class SuitSample:
+    counts: npt.NDArray[np.int16]  #: (17, 9) acc, gyr, mag
+    saturated: npt.NDArray[np.bool_]  #: (17,)
+    q_sensor: Array  #: (17, 4) true sensor orientation, sensor → ENU
+    q_segment: Array  #: (23, 4) true segment orientations
+
+
+class Suit:
+    """The 17 sensors on a body playing ``clip``; :meth:`sample` gives frame ``k`` (endless)."""
+
+    def __init__(self, clip: MotionClip, *, seed: int = 0, errors: SensorErrors | None = None,
+                 site: Site | None = None, model: BodyModel | None = None,
+                 ranges: Ranges | None = None) -> None:
+        if clip.frames < 3:
+            raise ValueError("a motion clip needs at least 3 frames")
+        self.clip = clip
+        self.errors = errors or SensorErrors()
+        self.site = site or Site()
+        self.model = model or BodyModel.from_height(1.75)
+        self.ranges = ranges or Ranges()
+        self.dt_s = 1.0 / clip.rate_hz
+        rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(seed + 1)
+        e = self.errors
+        # fixed per-sensor draws
+        axis = rng.standard_normal((N_SENSORS, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        angle = np.radians(e.mount_max_deg) * rng.uniform(0, 1, (N_SENSORS, 1))
+        self.mount = from_rotvec(axis * angle)  #: (17, 4) sensor → segment
+        seg_idx = np.array(SENSOR_SEGMENTS)
+        self.mount_pos_m = self._mount_positions(seg_idx, rng)  #: (17, 3) in segment frames
+        self.gyr_bias = rng.normal(0, e.gyr_bias_sigma, (N_SENSORS, 3))
+        self.acc_bias = rng.normal(0, e.acc_bias_sigma, (N_SENSORS, 3))
+        self.hard_iron = rng.normal(0, e.mag_hard_iron_sigma_ut, (N_SENSORS, 3))
+        self.distortion = np.stack([np.eye(3) + np.diag(rng.normal(0, e.scale_sigma, 3)) +
+                                    _skewish(rng, e.misalignment_sigma_rad)
+                                    for _ in range(3 * N_SENSORS)]).reshape(N_SENSORS, 3, 3, 3)
+        self.disturbance_ut = np.zeros((N_SENSORS, 3))  #: set by a magnetic-disturbance fault
+        self._walk = np.zeros((N_SENSORS, 3))
+        self._precompute(seg_idx)
+
+    def _mount_positions(self, seg_idx: npt.NDArray[np.intp], rng: np.random.Generator) -> Array:
+        pos = np.zeros((N_SENSORS, 3))
+        for s, seg in enumerate(seg_idx):
+            children = [i for i, p in enumerate(PARENTS) if p == seg]
+            bone = self.model.offsets_m[children[0]] if children else np.array([0, 0, 0.1])
+            side = rng.standard_normal(3)
+            side -= bone * (side @ bone) / max(float(bone @ bone), 1e-12)
+            side *= self.errors.mount_offset_m / max(float(np.linalg.norm(side)), 1e-12)
+            pos[s] = 0.5 * bone + side
+        return pos
+
+    def _precompute(self, seg_idx: npt.NDArray[np.intp]) -> None:
+        clip = self.clip
+        q_seg = clip.q[:, seg_idx]  # (T, 17, 4)
+        self.q_sensor = normalize(mul(q_seg, self.mount))  # (T, 17, 4) sensor → ENU
+        fk = forward_kinematics(clip.q, self.model, clip.root_m)  # (T, 23, 3)
+        pos = fk[:, seg_idx] + rotate(q_seg, self.mount_pos_m)  # (T, 17, 3)
+        # body rate: the rotation from frame k to k+1 seen in the sensor frame at k
+        d = mul(conj(self.q_sensor[:-1]), self.q_sensor[1:])
+        w = to_rotvec(d) / self.dt_s
+        self.rate = np.concatenate([w, w[-1:]], axis=0)
+        # linear acceleration by central differences, the ends repeated
+        acc = np.zeros_like(pos)
+        acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / self.dt_s**2
+        acc[0], acc[-1] = acc[1], acc[-2]
+        acc[..., 2] += GRAVITY_M_S2
+        self.force = rotate_inverse(self.q_sensor, acc)  # specific force, sensor axes
+
+    def sample(self, k: int) -> SuitSample:
+        """Frame ``k`` of the endless motion, as counts with every error applied."""
+        clip, e, rng = self.clip, self.errors, self._rng
+        i = k % clip.frames
+        q_seg23, _ = clip.frame(k)
+        yaw = mul(q_seg23[0], conj(clip.q[i, 0]))  # the loop's heading offset (identity at first)
+        q_s = normalize(mul(yaw, self.q_sensor[i]))
+        root_dt = np.sqrt(1.0 / self.dt_s)
+        self._walk += e.gyr_bias_walk * np.sqrt(self.dt_s) * rng.standard_normal((N_SENSORS, 3))
+        gyr = self.rate[i] + self.gyr_bias + self._walk + \
+            e.gyr_noise_density * root_dt * rng.standard_normal((N_SENSORS, 3))
+        acc = self.force[i] + self.acc_bias + \
+            e.acc_noise_density * root_dt * rng.standard_normal((N_SENSORS, 3))
+        field = self.site.field_enu() + self.disturbance_ut
+        mag = rotate_inverse(q_s, field) + self.hard_iron + \
+            e.mag_noise_ut * rng.standard_normal((N_SENSORS, 3))
+        phys = np.concatenate([acc, gyr, mag], axis=1)  # (17, 9)
+        phys = np.einsum("nkij,nkj->nki", self.distortion, phys.reshape(N_SENSORS, 3, 3))
+        lsb = np.repeat(np.array(self.ranges.lsb), 3)
+        raw = np.round(phys.reshape(N_SENSORS, 9) / lsb)
+        saturated = np.any(np.abs(raw) > 32767, axis=1)
+        counts = np.clip(raw, -32768, 32767).astype(np.int16)
+        return SuitSample(counts, saturated, q_s, q_seg23)
+
+
+def _skewish(rng: np.random.Generator, sigma: float) -> Array:
+    """Small misalignment: off-diagonal terms of the axis matrix."""
+    m = rng.normal(0, sigma, (3, 3))
+    np.fill_diagonal(m, 0.0)
+    return m

@@ -1,0 +1,84 @@
+"""Procedural motion: continuous, grounded, and the moves it says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from suitlink.emulator.motion import MOVES, MotionError, build_script, move
+from suitlink.fusion import quaternion as qt
+from suitlink.fusion.skeleton import SEGMENTS, BodyModel, forward_kinematics
+
+MODEL = BodyModel.from_height(1.75)
+IDX = SEGMENTS.index
+
+
+def rates(q: np.ndarray, rate: float) -> np.ndarray:
+    """Largest segment angular rate per frame step, rad/s."""
+    return qt.angle_between(q[1:], q[:-1]).max(axis=-1) * rate
+
+
+@pytest.mark.parametrize("name", sorted(MOVES))
+def test_every_move_is_smooth_and_grounded(name: str) -> None:
+    c = move(name, 6.0, 100.0, MODEL)
+    assert c.q.shape == (600, 23, 4) and np.allclose(np.linalg.norm(c.q, axis=-1), 1)
+    assert rates(c.q, 100.0).max() < 12.0  # no jumps (a fast turn peaks near 8 rad/s)
+    fk = forward_kinematics(c.q, MODEL, c.root_m)
+    lowest = np.minimum(fk[:, IDX("LeftFoot"), 2], fk[:, IDX("RightFoot"), 2])
+    np.testing.assert_allclose(lowest[::50], 0.039 * 1.75, atol=0.03)  # an ankle on the ground
+
+
+def test_moves_start_and_end_in_the_n_pose_except_the_turn_heading() -> None:
+    for name in ("walk", "squat", "arms", "idle"):
+        c = move(name, 4.0, 100.0, MODEL)
+        for k in (0, -1):
+            rel = qt.mul(qt.conj(c.q[k, 0]), c.q[k])  # every segment relative to the pelvis
+            assert np.degrees(qt.angle_between(rel, np.array([1.0, 0, 0, 0]))).max() < 1.0
+
+
+def test_tpose_raises_the_arms_sideways() -> None:
+    c = move("tpose", 6.0, 100.0, MODEL)
+    fk = forward_kinematics(c.q, MODEL, c.root_m)
+    mid = 300
+    hand, shoulder = fk[mid, IDX("RightHand")], fk[mid, IDX("RightUpperArm")]
+    assert abs(hand[2] - shoulder[2]) < 0.02
+    # facing north (default), the right hand points east
+    assert hand[0] - shoulder[0] > 0.25
+
+
+def test_walk_moves_forward_at_walking_speed() -> None:
+    c = move("walk", 10.0, 100.0, MODEL)
+    d = c.root_m[-1] - c.root_m[0]
+    assert 9.0 < d[1] < 12.5 and abs(d[0]) < 0.1  # north, about 1.1 m/s on average
+
+
+def test_script_is_continuous_across_moves() -> None:
+    c = build_script("npose:1,walk:4,turn:4,squat:3", 100.0, MODEL)
+    assert c.frames == 1200
+    assert rates(c.q, 100.0).max() < 12.0
+    assert np.abs(np.diff(c.root_m, axis=0)).max() < 0.05  # no teleport between moves
+
+
+def test_an_endless_clip_continues_where_it_ended() -> None:
+    c = move("walk", 4.0, 100.0, MODEL)
+    q_end, r_end = c.frame(c.frames - 1)
+    q_next, r_next = c.frame(c.frames)
+    assert np.degrees(qt.angle_between(q_next, q_end)).max() < 2.0
+    assert np.linalg.norm(r_next - r_end) < 0.05
+    assert c.frame(3 * c.frames + 5)[1][1] > 3 * 3.5  # still walking north after three loops
+
+
+def test_resample_keeps_the_motion() -> None:
+    c = move("arms", 3.0, 100.0, MODEL)
+    d = c.resample(250.0)
+    assert d.frames == 750
+    np.testing.assert_allclose(d.q[::5][:150], c.q[::2][:150], atol=0.02)
+
+
+@pytest.mark.parametrize(("script", "message"), [("dance:3", "unknown motion 'dance'"),
+                                                 ("walk:abc", "not a number of seconds"),
+                                                 ("walk:-2", "must be positive"),
+                                                 ("", "empty motion script")])
+def test_bad_scripts(script: str, message: str) -> None:
+    with pytest.raises(MotionError, match=message):
+        build_script(script, 100.0)
