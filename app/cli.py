@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     where = em.add_mutually_exclusive_group()
     where.add_argument("--pty", action="store_true", help="serve on a new pty (the default)")
     where.add_argument("--tcp", metavar="HOST:PORT", help="serve on TCP (socket:// for pyserial)")
+    where.add_argument("--usb", metavar="HOST:PORT",
+                       help="serve the USB (and HID) cable for EmulatedUsbBackend.connect / "
+                            "EmulatedHidDevice across processes")
     em.add_argument("--rate", type=_rate, default=100, help="sample rate, Hz (default 100)")
     em.add_argument("--motion", default="idle",
                     help="npose, tpose, idle, walk, arms, squat, turn; a script such as "
@@ -114,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "emulate":
         from .emulate import run_emulate
 
-        return run_emulate(pty=args.pty, tcp=args.tcp, rate=args.rate, motion=args.motion,
+        return run_emulate(pty=args.pty, tcp=args.tcp, usb=args.usb, rate=args.rate, motion=args.motion,
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
                            truth=args.truth, duration=args.duration, mode=args.mode)
     if args.command == "fuse":

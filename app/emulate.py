@@ -38,9 +38,9 @@ def _parse_tcp(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", p
 
 
-def run_emulate(*, pty: bool, tcp: str | None, rate: int, motion: str, bvh_map: Path | None,
-                faults: str, seed: int, truth: Path | None, duration: float | None,
-                mode: str) -> int:
+def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
+                bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
+                duration: float | None, mode: str) -> int:
     try:
         source = motion_source(motion, bvh_map)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
@@ -50,6 +50,9 @@ def run_emulate(*, pty: bool, tcp: str | None, rate: int, motion: str, bvh_map: 
         if tcp is not None:
             endpoint = TcpEndpoint(*_parse_tcp(tcp))
             print(f"tcp: {endpoint.url}", flush=True)
+        elif usb is not None:
+            endpoint = TcpEndpoint(*_parse_tcp(usb))
+            print(f"usb: {endpoint.host}:{endpoint.port}", flush=True)
         else:
             endpoint = PtyEndpoint()
             print(f"pty: {endpoint.path}", flush=True)

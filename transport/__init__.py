@@ -6,6 +6,11 @@ Host side, :func:`open_link`:
   ``rfc2217://``, ``spy://``, ``loop://``) → :class:`SerialLink`
 * ``mem://`` → one end of :func:`mem_pair` (in-process, with fault hooks)
 
+* ``usb://VID:PID`` → :class:`~.usb.UsbLink` through pyusb (``backend=`` an
+  :class:`~.usb.EmulatedUsbBackend` for the emulator, else libusb)
+* ``hid://VID:PID`` → :class:`~.hid.HidLink` through hidapi (``device_factory=`` an
+  :class:`~.hid.EmulatedHidDevice` maker for the emulator)
+
 Device side (what the emulator serves): :class:`PtyEndpoint`, :class:`TcpEndpoint`, and the
 other end of :func:`mem_pair`. Backends are imported when first used.
 """
@@ -23,6 +28,19 @@ __all__ = ["Link", "LinkClosed", "LinkError", "MemLink", "PtyEndpoint", "TcpEndp
 
 def open_link(url: str, **options: object) -> Link:
     """Open the host side of a link by URL; raises :class:`LinkError` naming the problem."""
+    if url.startswith(("usb://", "hid://")):
+        vid, _, pid = url[6:].partition(":")
+        try:
+            v, p = int(vid, 16), int(pid, 16)
+        except ValueError:
+            raise LinkError(f"{url}: expected {url[:6]}VID:PID in hex") from None
+        if url.startswith("usb://"):
+            from .usb import UsbLink
+
+            return UsbLink.find(v, p, backend=options.get("backend"))
+        from .hid import HidLink
+
+        return HidLink(v, p, options.get("device_factory"))  # type: ignore[arg-type]
     if url.startswith("mem://"):
         raise LinkError(f"{url}: mem:// links exist only in-process: use mem_pair()")
     if "://" in url and url.split("://", 1)[0] not in ("socket", "rfc2217", "spy", "loop",

@@ -5,15 +5,14 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from suitlink.protocol import RawFrame
-from suitlink.protocol.host_session import HostConfig, HostSession, StreamFrame
+from suitlink.protocol.host_session import HostSession, StreamFrame
 from suitlink.transport import open_link
+from support.hosting import stream
 
 
 def start(*args: str) -> tuple[subprocess.Popen[str], str]:
@@ -28,23 +27,9 @@ def start(*args: str) -> tuple[subprocess.Popen[str], str]:
     return proc, first
 
 
-def stream_for(url: str, frames: int, rate: int = 100,
-               deadline_s: float = 20.0) -> tuple[list[StreamFrame], HostSession]:
-    host = HostSession(HostConfig(rate_hz=rate, stream_on_connect=True))
-    got: list[StreamFrame] = []
+def stream_for(url: str, frames: int, rate: int = 100) -> tuple[list[StreamFrame], HostSession]:
     with open_link(url) as link:
-        t0 = time.monotonic()
-        host.connect(0.0)
-        while len(got) < frames:
-            now = time.monotonic() - t0
-            assert now < deadline_s, f"only {len(got)} frames in {deadline_s} s"
-            out = host.data_to_send()
-            if out:
-                link.write(out)
-            data = link.read(65536, timeout_s=0.01)
-            got += [e for e in host.receive_data(data, now) + host.tick(now)
-                    if isinstance(e, StreamFrame) and isinstance(e.frame.message, RawFrame)]
-    return got, host
+        return stream(link, frames, rate)
 
 
 def stop(proc: subprocess.Popen[str]) -> str:
