@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "(see docs/emulator.md) or @FILE")
     em.add_argument("--mode", choices=("raw", "orientation", "both"), default="raw",
                     help="output mode at power-up (the host may change it)")
+    em.add_argument("--site", metavar="FIELD_UT,DIP_DEG[,DECL_DEG]",
+                    help="the local geomagnetic field (default 49,65: central Europe)")
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
@@ -119,7 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return run_emulate(pty=args.pty, tcp=args.tcp, usb=args.usb, rate=args.rate, motion=args.motion,
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
-                           truth=args.truth, duration=args.duration, mode=args.mode)
+                           truth=args.truth, duration=args.duration, mode=args.mode,
+                           site=args.site)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

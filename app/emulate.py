@@ -17,8 +17,9 @@ from types import FrameType
 from .emulator.bvh import BvhError
 from .emulator.faults import FaultError, FaultPlan
 from .emulator.motion import MotionError
-from .emulator.router import Router, RouterConfig
+from .emulator.router import Router, RouterConfig, default_device_info
 from .emulator.runner import motion_source, serve
+from .emulator.sensors import Site
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint, TcpEndpoint
 
@@ -38,14 +39,30 @@ def _parse_tcp(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", p
 
 
+def _parse_site(text: str) -> Site:
+    parts = text.split(",")
+    try:
+        field, dip = float(parts[0]), float(parts[1])
+        decl = float(parts[2]) if len(parts) > 2 else 0.0
+    except (IndexError, ValueError):
+        raise MotionError(f"--site {text!r}: expected FIELD_UT,DIP_DEG[,DECLINATION_DEG]") from None
+    if not (0 < field < 1000 and -90 <= dip <= 90):
+        raise MotionError(f"--site {text!r}: field must be in (0, 1000) µT, dip in [-90, 90]°")
+    return Site(field, dip, decl)
+
+
 def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
-                duration: float | None, mode: str) -> int:
+                duration: float | None, mode: str, site: str | None = None) -> int:
     try:
+        rates = default_device_info().rates_hz
+        if rate not in rates:
+            raise MotionError(f"--rate {rate}: the router offers {', '.join(map(str, rates))} Hz")
+        where = _parse_site(site) if site else Site()
         source = motion_source(motion, bvh_map)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
         router = Router(source, RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode],
-                                             record_truth=truth is not None), plan)
+                                             site=where, record_truth=truth is not None), plan)
         endpoint: PtyEndpoint | TcpEndpoint
         if tcp is not None:
             endpoint = TcpEndpoint(*_parse_tcp(tcp))

@@ -73,6 +73,8 @@ def test_tcp_stream_through_pyserial_socket_url() -> None:
     (["--motion", "dance"], "unknown motion 'dance'"),
     (["--faults", "bitflip=7"], "probability"),
     (["--tcp", "nowhere"], "expected HOST:PORT"),
+    (["--rate", "150"], "the router offers 60, 100"),
+    (["--site", "49"], "expected FIELD_UT,DIP_DEG"),
 ])
 def test_bad_arguments_are_named(args: list[str], message: str) -> None:
     r = subprocess.run([sys.executable, "-m", "suitlink", "emulate", *args], capture_output=True,

@@ -294,3 +294,31 @@ def test_nacks_are_counted_by_code() -> None:
     assert any(isinstance(e, RequestFailed) and isinstance(e.request, SetRate)
                for e in rig.events)
     assert not any(isinstance(getattr(e, "frame", None), Nack) for e in rig.events)
+
+
+def test_jitter_wanders_the_sample_instants() -> None:
+    rig = Rig("jitter=300")
+    rig.run(3.0)
+    d = np.diff([f.frame.time_us for f in rig.frames(RawFrame)])
+    assert 250 < np.std(d) < 600  # the difference of two instants: √2 × 300 µs
+    assert abs(np.mean(d) - 10_000) < 50
+
+
+def test_a_scenario_file_reads_like_the_flags(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    f = tmp_path / "scenario.txt"
+    f.write_text("# a bad day at the studio\nbitflip=1e-4\nlinkdrop=1@3  # someone trips\n"
+                 "reboot@6\ndropout=4:1-2\n")
+    plan = FaultPlan.parse(f"@{f}")
+    assert plan == FaultPlan.parse("bitflip=1e-4,linkdrop=1@3,reboot@6,dropout=4:1-2")
+    assert plan.link_drops[0].end_s == 4.0 and plan.reboots == (6.0,)
+    with pytest.raises(FaultError, match="cannot read the scenario file"):
+        FaultPlan.parse(f"@{tmp_path / 'missing.txt'}")
+
+
+def test_site_sets_the_field() -> None:
+    from suitlink.emulator.sensors import SensorErrors, Site
+
+    router = Router(motion, RouterConfig(site=Site(30.0, -40.0), errors=SensorErrors.ideal()))
+    s = router.suit.sample(0)
+    mag = s.counts[:, 6:9] * router.session.info.mag_lsb_ut
+    np.testing.assert_allclose(np.linalg.norm(mag, axis=1), 30.0, atol=0.2)
