@@ -99,6 +99,34 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    ho = sub.add_parser("host", help="the daemon: read a router, fuse, stream poses over UDP",
+                        description="Open the router's link (a serial path or pyserial URL, "
+                        "usb://VID:PID, hid://VID:PID), fuse all 17 sensors, build the skeleton "
+                        "and stream native UDP datagrams (docs/outputs.md). Reconnects by itself.")
+    ho.add_argument("url", help="the router's link, e.g. /dev/ttyACM0 or socket://127.0.0.1:7000")
+    ho.add_argument("--udp", action="append", metavar="HOST:PORT",
+                    help="native UDP destination (repeatable; port defaults to 9750)")
+    ho.add_argument("--udp-rate", type=_positive_float, default=60.0,
+                    help="datagrams per second (default 60)")
+    ho.add_argument("--rate", type=_rate, default=100, help="sample rate to configure, Hz")
+    ho.add_argument("--mode", choices=("raw", "orientation"), default="raw",
+                    help="raw: the host runs the EKF; orientation: the router does")
+    ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    ho.add_argument("--stats-json", type=Path, help="write the final status here as JSON")
+    ho.add_argument("--status-every", type=float, default=5.0,
+                    help="seconds between status lines on stderr (0: none)")
+
+    li = sub.add_parser("listen", help="receive and check the daemon's native UDP datagrams")
+    li.add_argument("--udp", default="127.0.0.1:9750", metavar="HOST:PORT")
+    li.add_argument("--duration", type=_positive_float)
+    li.add_argument("--json", action="store_true", help="print only the final JSON summary")
+
+    de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
+    de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
+                    help="as for suitlink emulate")
+    de.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    de.add_argument("--faults", default="", help="as for suitlink emulate")
+    de.add_argument("--rate", type=_rate, default=100)
     return parser
 
 
@@ -116,6 +144,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = run_loopback(args.seconds, args.rate, args.loss, args.seed)
         print(format_report(report, args.json))
         return 0 if report.host_state == "streaming" else 1
+    if args.command == "host":
+        from .hosting import run_host
+
+        return run_host(args.url, args.udp, args.udp_rate, args.rate, args.mode, args.duration,
+                        args.stats_json, args.status_every)
+    if args.command == "listen":
+        from .hosting import run_listen
+
+        return run_listen(args.udp, args.duration, args.json)
+    if args.command == "demo":
+        from .hosting import run_demo
+
+        return run_demo(args.motion, args.duration, args.faults, args.rate)
     if args.command == "emulate":
         from .emulate import run_emulate
 

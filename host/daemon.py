@@ -1,0 +1,208 @@
+"""The daemon: a reader, a session, a pipeline and outputs, kept running whatever the link does.
+
+:class:`Daemon` opens the link by URL (any transport of suitlink.transport), runs the protocol's
+:class:`HostSession` (handshake, configuration, streaming, heartbeats, time sync, reboot
+detection), feeds stream frames through the :class:`Pipeline` and offers each pose to every
+output. When the link fails (EIO, unplug, silence) it closes it and reopens with a backoff from
+0.05 s up to 1 s, and resumes; the daemon itself never exits on a link or consumer error. The
+clock and the link factory are injected, so tests run it against the emulator in simulated time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..protocol import OrientationFrame, RawFrame
+from ..protocol.catalogue import OutputMode
+from ..protocol.host_session import (
+    Configured,
+    Connected,
+    DeviceRebooted,
+    HostConfig,
+    HostSession,
+    LinkLost,
+    StreamFrame,
+)
+from ..transport import Link, LinkError, open_link
+from .outputs import UdpOutput
+from .pipeline import Pipeline, Pose
+
+__all__ = ["Daemon", "DaemonConfig", "DaemonStats"]
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    url: str
+    rate_hz: int = 100
+    output_mode: OutputMode = OutputMode.RAW
+    udp: tuple[tuple[str, int], ...] = ()
+    udp_rate_hz: float = 60.0
+    backoff_min_s: float = 0.05
+    backoff_max_s: float = 1.0
+    auto_calibrate_s: float = 1.5
+    link_options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DaemonStats:
+    connects: int = 0
+    link_losses: int = 0
+    open_failures: int = 0
+    reboots_seen: int = 0
+    frames: int = 0
+    poses: int = 0
+    latency_us: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+
+    def latency_percentiles(self) -> dict[str, float]:
+        if not self.latency_us:
+            return {}
+        a = np.array(self.latency_us)
+        return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+                "max_us": float(a.max())}
+
+
+class Daemon:
+    def __init__(self, config: DaemonConfig, *, clock: Callable[[], float] = time.monotonic,
+                 wall_us: Callable[[], int] = lambda: time.time_ns() // 1000,
+                 link_factory: Callable[..., Link] = open_link) -> None:
+        self.config = config
+        self.clock = clock
+        self.wall_us = wall_us
+        self.link_factory = link_factory
+        self.stats = DaemonStats()
+        self.pipeline = Pipeline(auto_calibrate_s=config.auto_calibrate_s)
+        self.outputs: list[UdpOutput] = []
+        if config.udp:
+            self.outputs.append(UdpOutput(list(config.udp), config.udp_rate_hz))
+        self.session = self._new_session()
+        self.link: Link | None = None
+        self._retry_at = 0.0
+        self._backoff = config.backoff_min_s
+        self.last_pose: Pose | None = None
+        self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
+
+    def _new_session(self) -> HostSession:
+        c = self.config
+        return HostSession(HostConfig(rate_hz=c.rate_hz, output_mode=c.output_mode,
+                                      stream_on_connect=True))
+
+    # -- the loop -------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        start = self.clock()
+        try:
+            while not (stop is not None and stop.is_set()):
+                now = self.clock() - start
+                if duration_s is not None and now >= duration_s:
+                    break
+                self.step(now)
+        finally:
+            self.close()
+
+    def step(self, now: float, read_timeout_s: float = 0.005) -> None:
+        """One turn: (re)connect if due, read, run the session, push poses out."""
+        if self.link is None:
+            if now < self._retry_at:
+                return
+            self._open(now)
+            if self.link is None:
+                return
+        try:
+            out = self.session.data_to_send()
+            if out:
+                self.link.write(out)
+            data = self.link.read(65536, timeout_s=read_timeout_s)
+        except LinkError as e:
+            self._lost(now, f"link error: {e}")
+            return
+        arrival = self.clock()
+        events = self.session.receive_data(data, now) + self.session.tick(now)
+        for ev in events:
+            self._on_event(ev, now, arrival)
+
+    def _open(self, now: float) -> None:
+        try:
+            self.link = self.link_factory(self.config.url, **self.config.link_options)
+        except LinkError as e:
+            self.stats.open_failures += 1
+            self.errors.append(f"{now:.2f}s open failed: {e}")
+            self._retry_at = now + self._backoff
+            self._backoff = min(self._backoff * 2, self.config.backoff_max_s)
+            return
+        self.stats.connects += 1
+        self._backoff = self.config.backoff_min_s
+        self.session = self._new_session()
+        self.session.connect(now)
+        self.pipeline.restart()
+
+    def _lost(self, now: float, why: str) -> None:
+        self.stats.link_losses += 1
+        self.errors.append(f"{now:.2f}s {why}")
+        self._close_link(f"{now:.2f}s")
+        self._retry_at = now + self._backoff
+
+    def _close_link(self, when: str) -> None:
+        if self.link is not None:
+            try:
+                self.link.close()
+            except OSError as e:
+                self.errors.append(f"{when} close failed: {e}")
+        self.link = None
+
+    def _on_event(self, ev: object, now: float, arrival: float) -> None:
+        if isinstance(ev, (Connected, Configured)):
+            self.pipeline.configure(ev.info)
+        elif isinstance(ev, DeviceRebooted):
+            self.stats.reboots_seen += 1
+            self.pipeline.restart()
+        elif isinstance(ev, LinkLost):
+            self._lost(now, f"session: {ev.reason}")
+        elif isinstance(ev, StreamFrame):
+            msg = ev.frame.message
+            if not isinstance(msg, (RawFrame, OrientationFrame)):
+                return
+            self.stats.frames += 1
+            pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
+                                      arrival)
+            if pose is None:
+                return
+            self.stats.poses += 1
+            self.last_pose = pose
+            wall = self.wall_us()
+            sent = False
+            for o in self.outputs:
+                sent |= o.offer(pose, now, wall)
+            if sent:
+                self.stats.latency_us.append((self.clock() - arrival) * 1e6)
+
+    def status(self) -> dict[str, Any]:
+        """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency."""
+        p = self.pipeline.stats
+        d = self.session.decoder.stats
+        return {
+            "state": self.session.state.value,
+            "connects": self.stats.connects, "link_losses": self.stats.link_losses,
+            "open_failures": self.stats.open_failures, "reboots_seen": self.stats.reboots_seen,
+            "frames": self.stats.frames, "poses": self.stats.poses,
+            "calibrated": self.pipeline.s2s is not None,
+            "decoder": d.as_dict(),
+            "missing_samples": p.missing_samples, "saturated_samples": p.saturated_samples,
+            "mag_disturbed_samples": p.mag_disturbed_samples,
+            "outputs": [{"destinations": [f"{h}:{pt}" for h, pt in o.destinations],
+                         "sent": o.stats.sent, "send_errors": o.stats.send_errors,
+                         "skipped": o.stats.skipped} for o in self.outputs],
+            "latency": self.stats.latency_percentiles(),
+            "recent_errors": list(self.errors)[-5:],
+        }
+
+    def close(self) -> None:
+        self._close_link("at exit")
+        for o in self.outputs:
+            o.close()

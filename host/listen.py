@@ -1,0 +1,93 @@
+"""``suitlink listen``: receive what the daemon sends, check it, and count rate, loss, latency.
+
+The tool to see that Unity will get what it should: every native datagram is decoded and
+verified (size, magic, CRC, version); sequence gaps are losses; latency is the receive time
+minus the send time stamped in the datagram (both on this machine's clock).
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import native
+
+__all__ = ["ListenStats", "Listener"]
+
+
+@dataclass
+class ListenStats:
+    received: int = 0
+    invalid: int = 0
+    lost: int = 0
+    reordered: int = 0
+    calibrated: int = 0
+    first_s: float | None = None
+    last_s: float | None = None
+    latency_us: deque[float] = field(default_factory=lambda: deque(maxlen=10000))
+    last_error: str = ""
+
+    def summary(self) -> dict[str, object]:
+        span = (self.last_s - self.first_s) if self.first_s is not None and self.last_s else 0.0
+        lat = np.array(self.latency_us) if self.latency_us else np.zeros(0)
+        return {
+            "received": self.received, "invalid": self.invalid, "lost": self.lost,
+            "reordered": self.reordered, "calibrated": self.calibrated,
+            "rate_hz": round((self.received - 1) / span, 2) if span > 0 else 0.0,
+            "latency_p50_us": float(np.percentile(lat, 50)) if lat.size else None,
+            "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
+            "last_error": self.last_error,
+        }
+
+
+class Listener:
+    def __init__(self, host: str = "127.0.0.1", port: int = 9750) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind((host, port))
+        self.address = self.sock.getsockname()
+        self.stats = ListenStats()
+        self.last: native.NativeDatagram | None = None
+        self._next_seq: int | None = None
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Take every datagram waiting (after up to ``timeout_s`` for the first)."""
+        self.sock.settimeout(timeout_s if timeout_s > 0 else 0.0)  # 0.0: non-blocking
+        n = 0
+        while True:
+            try:
+                data = self.sock.recv(4096)
+            except (BlockingIOError, TimeoutError):
+                return n
+            self.sock.settimeout(0.0)
+            self.feed(data, time.monotonic(), time.time_ns() // 1000)
+            n += 1
+
+    def feed(self, data: bytes, now_s: float, wall_us: int) -> None:
+        st = self.stats
+        try:
+            d = native.decode(data)
+        except native.NativeError as e:
+            st.invalid += 1
+            st.last_error = str(e)
+            return
+        st.received += 1
+        st.first_s = now_s if st.first_s is None else st.first_s
+        st.last_s = now_s
+        if self._next_seq is not None:
+            gap = (d.seq - self._next_seq) & 0xFFFFFFFF
+            if gap < 0x80000000:
+                st.lost += gap
+            else:
+                st.reordered += 1
+        self._next_seq = (d.seq + 1) & 0xFFFFFFFF
+        st.calibrated += bool(d.flags & native.FLAG_CALIBRATED)
+        st.latency_us.append(wall_us - d.host_time_us)
+        self.last = d
+
+    def close(self) -> None:
+        self.sock.close()

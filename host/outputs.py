@@ -1,0 +1,86 @@
+"""Where poses go: UDP destinations, rate-limited, never blocking, never raising.
+
+:class:`UdpOutput` owns one socket and sends each pose it is given to every destination, at most
+``rate_hz`` times a second (the newest pose wins; older ones are dropped and counted). A
+destination that is unreachable, refuses or does not exist costs a counted send error, never an
+exception and never a stall.
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+
+from . import native
+from .pipeline import Pose
+
+__all__ = ["OutputStats", "UdpOutput", "parse_address"]
+
+
+def parse_address(text: str, default_port: int) -> tuple[str, int]:
+    """``HOST:PORT``, ``HOST`` or ``:PORT`` → (host, port); ValueError names the problem."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = text, str(default_port)
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{text!r}: port {port!r} is not a number") from None
+    if not 0 < p < 65536:
+        raise ValueError(f"{text!r}: port {p} is out of range")
+    return host or "127.0.0.1", p
+
+
+@dataclass
+class OutputStats:
+    sent: int = 0
+    send_errors: int = 0
+    skipped: int = 0  #: poses not sent because the output rate is lower than the sample rate
+
+
+class UdpOutput:
+    """Native datagrams to one or more destinations."""
+
+    def __init__(self, destinations: list[tuple[str, int]], rate_hz: float = 60.0) -> None:
+        if not destinations:
+            raise ValueError("an output needs at least one destination")
+        if not 0 < rate_hz <= 2000:
+            raise ValueError(f"output rate {rate_hz} Hz is outside (0, 2000]")
+        self.destinations = destinations
+        self.period_s = 1.0 / rate_hz
+        # one socket per destination: an ICMP "port unreachable" from one destination is
+        # reported on the next send of the socket it came to, and must not cost another one
+        self.socks = [self._socket() for _ in destinations]
+        self.stats = OutputStats()
+        self._seq = 0
+        self._next_s = 0.0
+
+    def offer(self, pose: Pose, now_s: float, wall_us: int) -> bool:
+        """Send ``pose`` if this output is due at ``now_s``; True if it went out."""
+        if now_s < self._next_s:
+            self.stats.skipped += 1
+            return False
+        self._next_s = max(self._next_s + self.period_s, now_s - self.period_s)
+        root, rot = pose.unity()
+        flags = (native.FLAG_CALIBRATED if pose.calibrated else 0) | \
+            (native.FLAG_FROM_DEVICE if pose.from_device else 0) | \
+            (native.FLAG_SENSOR_MISSING if not pose.present.all() else 0)
+        data = native.encode(self._seq, pose.device_time_us, wall_us, flags, root, rot)
+        self._seq += 1
+        for sock, dest in zip(self.socks, self.destinations, strict=True):
+            try:
+                sock.sendto(data, dest)
+                self.stats.sent += 1
+            except OSError:  # unreachable, refused, buffer full: counted, never fatal
+                self.stats.send_errors += 1
+        return True
+
+    @staticmethod
+    def _socket() -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setblocking(False)
+        return s
+
+    def close(self) -> None:
+        for s in self.socks:
+            s.close()

@@ -1,0 +1,177 @@
+"""decode → fuse → calibrate → skeleton: stream frames in, poses out. Sans-IO, no clock.
+
+:class:`Pipeline` takes the host session's stream frames (RAW_FRAMEs: the host runs the EKF for
+all 17 sensors in one vectorised step; ORIENTATION_FRAMEs: the router ran it) and makes a
+:class:`Pose` per sample: the 23 segments' global and local rotations and the root position,
+in ENU and in Unity's frame. Calibration: the first ``auto_calibrate_s`` seconds of stream are
+taken as an N-pose (the emulator's scripts and the usual studio routine start so) unless a
+calibration is requested explicitly; until then poses carry ``calibrated=False`` and the
+sensors' orientations stand in for the segments'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.calibration import SensorToSegment, heading_reset
+from ..fusion.ekf import GRAVITY_M_S2, Ekf
+from ..fusion.quaternion import mul, normalize
+from ..fusion.skeleton import (
+    BodyModel,
+    local_rotations,
+    segments_from_sensors,
+    unity_position,
+    unity_rotation,
+)
+from ..protocol import DeviceInfo, OrientationFrame, RawFrame
+from ..protocol.catalogue import SensorStatusBits
+
+__all__ = ["Pipeline", "PipelineStats", "Pose"]
+
+Array = npt.NDArray[np.float64]
+N = 17
+
+
+@dataclass(frozen=True)
+class Pose:
+    seq: int  #: sequence number of the frame it came from
+    device_time_us: int
+    host_time_s: float | None  #: when it was sampled, on the host's clock (after time sync)
+    arrival_s: float  #: when its frame was decoded
+    q_global: Array  #: (23, 4) segment → ENU
+    q_local: Array  #: (23, 4) parent-relative
+    root_m: Array  #: (3,) ENU
+    calibrated: bool
+    from_device: bool  #: orientations computed by the router (ORIENTATION_FRAME)
+    present: npt.NDArray[np.bool_]  #: (17,) sensors in this frame
+    status: npt.NDArray[np.uint8]  #: (17,) SensorStatusBits
+
+    def unity(self) -> tuple[Array, Array]:
+        """(root position, local rotations) in Unity's left-handed Y-up frame, w first."""
+        return unity_position(self.root_m), unity_rotation(self.q_local)
+
+
+@dataclass
+class PipelineStats:
+    frames: int = 0
+    poses: int = 0
+    missing_samples: int = 0  #: sensor samples absent from frames (radio loss, dropouts)
+    saturated_samples: int = 0
+    mag_disturbed_samples: int = 0
+    dt_anomalies: int = 0  #: sample gaps outside 0.2–5 periods (clamped)
+    last_seen_us: list[int] = field(default_factory=lambda: [-1] * N)
+
+
+class Pipeline:
+    def __init__(self, model: BodyModel | None = None, auto_calibrate_s: float = 1.5) -> None:
+        self.model = model or BodyModel.from_height(1.75)
+        self.auto_calibrate_s = auto_calibrate_s
+        self.ekf = Ekf(N)
+        self.stats = PipelineStats()
+        self.info: DeviceInfo | None = None
+        self.s2s: SensorToSegment | None = None
+        self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._q_sensors = np.tile([1.0, 0.0, 0.0, 0.0], (N, 1))
+        self._last_us: int | None = None
+        self._first_us: int | None = None
+        self._calibrate_at_us: int | None = None
+        self.root_m = self.model.offsets_m[0].copy()
+
+    def configure(self, info: DeviceInfo) -> None:
+        """Device info (LSB scales, rate) from the session; a new rate restarts the timing."""
+        self.info = info
+        self._last_us = None
+
+    def restart(self) -> None:
+        """After a link loss or a reboot: keep the calibration, forget the timing."""
+        self._last_us = None
+
+    def request_calibration(self) -> None:
+        """Take the next sample as an N-pose (sensor-to-segment and heading)."""
+        self._calibrate_at_us = -1
+
+    def push(self, frame_msg: RawFrame | OrientationFrame, seq: int, device_time_us: int,
+             host_time_s: float | None, arrival_s: float) -> Pose | None:
+        info = self.info
+        if info is None:
+            return None
+        st = self.stats
+        st.frames += 1
+        if isinstance(frame_msg, RawFrame):
+            samples, status, present = frame_msg.to_slots(N)
+            q = self._fuse(samples, present, device_time_us, info)
+            from_device = False
+        else:
+            quat, status, present = _orientation_slots(frame_msg)
+            q = np.where(present[:, None], quat / float(1 << 30), self._q_sensors)
+            q = normalize(q)
+            from_device = True
+        self._q_sensors = q
+        st.missing_samples += int(N - present.sum())
+        st.saturated_samples += int(np.count_nonzero(status & SensorStatusBits.SATURATED))
+        st.mag_disturbed_samples += int(np.count_nonzero(status & SensorStatusBits.MAG_DISTURBED))
+        for i in np.flatnonzero(present).tolist():
+            st.last_seen_us[i] = device_time_us
+        if self._first_us is None:
+            self._first_us = device_time_us
+        due = self._calibrate_at_us == -1 or (
+            self.s2s is None and device_time_us - self._first_us >= self.auto_calibrate_s * 1e6)
+        if due:
+            self.calibrate(q)
+        if self.s2s is not None:
+            segs = mul(self.reset_q, self.s2s.apply(q))
+            calibrated = True
+        else:
+            segs = q
+            calibrated = False
+        q23 = segments_from_sensors(segs)
+        st.poses += 1
+        return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
+                    self.root_m, calibrated, from_device, present, status)
+
+    def calibrate(self, q_sensors: Array | None = None) -> None:
+        """N-pose calibration now, facing north (Unity's forward), from these orientations."""
+        q = self._q_sensors if q_sensors is None else q_sensors
+        self.s2s = SensorToSegment.from_pose(q, np.pi / 2)
+        self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
+        self._calibrate_at_us = None
+
+    def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
+              t_us: int, info: DeviceInfo) -> Array:
+        period = 1e6 / info.rate_hz
+        if self._last_us is None:
+            dt_us = period
+        else:
+            dt_us = float(t_us - self._last_us)
+            if not 0.2 * period <= dt_us <= 5 * period:
+                self.stats.dt_anomalies += 1
+                dt_us = float(np.clip(dt_us, 0.2 * period, 5 * period))
+        self._last_us = t_us
+        s = samples.astype(np.float64)
+        acc = s[:, 0:3] * (info.acc_lsb_g * GRAVITY_M_S2)
+        gyr = s[:, 3:6] * np.radians(info.gyr_lsb_dps)
+        mag = s[:, 6:9] * info.mag_lsb_ut
+        absent = ~present
+        if absent.any():
+            acc[absent] = np.nan
+            gyr[absent] = np.nan
+            mag[absent] = np.nan
+        return self.ekf.step(gyr, acc, mag, dt_us * 1e-6).copy()
+
+
+def _orientation_slots(m: OrientationFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8],
+                                                    npt.NDArray[np.bool_]]:
+    quat = np.zeros((N, 4), np.int64)
+    status = np.zeros(N, np.uint8)
+    present = np.zeros(N, bool)
+    slots = m.slots
+    if slots.size and slots[-1] >= N:
+        slots = slots[slots < N]
+    e = m.entries[: slots.size]
+    quat[slots] = e["quat"]
+    status[slots] = e["status"]
+    present[slots] = True
+    return quat, status, present

@@ -1,0 +1,144 @@
+"""The daemon against the emulated router over mem:// in simulated time: poses, accuracy,
+reconnects, reboots, and outputs that fail."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+
+from suitlink.emulator.faults import FaultPlan
+from suitlink.emulator.motion import build_script
+from suitlink.emulator.router import Router, RouterConfig
+from suitlink.fusion import quaternion as qt
+from suitlink.host import native
+from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.protocol.catalogue import OutputMode
+from suitlink.transport import LinkError, MemLink, mem_pair
+
+
+class Cable:
+    """A mem:// cable between the daemon and a router that can be unplugged and plugged in."""
+
+    def __init__(self, router: Router) -> None:
+        self.router = router
+        self.device: MemLink | None = None
+        self.plugged = True
+        self.opens = 0
+
+    def factory(self, url: str, **_: object) -> MemLink:
+        if not self.plugged:
+            raise LinkError(f"{url}: no such device")
+        host, self.device = mem_pair("cable")
+        self.opens += 1
+        return host
+
+    def unplug(self) -> None:
+        self.plugged = False
+        if self.device is not None:
+            self.device.close()
+            self.device = None
+
+
+def run(daemon: Daemon, cable: Cable, seconds: float, start: float = 0.0, dt: float = 0.005,
+        clock: list[float] | None = None) -> float:
+    t = start
+    for _ in range(round(seconds / dt)):
+        t += dt
+        if clock is not None:
+            clock[0] = t
+        dev = cable.device
+        if dev is not None and not dev.closed:
+            cable.router.receive(dev.read(), t)
+        cable.router.advance(t)
+        out = cable.router.data_to_send(t)
+        if dev is not None and not dev.closed and out:
+            dev.write(out)
+        daemon.step(t)
+    return t
+
+
+def rig(faults: str = "", udp: tuple[tuple[str, int], ...] = (), mode: OutputMode = OutputMode.RAW,
+        truth: bool = False):  # type: ignore[no-untyped-def]
+    router = Router(lambda r: build_script("npose:3,walk:10,turn:4", r),
+                    RouterConfig(rate_hz=100, seed=4, record_truth=truth), FaultPlan.parse(faults))
+    cable = Cable(router)
+    clock = [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=100, udp=udp, output_mode=mode),
+                    clock=lambda: clock[0], wall_us=lambda: int(clock[0] * 1e6),
+                    link_factory=cable.factory)
+    return daemon, cable, clock
+
+
+def test_poses_flow_and_the_body_is_calibrated() -> None:
+    daemon, cable, clock = rig(truth=True)
+    run(daemon, cable, 8.0, clock=clock)
+    assert daemon.session.state.value == "streaming"
+    assert daemon.stats.poses > 700 and daemon.pipeline.s2s is not None
+    pose = daemon.last_pose
+    assert pose is not None and pose.calibrated
+    # accuracy against the emulator's truth, relative to the pelvis (the global heading is
+    # the calibration's choice): every sensed segment within a few degrees while walking
+    truth = cable.router.truth
+    idx = truth["seq"].index(pose.seq)
+    q_true = np.asarray(truth["q_segment"][idx])
+    rel_true = qt.mul(qt.conj(q_true[0]), q_true)
+    rel_ours = qt.mul(qt.conj(pose.q_global[0]), pose.q_global)
+    err = np.degrees(qt.angle_between(rel_true, rel_ours))
+    assert np.median(err) < 5.0 and err.max() < 15.0
+
+
+def test_unplug_and_return_reconnects_without_a_restart() -> None:
+    daemon, cable, clock = rig()
+    t = run(daemon, cable, 3.0, clock=clock)
+    before = daemon.stats.poses
+    cable.unplug()
+    t = run(daemon, cable, 2.0, start=t, clock=clock)
+    assert daemon.stats.link_losses >= 1 and daemon.stats.open_failures >= 1
+    cable.plugged = True
+    t_back = t
+    t = run(daemon, cable, 3.0, start=t, clock=clock)
+    assert daemon.session.state.value == "streaming" and daemon.stats.poses > before + 150
+    # back within a second of the link's return: the backoff is capped at 1 s
+    assert cable.opens >= 2 and daemon.stats.connects == cable.opens
+    assert t - t_back > 1.0
+
+
+def test_router_reboot_is_ridden_out() -> None:
+    daemon, cable, clock = rig("reboot@3")
+    run(daemon, cable, 6.0, clock=clock)
+    assert daemon.stats.reboots_seen == 1
+    assert daemon.session.state.value == "streaming"
+
+
+def test_orientation_mode_uses_the_routers_filter() -> None:
+    daemon, cable, clock = rig(mode=OutputMode.ORIENTATION)
+    run(daemon, cable, 3.0, clock=clock)
+    assert daemon.last_pose is not None and daemon.last_pose.from_device
+    assert daemon.stats.poses > 250
+
+
+def test_udp_goes_out_at_its_rate_and_dead_destinations_cost_nothing() -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)  # read only at the end
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    closed = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    closed.bind(("127.0.0.1", 0))
+    dead_port = closed.getsockname()[1]
+    closed.close()  # nothing listens there: ICMP port unreachable
+    dests = (rx.getsockname(), ("127.0.0.1", dead_port), ("192.0.2.1", 9))  # TEST-NET too
+    daemon, cable, clock = rig(udp=dests)
+    run(daemon, cable, 4.0, clock=clock)
+    got = []
+    while True:
+        try:
+            got.append(native.decode(rx.recv(2048)))
+        except BlockingIOError:
+            break
+    assert 200 <= len(got) <= 245  # about 60 Hz over 4 s, minus the handshake
+    assert [g.seq for g in got] == list(range(got[0].seq, got[0].seq + len(got)))
+    assert got[-1].flags & native.FLAG_CALIBRATED
+    np.testing.assert_allclose(np.linalg.norm(got[-1].rotations_xyzw, axis=1), 1, atol=1e-5)
+    assert daemon.session.state.value == "streaming"
+    rx.close()
