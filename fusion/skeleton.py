@@ -70,6 +70,11 @@ DERIVED: tuple[tuple[int, int, int, float], ...] = (
     (_I["LeftToe"], _I["LeftFoot"], _I["LeftFoot"], 0.0),
 )
 
+_SLERP_SEG, _SLERP_A, _SLERP_B = (np.array([d[k] for d in DERIVED if d[1] != d[2]])
+                                  for k in range(3))
+_SLERP_T = np.array([d[3] for d in DERIVED if d[1] != d[2]])
+_COPY_SEG, _COPY_FROM = (np.array([d[k] for d in DERIVED if d[1] == d[2]]) for k in (0, 1))
+
 # Origin of each segment in its parent's frame, N-pose, as a fraction of body height
 # (x forward, y left, z up). Proportions after the anthropometric tables of Drillis and Contini
 # as given by D. A. Winter, "Biomechanics and Motor Control of Human Movement" (segment lengths
@@ -116,10 +121,12 @@ class BodyModel:
         return cls(float(height_m), _OFFSETS_H * height_m)
 
 
-def slerp(a: npt.ArrayLike, b: npt.ArrayLike, t: float) -> Array:
-    """Spherical interpolation between unit quaternions (…, 4), the short way round."""
+def slerp(a: npt.ArrayLike, b: npt.ArrayLike, t: npt.ArrayLike) -> Array:
+    """Spherical interpolation between unit quaternions (…, 4), the short way round; ``t`` is
+    a number or an array broadcasting against the leading shape."""
     qa = np.asarray(a, np.float64)
     qb = np.asarray(b, np.float64)
+    t = np.asarray(t, np.float64)[..., None] if np.ndim(t) else np.asarray(t, np.float64)
     dot = np.sum(qa * qb, axis=-1, keepdims=True)
     qb = np.where(dot < 0, -qb, qb)
     dot = np.abs(dot)
@@ -139,8 +146,9 @@ def segments_from_sensors(q_segments17: npt.ArrayLike) -> Array:
         raise ValueError(f"expected (…, 17, 4) segment orientations, got {q.shape}")
     out = np.empty((*q.shape[:-2], 23, 4))
     out[..., SENSOR_SEGMENTS, :] = q
-    for seg, a, b, t in DERIVED:
-        out[..., seg, :] = out[..., a, :] if a == b else slerp(out[..., a, :], out[..., b, :], t)
+    # one slerp for every interpolated segment at once, then the copies
+    out[..., _SLERP_SEG, :] = slerp(out[..., _SLERP_A, :], out[..., _SLERP_B, :], _SLERP_T)
+    out[..., _COPY_SEG, :] = out[..., _COPY_FROM, :]
     return out
 
 
