@@ -61,6 +61,14 @@ class MotionClip:
         root = self.root_m[i0] * (1 - w)[:, None] + self.root_m[i1] * w[:, None]
         return MotionClip(rate_hz, q, root, self.name)
 
+    def with_hold(self, seconds: float) -> MotionClip:
+        """The clip after its first frame held still for ``seconds`` (a subject standing
+        before the take starts: the filters settle, a calibration can be taken)."""
+        n = round(seconds * self.rate_hz)
+        q = np.concatenate([np.repeat(self.q[:1], n, axis=0), self.q])
+        root = np.concatenate([np.repeat(self.root_m[:1], n, axis=0), self.root_m])
+        return MotionClip(self.rate_hz, q, root, self.name)
+
     def loop_offset(self) -> tuple[Array, Array]:
         """(yaw quaternion, displacement) from the first frame to the last: what each loop adds."""
         heading0 = _heading(self.q[0, 0])

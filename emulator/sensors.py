@@ -144,7 +144,11 @@ class Suit:
         d = mul(conj(self.q_sensor[:-1]), self.q_sensor[1:])
         w = to_rotvec(d) / self.dt_s
         self.rate = np.concatenate([w, w[-1:]], axis=0)
-        # linear acceleration by central differences, the ends repeated
+        # Linear acceleration by central differences of positions smoothed first: recorded
+        # motion (BVH) carries millimetres of marker jitter, which a second difference at
+        # 100 Hz would turn into tens of m/s² no body produces. A zero-phase Gaussian of
+        # σ = 25 ms (about 7 Hz, the usual cut-off for human movement) keeps the real motion.
+        pos = _smooth(pos, 0.025 * clip.rate_hz)
         acc = np.zeros_like(pos)
         acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / self.dt_s**2
         acc[0], acc[-1] = acc[1], acc[-2]
@@ -174,6 +178,21 @@ class Suit:
         saturated = np.any(np.abs(raw) > 32767, axis=1)
         counts = np.clip(raw, -32768, 32767).astype(np.int16)
         return SuitSample(counts, saturated, q_s, q_seg23)
+
+
+def _smooth(x: Array, sigma_frames: float) -> Array:
+    """Zero-phase Gaussian smoothing along axis 0, ends padded with their edge values."""
+    if sigma_frames < 0.5 or x.shape[0] < 3:
+        return x
+    half = int(np.ceil(3 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
+    k /= k.sum()
+    flat = x.reshape(x.shape[0], -1)
+    padded = np.concatenate([np.repeat(flat[:1], half, 0), flat, np.repeat(flat[-1:], half, 0)])
+    out = np.empty_like(flat)
+    for j in range(flat.shape[1]):
+        out[:, j] = np.convolve(padded[:, j], k, mode="valid")
+    return out.reshape(x.shape)
 
 
 def _skewish(rng: np.random.Generator, sigma: float) -> Array:

@@ -139,6 +139,14 @@ class Pipeline:
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
 
+    def calibrate_to(self, q_segments17: Array) -> None:
+        """Calibrate against a known pose: the 17 sensed segments' true orientations (→ ENU) at
+        the latest sample (a pose measured some other way, or an emulator's ground truth)."""
+        self.s2s = SensorToSegment.from_pose(self._q_sensors, 0.0, "npose",
+                                             np.asarray(q_segments17, np.float64))
+        self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._calibrate_at_us = None
+
     def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
               t_us: int, info: DeviceInfo) -> Array:
         period = 1e6 / info.rate_hz

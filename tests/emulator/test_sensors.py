@@ -61,3 +61,15 @@ def test_saturation_is_flagged_at_the_full_scale() -> None:
     counts = np.array([h.counts for h in hits])
     assert sat.any()
     assert np.abs(counts[sat][:, 3:6]).max() >= 32767
+
+
+def test_marker_jitter_does_not_become_acceleration() -> None:
+    # A still body whose recorded positions jitter by a millimetre (as optical capture does):
+    # the accelerometer must still read about 1 g, not the jitter's second difference.
+    clip = move("npose", 3.0, 100.0)
+    rng = np.random.default_rng(0)
+    noisy = type(clip)(clip.rate_hz, clip.q, clip.root_m + rng.normal(0, 0.001, clip.root_m.shape))
+    suit = Suit(noisy, seed=1, errors=SensorErrors.ideal())
+    norms = np.linalg.norm(suit.force, axis=-1)
+    # unsmoothed, the second difference of 1 mm jitter at 100 Hz has σ ≈ 24 m/s²
+    assert np.std(norms - GRAVITY_M_S2) < 1.0 and np.abs(norms - GRAVITY_M_S2).max() < 3.0

@@ -10,50 +10,21 @@ import numpy as np
 from suitlink.emulator.faults import FaultPlan
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.sim import SimulatedCable
 from suitlink.fusion import quaternion as qt
 from suitlink.host import native
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.protocol.catalogue import OutputMode
-from suitlink.transport import LinkError, MemLink, mem_pair
 
 
-class Cable:
-    """A mem:// cable between the daemon and a router that can be unplugged and plugged in."""
-
-    def __init__(self, router: Router) -> None:
-        self.router = router
-        self.device: MemLink | None = None
-        self.plugged = True
-        self.opens = 0
-
-    def factory(self, url: str, **_: object) -> MemLink:
-        if not self.plugged:
-            raise LinkError(f"{url}: no such device")
-        host, self.device = mem_pair("cable")
-        self.opens += 1
-        return host
-
-    def unplug(self) -> None:
-        self.plugged = False
-        if self.device is not None:
-            self.device.close()
-            self.device = None
-
-
-def run(daemon: Daemon, cable: Cable, seconds: float, start: float = 0.0, dt: float = 0.005,
+def run(daemon: Daemon, cable: SimulatedCable, seconds: float, start: float = 0.0, dt: float = 0.005,
         clock: list[float] | None = None) -> float:
     t = start
     for _ in range(round(seconds / dt)):
         t += dt
         if clock is not None:
             clock[0] = t
-        dev = cable.device
-        if dev is not None and not dev.closed:
-            cable.router.receive(dev.read(), t)
-        cable.router.advance(t)
-        out = cable.router.data_to_send(t)
-        if dev is not None and not dev.closed and out:
-            dev.write(out)
+        cable.advance(t)
         daemon.step(t)
     return t
 
@@ -62,7 +33,7 @@ def rig(faults: str = "", udp: tuple[tuple[str, int], ...] = (), mode: OutputMod
         truth: bool = False):  # type: ignore[no-untyped-def]
     router = Router(lambda r: build_script("npose:3,walk:10,turn:4", r),
                     RouterConfig(rate_hz=100, seed=4, record_truth=truth), FaultPlan.parse(faults))
-    cable = Cable(router)
+    cable = SimulatedCable(router)
     clock = [0.0]
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=100, udp=udp, output_mode=mode),
                     clock=lambda: clock[0], wall_us=lambda: int(clock[0] * 1e6),
@@ -95,7 +66,7 @@ def test_unplug_and_return_reconnects_without_a_restart() -> None:
     cable.unplug()
     t = run(daemon, cable, 2.0, start=t, clock=clock)
     assert daemon.stats.link_losses >= 1 and daemon.stats.open_failures >= 1
-    cable.plugged = True
+    cable.plug()
     t_back = t
     t = run(daemon, cable, 3.0, start=t, clock=clock)
     assert daemon.session.state.value == "streaming" and daemon.stats.poses > before + 150
