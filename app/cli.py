@@ -111,6 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--rate", type=_rate, default=100, help="sample rate to configure, Hz")
     ho.add_argument("--mode", choices=("raw", "orientation"), default="raw",
                     help="raw: the host runs the EKF; orientation: the router does")
+    ho.add_argument("--record", type=Path, metavar="FILE.bvh",
+                    help="record the skeleton as BVH (from the first calibrated pose)")
+    ho.add_argument("--bvh-fps", type=_positive_float, default=24.0,
+                    help="BVH frames per second (default 24)")
     ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho.add_argument("--stats-json", type=Path, help="write the final status here as JSON")
     ho.add_argument("--status-every", type=float, default=5.0,
@@ -148,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .hosting import run_host
 
         return run_host(args.url, args.udp, args.udp_rate, args.rate, args.mode, args.duration,
-                        args.stats_json, args.status_every)
+                        args.stats_json, args.status_every, args.record, args.bvh_fps)
     if args.command == "listen":
         from .hosting import run_listen
 

@@ -46,10 +46,12 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 
 
 def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: str,
-             duration: float | None, stats_json: Path | None, status_every: float) -> int:
+             duration: float | None, stats_json: Path | None, status_every: float,
+             record: Path | None = None, bvh_fps: float = 24.0) -> int:
     try:
         config = DaemonConfig(url, rate_hz=rate, output_mode=MODES[mode],
-                              udp=_addresses(udp, NATIVE_PORT), udp_rate_hz=udp_rate)
+                              udp=_addresses(udp, NATIVE_PORT), udp_rate_hz=udp_rate,
+                              record_bvh=record, bvh_fps=bvh_fps)
         daemon = Daemon(config)
     except ValueError as e:
         print(f"suitlink host: {e}", file=sys.stderr)

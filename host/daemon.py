@@ -15,6 +15,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ from ..protocol.host_session import (
     StreamFrame,
 )
 from ..transport import Link, LinkError, open_link
+from .bvh_recorder import BvhRecorder
 from .outputs import UdpOutput
 from .pipeline import Pipeline, Pose
 
@@ -47,6 +49,8 @@ class DaemonConfig:
     backoff_min_s: float = 0.05
     backoff_max_s: float = 1.0
     auto_calibrate_s: float = 1.5
+    record_bvh: Path | None = None
+    bvh_fps: float = 24.0
     link_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -81,6 +85,8 @@ class Daemon:
         self.outputs: list[UdpOutput] = []
         if config.udp:
             self.outputs.append(UdpOutput(list(config.udp), config.udp_rate_hz))
+        self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
+            if config.record_bvh is not None else None
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
@@ -181,6 +187,12 @@ class Daemon:
                 sent |= o.offer(pose, now, wall)
             if sent:
                 self.stats.latency_us.append((self.clock() - arrival) * 1e6)
+            if self.recorder is not None and pose.calibrated:
+                try:
+                    self.recorder.offer(pose)
+                except OSError as e:  # disk full, file removed: stop recording, keep running
+                    self.errors.append(f"{now:.2f}s BVH recording stopped: {e}")
+                    self.recorder = None
 
     def status(self) -> dict[str, Any]:
         """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency."""
@@ -199,10 +211,13 @@ class Daemon:
                          "sent": o.stats.sent, "send_errors": o.stats.send_errors,
                          "skipped": o.stats.skipped} for o in self.outputs],
             "latency": self.stats.latency_percentiles(),
+            "bvh_frames": self.recorder.frames if self.recorder is not None else None,
             "recent_errors": list(self.errors)[-5:],
         }
 
     def close(self) -> None:
         self._close_link("at exit")
+        if self.recorder is not None:
+            self.recorder.close()
         for o in self.outputs:
             o.close()

@@ -1,0 +1,160 @@
+"""The BVH recorder: the 23-segment skeleton as a BVH file that Blender and BVH libraries read.
+
+HIERARCHY: the 23 segments (names as docs/fusion.md), offsets from the body model in
+centimetres, the rest pose being the N-pose facing +Z with Y up (BVH's usual axes). The root has
+six channels (``Xposition Yposition Zposition Zrotation Xrotation Yrotation``), every other joint
+three (``Zrotation Xrotation Yrotation``); rotations compose in that order. The leaves (head,
+hands, toes) end in an End Site.
+
+MOTION is written as poses come, at ``fps`` frames per second of device time (24 by default, as
+in the seed system; any rate), each line flushed. The frame count in the header is a fixed-width
+field rewritten after every flush, so a file whose writer was killed still says exactly how many
+complete frames it holds; :meth:`BvhRecorder.repair` fixes a file cut mid-line.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.quaternion import to_matrix
+from ..fusion.skeleton import PARENTS, SEGMENTS, BodyModel
+from .pipeline import Pose
+
+__all__ = ["BvhRecorder", "bvh_rotation_zxy"]
+
+Array = npt.NDArray[np.float64]
+# body axes (x forward, y left, z up) → BVH axes (X left, Y up, Z forward): a cyclic permutation
+_BODY_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+# ENU → BVH world with the N-pose facing north: X = west, Y = up, Z = north
+_ENU_TO_BVH = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+_FRAMES_FIELD = 12
+_LEAVES = {"Head": (0.0, 0.0, 0.12), "RightHand": (0.0, 0.0, -0.10),
+           "LeftHand": (0.0, 0.0, -0.10), "RightToe": (0.06, 0.0, 0.0),
+           "LeftToe": (0.06, 0.0, 0.0)}
+
+
+def bvh_rotation_zxy(r: Array) -> Array:
+    """(…, 3, 3) rotation matrices → (…, 3) angles in degrees (z, x, y) with R = Rz·Rx·Ry."""
+    x = np.arcsin(np.clip(r[..., 2, 1], -1.0, 1.0))
+    z = np.arctan2(-r[..., 0, 1], r[..., 1, 1])
+    y = np.arctan2(-r[..., 2, 0], r[..., 2, 2])
+    out: Array = np.degrees(np.stack([z, x, y], axis=-1))
+    return out
+
+
+class BvhRecorder:
+    def __init__(self, path: Path, model: BodyModel | None = None, fps: float = 24.0) -> None:
+        if not 0 < fps <= 1000:
+            raise ValueError(f"BVH frame rate {fps} is outside (0, 1000]")
+        self.path = path
+        self.model = model or BodyModel.from_height(1.75)
+        self.fps = fps
+        self.frames = 0
+        self._next_us: float | None = None
+        try:
+            self._f = path.open("w+", encoding="ascii", newline="\n")
+        except OSError as e:
+            raise ValueError(f"{path}: cannot record there ({e})") from None
+        self._f.write(self._hierarchy())
+        self._f.write("MOTION\nFrames: ")
+        self._count_at = self._f.tell()
+        self._f.write(" " * _FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.6f}\n")
+        self._f.flush()
+
+    def _hierarchy(self) -> str:
+        off = self.model.offsets_m * 100.0 @ _BODY_TO_BVH.T  # cm, BVH axes
+        children: dict[int, list[int]] = {i: [] for i in range(len(SEGMENTS))}
+        for i, p in enumerate(PARENTS[1:], start=1):
+            children[p].append(i)
+        lines = ["HIERARCHY"]
+
+        def joint(i: int, depth: int) -> None:
+            pad = "\t" * depth
+            head = "ROOT" if i == 0 else "JOINT"
+            o = np.zeros(3) if i == 0 else off[i]
+            lines.append(f"{pad}{head} {SEGMENTS[i]}")
+            lines.append(f"{pad}{{")
+            lines.append(f"{pad}\tOFFSET {o[0]:.4f} {o[1]:.4f} {o[2]:.4f}")
+            if i == 0:
+                lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
+                             "Xrotation Yrotation")
+            else:
+                lines.append(f"{pad}\tCHANNELS 3 Zrotation Xrotation Yrotation")
+            for c in children[i]:
+                joint(c, depth + 1)
+            if not children[i]:
+                end = np.array(_LEAVES.get(SEGMENTS[i], (0.0, 0.0, 0.05))) * \
+                    self.model.height_m * 100.0 @ _BODY_TO_BVH.T
+                lines.append(f"{pad}\tEnd Site")
+                lines.append(f"{pad}\t{{")
+                lines.append(f"{pad}\t\tOFFSET {end[0]:.4f} {end[1]:.4f} {end[2]:.4f}")
+                lines.append(f"{pad}\t}}")
+            lines.append(f"{pad}}}")
+
+        joint(0, 0)
+        return "\n".join(lines) + "\n"
+
+    def offer(self, pose: Pose) -> bool:
+        """Record ``pose`` if a frame is due at its device time; True if a frame was written."""
+        if self._next_us is None:
+            self._next_us = float(pose.device_time_us)
+        if pose.device_time_us < self._next_us:
+            return False
+        self._next_us += 1e6 / self.fps
+        if pose.device_time_us > self._next_us + 1e6:  # a gap (link loss): resume from here
+            self._next_us = pose.device_time_us + 1e6 / self.fps
+        self._f.write(self._frame_line(pose) + "\n")
+        self.frames += 1
+        self._f.flush()
+        self._write_count()
+        return True
+
+    def _frame_line(self, pose: Pose) -> str:
+        m = _BODY_TO_BVH
+        local = to_matrix(pose.q_local)  # (23, 3, 3) in body axes
+        rots = m @ local @ m.T
+        # the root: body rest frame (BVH axes) → BVH world, through ENU
+        rots[0] = _ENU_TO_BVH @ to_matrix(pose.q_global[0]) @ m.T
+        angles = bvh_rotation_zxy(rots)
+        pos = _ENU_TO_BVH @ pose.root_m * 100.0
+        values = [*pos.tolist(), *angles.reshape(-1).tolist()]
+        return " ".join(f"{v:.4f}" for v in values)
+
+    def _write_count(self) -> None:
+        end = self._f.tell()
+        self._f.seek(self._count_at)
+        self._f.write(f"{self.frames:<{_FRAMES_FIELD}d}")
+        self._f.seek(end)
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._write_count()
+            self._f.close()
+
+    @staticmethod
+    def repair(path: Path) -> int:
+        """Cut a partial last line and set the frame count to the complete lines; returns it."""
+        data = path.read_bytes()
+        head, sep, motion = data.partition(b"\nMOTION\n")
+        if not sep:
+            raise ValueError(f"{path}: no MOTION section")
+        lines = motion.split(b"\n")
+        if len(lines) < 2 or not lines[1].startswith(b"Frame Time:"):
+            raise ValueError(f"{path}: no frame time")
+        body = lines[2:]
+        if not data.endswith(b"\n") and body:
+            body = body[:-1]  # the writer died inside this line
+        body = [ln for ln in body if ln.strip()]
+        n_values = len(body[0].split()) if body else 0
+        good = [ln for ln in body if len(ln.split()) == n_values]
+        text = head + b"\nMOTION\nFrames: " + str(len(good)).encode().ljust(_FRAMES_FIELD) + \
+            b"\n" + lines[1] + b"\n" + b"".join(ln + b"\n" for ln in good)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_bytes(text)
+        os.replace(tmp, path)
+        return len(good)
