@@ -106,8 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("url", help="the router's link, e.g. /dev/ttyACM0 or socket://127.0.0.1:7000")
     ho.add_argument("--udp", action="append", metavar="HOST:PORT",
                     help="native UDP destination (repeatable; port defaults to 9750)")
+    ho.add_argument("--vmc", action="append", metavar="HOST:PORT",
+                    help="VMC (OSC) destination, repeatable (port defaults to 39539)")
+    ho.add_argument("--mxtp", action="append", metavar="HOST:PORT",
+                    help="Xsens-compatible MXTP destination, repeatable (port defaults to 9763)")
     ho.add_argument("--udp-rate", type=_positive_float, default=60.0,
-                    help="datagrams per second (default 60)")
+                    help="datagrams per second, every output (default 60)")
     ho.add_argument("--rate", type=_rate, default=100, help="sample rate to configure, Hz")
     ho.add_argument("--mode", choices=("raw", "orientation"), default="raw",
                     help="raw: the host runs the EKF; orientation: the router does")
@@ -120,8 +124,11 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--status-every", type=float, default=5.0,
                     help="seconds between status lines on stderr (0: none)")
 
-    li = sub.add_parser("listen", help="receive and check the daemon's native UDP datagrams")
-    li.add_argument("--udp", default="127.0.0.1:9750", metavar="HOST:PORT")
+    li = sub.add_parser("listen", help="receive and check what the daemon sends over UDP")
+    kind = li.add_mutually_exclusive_group()
+    kind.add_argument("--udp", metavar="HOST:PORT", help="native datagrams (default :9750)")
+    kind.add_argument("--vmc", metavar="HOST:PORT", help="VMC bundles (default :39539)")
+    kind.add_argument("--mxtp", metavar="HOST:PORT", help="MXTP datagrams (default :9763)")
     li.add_argument("--duration", type=_positive_float)
     li.add_argument("--json", action="store_true", help="print only the final JSON summary")
 
@@ -152,11 +159,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .hosting import run_host
 
         return run_host(args.url, args.udp, args.udp_rate, args.rate, args.mode, args.duration,
-                        args.stats_json, args.status_every, args.record, args.bvh_fps)
+                        args.stats_json, args.status_every, args.record, args.bvh_fps,
+                        args.vmc, args.mxtp)
     if args.command == "listen":
         from .hosting import run_listen
 
-        return run_listen(args.udp, args.duration, args.json)
+        fmt = "vmc" if args.vmc else "mxtp" if args.mxtp else "native"
+        where = args.vmc or args.mxtp or args.udp or {"native": "127.0.0.1:9750",
+                                                      "vmc": "127.0.0.1:39539",
+                                                      "mxtp": "127.0.0.1:9763"}[fmt]
+        return run_listen(where, args.duration, args.json, fmt)
     if args.command == "demo":
         from .hosting import run_demo
 

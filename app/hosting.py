@@ -47,10 +47,12 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 
 def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: str,
              duration: float | None, stats_json: Path | None, status_every: float,
-             record: Path | None = None, bvh_fps: float = 24.0) -> int:
+             record: Path | None = None, bvh_fps: float = 24.0, vmc: list[str] | None = None,
+             mxtp: list[str] | None = None) -> int:
     try:
         config = DaemonConfig(url, rate_hz=rate, output_mode=MODES[mode],
                               udp=_addresses(udp, NATIVE_PORT), udp_rate_hz=udp_rate,
+                              vmc=_addresses(vmc, 39539), mxtp=_addresses(mxtp, 9763),
                               record_bvh=record, bvh_fps=bvh_fps)
         daemon = Daemon(config)
     except ValueError as e:
@@ -80,10 +82,11 @@ def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: 
     return 0
 
 
-def run_listen(address: str, duration: float | None, as_json: bool) -> int:
+def run_listen(address: str, duration: float | None, as_json: bool, fmt: str = "native") -> int:
     try:
-        host, port = parse_address(address, NATIVE_PORT)
-        listener = Listener(host, port)
+        host, port = parse_address(address, {"native": NATIVE_PORT, "vmc": 39539,
+                                             "mxtp": 9763}[fmt])
+        listener = Listener(host, port, fmt)
     except (ValueError, OSError) as e:
         print(f"suitlink listen: {e}", file=sys.stderr)
         return 2

@@ -31,6 +31,7 @@ __all__ = [
     "local_rotations",
     "segments_from_sensors",
     "slerp",
+    "unity_local_rotation",
     "unity_position",
     "unity_rotation",
 ]
@@ -201,3 +202,12 @@ def unity_rotation(q_enu: npt.ArrayLike) -> Array:
     (Unity's ``Quaternion(x, y, z, w)`` takes elements 1, 2, 3, 0)."""
     q = np.asarray(q_enu, np.float64)
     return np.stack([q[..., 0], -q[..., 1], -q[..., 3], -q[..., 2]], axis=-1)
+
+
+def unity_local_rotation(q_local: npt.ArrayLike) -> Array:
+    """A parent-relative rotation (…, 4), expressed in the parent segment's axes (the body frame
+    x forward, y left, z up), → the same rotation in Unity's axes (x right, y up, z forward),
+    still w first: (w, y, −z, −x). This is what a bone's ``localRotation`` takes when the
+    avatar's bind pose is the N-pose with every bone aligned to the world."""
+    q = np.asarray(q_local, np.float64)
+    return np.stack([q[..., 0], q[..., 2], -q[..., 3], -q[..., 1]], axis=-1)

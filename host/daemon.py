@@ -46,6 +46,8 @@ class DaemonConfig:
     output_mode: OutputMode = OutputMode.RAW
     udp: tuple[tuple[str, int], ...] = ()
     udp_rate_hz: float = 60.0
+    vmc: tuple[tuple[str, int], ...] = ()
+    mxtp: tuple[tuple[str, int], ...] = ()
     backoff_min_s: float = 0.05
     backoff_max_s: float = 1.0
     auto_calibrate_s: float = 1.5
@@ -83,8 +85,10 @@ class Daemon:
         self.stats = DaemonStats()
         self.pipeline = Pipeline(auto_calibrate_s=config.auto_calibrate_s)
         self.outputs: list[UdpOutput] = []
-        if config.udp:
-            self.outputs.append(UdpOutput(list(config.udp), config.udp_rate_hz))
+        for fmt, dests in (("native", config.udp), ("vmc", config.vmc), ("mxtp", config.mxtp)):
+            if dests:
+                self.outputs.append(UdpOutput(list(dests), config.udp_rate_hz, fmt,
+                                              self.pipeline.model))
         self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
             if config.record_bvh is not None else None
         self.session = self._new_session()
@@ -207,7 +211,7 @@ class Daemon:
             "decoder": d.as_dict(),
             "missing_samples": p.missing_samples, "saturated_samples": p.saturated_samples,
             "mag_disturbed_samples": p.mag_disturbed_samples,
-            "outputs": [{"destinations": [f"{h}:{pt}" for h, pt in o.destinations],
+            "outputs": [{"format": o.format, "destinations": [f"{h}:{pt}" for h, pt in o.destinations],
                          "sent": o.stats.sent, "send_errors": o.stats.send_errors,
                          "skipped": o.stats.skipped} for o in self.outputs],
             "latency": self.stats.latency_percentiles(),

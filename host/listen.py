@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import native
+from . import mxtp, native, vmc
 
 __all__ = ["ListenStats", "Listener"]
 
@@ -45,7 +45,14 @@ class ListenStats:
 
 
 class Listener:
-    def __init__(self, host: str = "127.0.0.1", port: int = 9750) -> None:
+    """Receives one format: ``native`` (sequence, CRC, latency), ``vmc`` (bundles with every
+    bone), ``mxtp`` (sample counter, 23 segments)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 9750, fmt: str = "native") -> None:
+        if fmt not in ("native", "vmc", "mxtp"):
+            raise ValueError(f"unknown format {fmt!r}")
+        self.format = fmt
+        self.bones: dict[str, list[float]] = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind((host, port))
@@ -70,24 +77,45 @@ class Listener:
     def feed(self, data: bytes, now_s: float, wall_us: int) -> None:
         st = self.stats
         try:
-            d = native.decode(data)
-        except native.NativeError as e:
+            seq, flags, sent_us = self._decode(data)
+        except ValueError as e:  # NativeError is a ValueError too
             st.invalid += 1
             st.last_error = str(e)
             return
         st.received += 1
         st.first_s = now_s if st.first_s is None else st.first_s
         st.last_s = now_s
-        if self._next_seq is not None:
-            gap = (d.seq - self._next_seq) & 0xFFFFFFFF
-            if gap < 0x80000000:
-                st.lost += gap
-            else:
-                st.reordered += 1
-        self._next_seq = (d.seq + 1) & 0xFFFFFFFF
-        st.calibrated += bool(d.flags & native.FLAG_CALIBRATED)
-        st.latency_us.append(wall_us - d.host_time_us)
-        self.last = d
+        if seq is not None:
+            if self._next_seq is not None:
+                gap = (seq - self._next_seq) & 0xFFFFFFFF
+                if gap < 0x80000000:
+                    st.lost += gap
+                else:
+                    st.reordered += 1
+            self._next_seq = (seq + 1) & 0xFFFFFFFF
+        st.calibrated += bool(flags & native.FLAG_CALIBRATED)
+        if sent_us is not None:
+            st.latency_us.append(wall_us - sent_us)
+
+    def _decode(self, data: bytes) -> tuple[int | None, int, int | None]:
+        """(sequence or None, flags, send time µs or None); ValueError if invalid."""
+        if self.format == "native":
+            d = native.decode(data)
+            self.last = d
+            return d.seq, d.flags, d.host_time_us
+        if self.format == "mxtp":
+            head, _, quat = mxtp.decode(data)
+            if not np.allclose(np.linalg.norm(quat, axis=1), 1, atol=1e-4):
+                raise ValueError("MXTP quaternion not of unit length")
+            return int(head["sample"]), native.FLAG_CALIBRATED, None
+        msgs = vmc.parse_bundle(data)
+        names = [m[1][0] for m in msgs if m[0] == "/VMC/Ext/Bone/Pos"]
+        if len(names) != len(vmc.BONES) or msgs[0][0] != "/VMC/Ext/T":
+            raise ValueError(f"VMC bundle with {len(names)} bones, expected {len(vmc.BONES)}")
+        for addr, args in msgs:
+            if addr == "/VMC/Ext/Bone/Pos":
+                self.bones[str(args[0])] = [float(a) for a in args[1:]]  # type: ignore[arg-type]
+        return None, native.FLAG_CALIBRATED, None
 
     def close(self) -> None:
         self.sock.close()

@@ -9,12 +9,32 @@ exception and never a stall.
 from __future__ import annotations
 
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass
 
-from . import native
+from ..fusion.skeleton import BodyModel
+from . import mxtp, native, vmc
 from .pipeline import Pose
 
-__all__ = ["OutputStats", "UdpOutput", "parse_address"]
+#: encoder(pose, sequence, wall-clock µs, body model) → datagram
+Encoder = Callable[[Pose, int, int, BodyModel], bytes]
+
+
+def encode_native(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes:
+    root, rot = pose.unity()
+    flags = (native.FLAG_CALIBRATED if pose.calibrated else 0) | \
+        (native.FLAG_FROM_DEVICE if pose.from_device else 0) | \
+        (native.FLAG_SENSOR_MISSING if not pose.present.all() else 0)
+    return native.encode(seq, pose.device_time_us, wall_us, flags, root, rot)
+
+
+FORMATS: dict[str, tuple[Encoder, int]] = {
+    "native": (encode_native, 9750),
+    "vmc": (vmc.encode_bundle, 39539),
+    "mxtp": (mxtp.encode, 9763),
+}
+
+__all__ = ["FORMATS", "OutputStats", "UdpOutput", "parse_address"]
 
 
 def parse_address(text: str, default_port: int) -> tuple[str, int]:
@@ -39,9 +59,15 @@ class OutputStats:
 
 
 class UdpOutput:
-    """Native datagrams to one or more destinations."""
+    """Datagrams of one format (native, vmc, mxtp) to one or more destinations."""
 
-    def __init__(self, destinations: list[tuple[str, int]], rate_hz: float = 60.0) -> None:
+    def __init__(self, destinations: list[tuple[str, int]], rate_hz: float = 60.0,
+                 fmt: str = "native", model: BodyModel | None = None) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"unknown output format {fmt!r}; choose from {', '.join(FORMATS)}")
+        self.format = fmt
+        self.encoder = FORMATS[fmt][0]
+        self.model = model or BodyModel.from_height(1.75)
         if not destinations:
             raise ValueError("an output needs at least one destination")
         if not 0 < rate_hz <= 2000:
@@ -61,11 +87,7 @@ class UdpOutput:
             self.stats.skipped += 1
             return False
         self._next_s = max(self._next_s + self.period_s, now_s - self.period_s)
-        root, rot = pose.unity()
-        flags = (native.FLAG_CALIBRATED if pose.calibrated else 0) | \
-            (native.FLAG_FROM_DEVICE if pose.from_device else 0) | \
-            (native.FLAG_SENSOR_MISSING if not pose.present.all() else 0)
-        data = native.encode(self._seq, pose.device_time_us, wall_us, flags, root, rot)
+        data = self.encoder(pose, self._seq, wall_us, self.model)
         self._seq += 1
         for sock, dest in zip(self.socks, self.destinations, strict=True):
             try:

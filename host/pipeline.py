@@ -23,6 +23,7 @@ from ..fusion.skeleton import (
     BodyModel,
     local_rotations,
     segments_from_sensors,
+    unity_local_rotation,
     unity_position,
     unity_rotation,
 )
@@ -50,8 +51,11 @@ class Pose:
     status: npt.NDArray[np.uint8]  #: (17,) SensorStatusBits
 
     def unity(self) -> tuple[Array, Array]:
-        """(root position, local rotations) in Unity's left-handed Y-up frame, w first."""
-        return unity_position(self.root_m), unity_rotation(self.q_local)
+        """(root position, local rotations) in Unity's left-handed Y-up frame, w first: the
+        root's global rotation from ENU, every other one from its parent's segment axes."""
+        rot = unity_local_rotation(self.q_local)
+        rot[0] = unity_rotation(self.q_local[0])
+        return unity_position(self.root_m), rot
 
 
 @dataclass

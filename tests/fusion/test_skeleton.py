@@ -116,3 +116,17 @@ def test_unity_conversion_is_a_consistent_reflection() -> None:
     # a left turn (about ENU up, counter-clockwise seen from above) is a negative Unity yaw
     yaw = sk.unity_rotation(qt.from_axis_angle([0, 0, 1], 0.5))
     np.testing.assert_allclose(yaw, [np.cos(0.25), 0, -np.sin(0.25), 0], atol=1e-12)
+
+
+def test_unity_local_rotation_maps_body_axes() -> None:
+    # body x (forward) is Unity z, body y (left) is Unity −x, body z (up) is Unity y; the map
+    # is a reflection, so rotating then mapping equals mapping then rotating by the mapped q
+    m = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # body → Unity axes
+    q = random_q((40,), 21)
+    v = np.random.default_rng(2).standard_normal((40, 3))
+    lhs = qt.rotate(q, v) @ m.T
+    rhs = qt.rotate(sk.unity_local_rotation(q), v @ m.T)
+    np.testing.assert_allclose(lhs, rhs, atol=1e-12)
+    # a left turn about body up is a negative Unity yaw, as for the ENU map
+    left = sk.unity_local_rotation(qt.from_axis_angle([0, 0, 1], 0.5))
+    np.testing.assert_allclose(left, [np.cos(0.25), 0, -np.sin(0.25), 0], atol=1e-12)

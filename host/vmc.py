@@ -1,0 +1,149 @@
+"""VMC protocol output (OSC over UDP): what existing Unity VMC receivers (EVMC4U and others)
+apply to a humanoid avatar without any suitlink code.
+
+One OSC bundle per frame, in the order receivers expect: ``/VMC/Ext/T f`` (seconds),
+``/VMC/Ext/OK i`` (1: loaded), ``/VMC/Ext/Root/Pos s f×7`` ("root", position, quaternion) and a
+``/VMC/Ext/Bone/Pos s f×7`` per mapped Unity ``HumanBodyBones`` name (local position and
+rotation). Units and axes are Unity's: metres, Y up, left-handed, quaternions (x, y, z, w).
+Segments without a humanoid bone (L5) fold into the next mapped bone's local rotation.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.quaternion import conj, mul
+from ..fusion.skeleton import PARENTS, SEGMENTS, BodyModel, unity_local_rotation
+from .pipeline import Pose
+
+__all__ = ["BONES", "encode_bundle", "osc_message", "parse_bundle"]
+
+#: suitlink segment → Unity HumanBodyBones
+BONES: dict[str, str] = {
+    "Pelvis": "Hips", "L3": "Spine", "T12": "Chest", "T8": "UpperChest", "Neck": "Neck",
+    "Head": "Head",
+    "RightShoulder": "RightShoulder", "RightUpperArm": "RightUpperArm",
+    "RightForeArm": "RightLowerArm", "RightHand": "RightHand",
+    "LeftShoulder": "LeftShoulder", "LeftUpperArm": "LeftUpperArm",
+    "LeftForeArm": "LeftLowerArm", "LeftHand": "LeftHand",
+    "RightUpperLeg": "RightUpperLeg", "RightLowerLeg": "RightLowerLeg",
+    "RightFoot": "RightFoot", "RightToe": "RightToes",
+    "LeftUpperLeg": "LeftUpperLeg", "LeftLowerLeg": "LeftLowerLeg",
+    "LeftFoot": "LeftFoot", "LeftToe": "LeftToes",
+}
+_MAPPED = [SEGMENTS.index(s) for s in BONES]
+
+
+def _mapped_parent(i: int) -> int:
+    p = PARENTS[i]
+    while p >= 0 and SEGMENTS[p] not in BONES:
+        p = PARENTS[p]
+    return p
+
+
+_ANCESTOR = {i: _mapped_parent(i) for i in _MAPPED}
+_BODY_TO_UNITY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+
+def _pad(b: bytes) -> bytes:
+    return b + b"\x00" * (4 - len(b) % 4)
+
+
+def osc_message(address: str, *args: int | float | str) -> bytes:
+    tags = ","
+    payload = b""
+    for a in args:
+        if isinstance(a, str):
+            tags += "s"
+            payload += _pad(a.encode())
+        elif isinstance(a, int):
+            tags += "i"
+            payload += struct.pack(">i", a)
+        else:
+            tags += "f"
+            payload += struct.pack(">f", a)
+    return _pad(address.encode()) + _pad(tags.encode()) + payload
+
+
+def _bundle(messages: list[bytes]) -> bytes:
+    out = _pad(b"#bundle") + struct.pack(">Q", 1)  # time tag 1: immediately
+    for m in messages:
+        out += struct.pack(">i", len(m)) + m
+    return out
+
+
+def _local_offsets(model: BodyModel) -> dict[int, npt.NDArray[np.float64]]:
+    """Each mapped bone's origin relative to its mapped parent, N-pose, Unity axes (metres)."""
+    out = {}
+    for i in _MAPPED:
+        off = np.zeros(3)
+        j = i
+        while j != _ANCESTOR[i] and j > 0:
+            off += model.offsets_m[j]
+            j = PARENTS[j]
+        out[i] = _BODY_TO_UNITY @ off
+    return out
+
+
+_OFFSET_CACHE: dict[float, dict[int, npt.NDArray[np.float64]]] = {}
+
+
+def encode_bundle(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes:
+    offsets = _OFFSET_CACHE.setdefault(model.height_m, _local_offsets(model))
+    root_pos, rot = pose.unity()
+    msgs = [osc_message("/VMC/Ext/T", pose.device_time_us / 1e6), osc_message("/VMC/Ext/OK", 1)]
+    msgs.append(osc_message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+    g = pose.q_global
+    for i in _MAPPED:
+        name = BONES[SEGMENTS[i]]
+        if i == 0:
+            p = root_pos
+            q = rot[0]
+        else:
+            p = offsets[i]
+            a = _ANCESTOR[i]
+            q = unity_local_rotation(mul(conj(g[a]), g[i]))
+        msgs.append(osc_message("/VMC/Ext/Bone/Pos", name, *(float(v) for v in p),
+                                float(q[1]), float(q[2]), float(q[3]), float(q[0])))
+    return _bundle(msgs)
+
+
+def parse_bundle(data: bytes) -> list[tuple[str, list[object]]]:
+    """Our own reader (the tests also read with python-osc): [(address, args), ...]."""
+    if not data.startswith(b"#bundle\x00"):
+        raise ValueError("not an OSC bundle")
+    pos = 16
+    out = []
+    while pos < len(data):
+        (size,) = struct.unpack_from(">i", data, pos)
+        pos += 4
+        out.append(_parse_message(data[pos:pos + size]))
+        pos += size
+    return out
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    end = data.index(b"\x00", pos)
+    return data[pos:end].decode(), (end // 4 + 1) * 4
+
+
+def _parse_message(m: bytes) -> tuple[str, list[object]]:
+    addr, pos = _string(m, 0)
+    tags, pos = _string(m, pos)
+    args: list[object] = []
+    for t in tags[1:]:
+        if t == "s":
+            s, pos = _string(m, pos)
+            args.append(s)
+        elif t == "i":
+            args.append(struct.unpack_from(">i", m, pos)[0])
+            pos += 4
+        elif t == "f":
+            args.append(struct.unpack_from(">f", m, pos)[0])
+            pos += 4
+        else:
+            raise ValueError(f"OSC type tag {t!r} not understood")
+    return addr, args
