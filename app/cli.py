@@ -119,6 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="record the skeleton as BVH (from the first calibrated pose)")
     ho.add_argument("--bvh-fps", type=_positive_float, default=24.0,
                     help="BVH frames per second (default 24)")
+    ho.add_argument("--capture", type=Path, help="append every byte received to this capture")
+    ho.add_argument("--euler-csv", type=Path, help="write every pose's Euler angles here")
     ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho.add_argument("--stats-json", type=Path, help="write the final status here as JSON")
     ho.add_argument("--status-every", type=float, default=5.0,
@@ -131,6 +133,16 @@ def build_parser() -> argparse.ArgumentParser:
     kind.add_argument("--mxtp", metavar="HOST:PORT", help="MXTP datagrams (default :9763)")
     li.add_argument("--duration", type=_positive_float)
     li.add_argument("--json", action="store_true", help="print only the final JSON summary")
+
+    rp = sub.add_parser("replay", help="a capture through the same pipeline and outputs")
+    rp.add_argument("capture", type=Path)
+    rp.add_argument("--udp", action="append", metavar="HOST:PORT")
+    rp.add_argument("--vmc", action="append", metavar="HOST:PORT")
+    rp.add_argument("--mxtp", action="append", metavar="HOST:PORT")
+    rp.add_argument("--udp-rate", type=_positive_float, default=60.0)
+    rp.add_argument("--record", type=Path, metavar="FILE.bvh")
+    rp.add_argument("--bvh-fps", type=_positive_float, default=24.0)
+    rp.add_argument("--euler-csv", type=Path)
 
     de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
     de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
@@ -160,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return run_host(args.url, args.udp, args.udp_rate, args.rate, args.mode, args.duration,
                         args.stats_json, args.status_every, args.record, args.bvh_fps,
-                        args.vmc, args.mxtp)
+                        args.vmc, args.mxtp, args.capture, args.euler_csv)
     if args.command == "listen":
         from .hosting import run_listen
 
@@ -169,6 +181,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                       "vmc": "127.0.0.1:39539",
                                                       "mxtp": "127.0.0.1:9763"}[fmt]
         return run_listen(where, args.duration, args.json, fmt)
+    if args.command == "replay":
+        from .hosting import run_replay
+
+        return run_replay(args.capture, args.udp, args.vmc, args.mxtp, args.udp_rate,
+                          args.record, args.bvh_fps, args.euler_csv)
     if args.command == "demo":
         from .hosting import run_demo
 

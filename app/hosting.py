@@ -48,12 +48,14 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: str,
              duration: float | None, stats_json: Path | None, status_every: float,
              record: Path | None = None, bvh_fps: float = 24.0, vmc: list[str] | None = None,
-             mxtp: list[str] | None = None) -> int:
+             mxtp: list[str] | None = None, capture: Path | None = None,
+             euler_csv: Path | None = None) -> int:
     try:
         config = DaemonConfig(url, rate_hz=rate, output_mode=MODES[mode],
                               udp=_addresses(udp, NATIVE_PORT), udp_rate_hz=udp_rate,
                               vmc=_addresses(vmc, 39539), mxtp=_addresses(mxtp, 9763),
-                              record_bvh=record, bvh_fps=bvh_fps)
+                              record_bvh=record, bvh_fps=bvh_fps, capture=capture,
+                              euler_csv=euler_csv)
         daemon = Daemon(config)
     except ValueError as e:
         print(f"suitlink host: {e}", file=sys.stderr)
@@ -169,3 +171,48 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
         listener.close()
     print(json.dumps({"daemon": status, "udp": summary}), flush=True)
     return 0 if status["poses"] > 0 else 1
+
+
+def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: list[str] | None,
+               udp_rate: float, record: Path | None, bvh_fps: float,
+               euler_csv: Path | None) -> int:
+    """A capture through the same pipeline and outputs, as fast as it goes."""
+    from .host.bvh_recorder import BvhRecorder
+    from .host.capture import CaptureError, replay
+    from .host.euler_csv import EulerCsv
+    from .host.outputs import UdpOutput
+    from .host.pipeline import Pipeline, Pose
+
+    try:
+        pipeline = Pipeline()
+        outputs = [UdpOutput(list(_addresses(d, port)), udp_rate, fmt, pipeline.model)
+                   for fmt, d, port in (("native", udp, NATIVE_PORT), ("vmc", vmc, 39539),
+                                        ("mxtp", mxtp, 9763)) if d]
+        recorder = BvhRecorder(record, pipeline.model, bvh_fps) if record else None
+        euler = EulerCsv(euler_csv) if euler_csv else None
+    except ValueError as e:
+        print(f"suitlink replay: {e}", file=sys.stderr)
+        return 2
+
+    def on_pose(pose: Pose) -> None:
+        t = pose.device_time_us / 1e6
+        for o in outputs:
+            o.offer(pose, t, time.time_ns() // 1000)
+        if recorder is not None and pose.calibrated:
+            recorder.offer(pose)
+        if euler is not None:
+            euler.write(pose)
+
+    try:
+        report = replay(path, pipeline, on_pose)
+    except CaptureError as e:
+        print(f"suitlink replay: {e}", file=sys.stderr)
+        return 2
+    finally:
+        for sink in (recorder, euler, *outputs):
+            if sink is not None:
+                sink.close()
+    print(json.dumps({"chunks": report.chunks, "frames": report.frames, "poses": report.poses,
+                      "truncated": report.truncated, "decoder": report.decoder,
+                      "bvh_frames": recorder.frames if recorder else None}), flush=True)
+    return 0

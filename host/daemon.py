@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..protocol import OrientationFrame, RawFrame
+from ..protocol import OrientationFrame, RawFrame, encode
 from ..protocol.catalogue import OutputMode
 from ..protocol.host_session import (
     Configured,
@@ -33,6 +33,8 @@ from ..protocol.host_session import (
 )
 from ..transport import Link, LinkError, open_link
 from .bvh_recorder import BvhRecorder
+from .capture import CONFIG, RESTART, ROUTER, CaptureWriter
+from .euler_csv import EulerCsv
 from .outputs import UdpOutput
 from .pipeline import Pipeline, Pose
 
@@ -53,6 +55,8 @@ class DaemonConfig:
     auto_calibrate_s: float = 1.5
     record_bvh: Path | None = None
     bvh_fps: float = 24.0
+    capture: Path | None = None
+    euler_csv: Path | None = None
     link_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -91,6 +95,9 @@ class Daemon:
                                               self.pipeline.model))
         self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
             if config.record_bvh is not None else None
+        self.capture = CaptureWriter(config.capture) if config.capture is not None else None
+        self.euler = EulerCsv(config.euler_csv) if config.euler_csv is not None else None
+        self.on_pose: Callable[[Pose], None] | None = None  #: called with every pose
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
@@ -133,9 +140,19 @@ class Daemon:
             self._lost(now, f"link error: {e}")
             return
         arrival = self.clock()
+        self._capture(now, data, ROUTER)
         events = self.session.receive_data(data, now) + self.session.tick(now)
         for ev in events:
             self._on_event(ev, now, arrival)
+
+    def _capture(self, now: float, data: bytes, kind: int) -> None:
+        if self.capture is None:
+            return
+        try:
+            self.capture.write(now, data, kind)
+        except OSError as e:  # disk full: stop capturing, keep running
+            self.errors.append(f"{now:.2f}s capture stopped: {e}")
+            self.capture = None
 
     def _open(self, now: float) -> None:
         try:
@@ -151,6 +168,7 @@ class Daemon:
         self.session = self._new_session()
         self.session.connect(now)
         self.pipeline.restart()
+        self._capture(now, b"", RESTART)
 
     def _lost(self, now: float, why: str) -> None:
         self.stats.link_losses += 1
@@ -169,9 +187,11 @@ class Daemon:
     def _on_event(self, ev: object, now: float, arrival: float) -> None:
         if isinstance(ev, (Connected, Configured)):
             self.pipeline.configure(ev.info)
+            self._capture(now, encode(ev.info, seq=0, time_us=0), CONFIG)
         elif isinstance(ev, DeviceRebooted):
             self.stats.reboots_seen += 1
             self.pipeline.restart()
+            self._capture(now, b"", RESTART)
         elif isinstance(ev, LinkLost):
             self._lost(now, f"session: {ev.reason}")
         elif isinstance(ev, StreamFrame):
@@ -191,6 +211,14 @@ class Daemon:
                 sent |= o.offer(pose, now, wall)
             if sent:
                 self.stats.latency_us.append((self.clock() - arrival) * 1e6)
+            if self.on_pose is not None:
+                self.on_pose(pose)
+            if self.euler is not None:
+                try:
+                    self.euler.write(pose)
+                except OSError as e:
+                    self.errors.append(f"{now:.2f}s Euler CSV stopped: {e}")
+                    self.euler = None
             if self.recorder is not None and pose.calibrated:
                 try:
                     self.recorder.offer(pose)
@@ -221,7 +249,8 @@ class Daemon:
 
     def close(self) -> None:
         self._close_link("at exit")
-        if self.recorder is not None:
-            self.recorder.close()
+        for sink in (self.recorder, self.capture, self.euler):
+            if sink is not None:
+                sink.close()
         for o in self.outputs:
             o.close()
