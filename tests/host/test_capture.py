@@ -16,6 +16,7 @@ from suitlink.fusion.skeleton import SEGMENTS
 from suitlink.host.capture import CaptureError, read_capture, replay
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.host.pipeline import Pipeline, Pose
+from support.hosting import run_simulated
 
 
 def live_run(tmp_path: Path, faults: str = "", seconds: float = 5.0) -> tuple[list[Pose], Path]:
@@ -30,12 +31,7 @@ def live_run(tmp_path: Path, faults: str = "", seconds: float = 5.0) -> tuple[li
                     clock=lambda: clock[0], link_factory=cable.factory)
     poses: list[Pose] = []
     daemon.on_pose = poses.append
-    t = 0.0
-    while t < seconds:
-        t += 0.005
-        clock[0] = t
-        cable.advance(t)
-        daemon.step(t)
+    run_simulated(daemon, cable, clock, seconds)
     daemon.close()
     return poses, cap
 

@@ -22,6 +22,7 @@ from suitlink.fusion.skeleton import SEGMENTS
 from suitlink.host import mxtp, vmc
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.host.listen import Listener
+from support.hosting import run_simulated
 
 
 def sink() -> socket.socket:
@@ -47,12 +48,7 @@ def run_daemon(seconds: float, **outputs: tuple[tuple[str, int], ...]) -> Daemon
     clock = [0.0]
     daemon = Daemon(DaemonConfig("mem://suit", **outputs), clock=lambda: clock[0],  # type: ignore[arg-type]
                     link_factory=cable.factory)
-    t = 0.0
-    while t < seconds:
-        t += 0.005
-        clock[0] = t
-        cable.advance(t)
-        daemon.step(t)
+    run_simulated(daemon, cable, clock, seconds)
     return daemon
 
 

@@ -26,3 +26,15 @@ def stream(link: Link, frames: int, rate: int = 100,
         got += [e for e in host.receive_data(data, now) + host.tick(now)
                 if isinstance(e, StreamFrame) and isinstance(e.frame.message, RawFrame)]
     return got, host
+
+
+def run_simulated(daemon, cable, clock: list[float], seconds: float,  # type: ignore[no-untyped-def]
+                  start: float = 0.0, dt: float = 0.005) -> float:
+    """Step a daemon and a SimulatedCable together on one simulated clock; returns the end time."""
+    t = start
+    for _ in range(round(seconds / dt)):
+        t += dt
+        clock[0] = t
+        cable.advance(t)
+        daemon.step(t)
+    return t
