@@ -102,29 +102,34 @@ def build_parser() -> argparse.ArgumentParser:
     ho = sub.add_parser("host", help="the daemon: read a router, fuse, stream poses over UDP",
                         description="Open the router's link (a serial path or pyserial URL, "
                         "usb://VID:PID, hid://VID:PID), fuse all 17 sensors, build the skeleton "
-                        "and stream native UDP datagrams (docs/outputs.md). Reconnects by itself.")
-    ho.add_argument("url", help="the router's link, e.g. /dev/ttyACM0 or socket://127.0.0.1:7000")
+                        "and stream native UDP, VMC and MXTP (docs/outputs.md); record BVH, "
+                        "captures and Euler CSV. Reconnects by itself. Every flag may also be "
+                        "given in a TOML file (--config); flags win.")
+    ho.add_argument("url", nargs="?", help="the router's link, e.g. /dev/ttyACM0 or "
+                    "socket://127.0.0.1:7000 (or 'url' in the config file)")
+    ho.add_argument("--config", type=Path, help="TOML file with any of these settings")
     ho.add_argument("--udp", action="append", metavar="HOST:PORT",
                     help="native UDP destination (repeatable; port defaults to 9750)")
     ho.add_argument("--vmc", action="append", metavar="HOST:PORT",
                     help="VMC (OSC) destination, repeatable (port defaults to 39539)")
     ho.add_argument("--mxtp", action="append", metavar="HOST:PORT",
                     help="Xsens-compatible MXTP destination, repeatable (port defaults to 9763)")
-    ho.add_argument("--udp-rate", type=_positive_float, default=60.0,
+    ho.add_argument("--udp-rate", type=_positive_float,
                     help="datagrams per second, every output (default 60)")
-    ho.add_argument("--rate", type=_rate, default=100, help="sample rate to configure, Hz")
-    ho.add_argument("--mode", choices=("raw", "orientation"), default="raw",
-                    help="raw: the host runs the EKF; orientation: the router does")
+    ho.add_argument("--rate", type=_rate, help="sample rate to configure, Hz (default 100)")
+    ho.add_argument("--mode", choices=("raw", "orientation"),
+                    help="raw (default): the host runs the EKF; orientation: the router does")
     ho.add_argument("--record", type=Path, metavar="FILE.bvh",
                     help="record the skeleton as BVH (from the first calibrated pose)")
-    ho.add_argument("--bvh-fps", type=_positive_float, default=24.0,
-                    help="BVH frames per second (default 24)")
+    ho.add_argument("--bvh-fps", type=_positive_float, help="BVH frames per second (default 24)")
     ho.add_argument("--capture", type=Path, help="append every byte received to this capture")
     ho.add_argument("--euler-csv", type=Path, help="write every pose's Euler angles here")
+    ho.add_argument("--control", metavar="HOST:PORT",
+                    help="local control socket (loopback; see docs/outputs.md)")
     ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho.add_argument("--stats-json", type=Path, help="write the final status here as JSON")
-    ho.add_argument("--status-every", type=float, default=5.0,
-                    help="seconds between status lines on stderr (0: none)")
+    ho.add_argument("--status-every", type=float,
+                    help="seconds between status lines on stderr (default 5; 0: none)")
 
     li = sub.add_parser("listen", help="receive and check what the daemon sends over UDP")
     kind = li.add_mutually_exclusive_group()
@@ -170,9 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "host":
         from .hosting import run_host
 
-        return run_host(args.url, args.udp, args.udp_rate, args.rate, args.mode, args.duration,
-                        args.stats_json, args.status_every, args.record, args.bvh_fps,
-                        args.vmc, args.mxtp, args.capture, args.euler_csv)
+        return run_host(args)
     if args.command == "listen":
         from .hosting import run_listen
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
@@ -9,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import numpy as np
 
@@ -18,6 +20,7 @@ from .emulator.router import Router, RouterConfig
 from .emulator.runner import motion_source, serve
 from .fusion.euler import quat_to_euler
 from .fusion.skeleton import SEGMENTS
+from .host.config import ConfigError, load_config
 from .host.daemon import Daemon, DaemonConfig
 from .host.listen import Listener
 from .host.outputs import parse_address
@@ -45,22 +48,56 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
     return tuple(parse_address(v, default_port) for v in values or [])
 
 
-def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: str,
-             duration: float | None, stats_json: Path | None, status_every: float,
-             record: Path | None = None, bvh_fps: float = 24.0, vmc: list[str] | None = None,
-             mxtp: list[str] | None = None, capture: Path | None = None,
-             euler_csv: Path | None = None) -> int:
+_HOST_DEFAULTS: dict[str, Any] = {
+    "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
+    "record": None, "bvh_fps": 24.0, "capture": None, "euler_csv": None, "control": None,
+    "duration": None, "stats_json": None, "status_every": 5.0, "url": None,
+}
+
+
+def host_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """Defaults, then the config file, then the command line."""
+    settings = dict(_HOST_DEFAULTS)
+    if args.config is not None:
+        settings.update(load_config(args.config))
+    for key in _HOST_DEFAULTS:
+        value = getattr(args, key, None)
+        if value is not None:
+            settings[key] = value
+    if not settings["url"]:
+        raise ConfigError("no router link: give URL on the command line or url in --config")
+    return settings
+
+
+def _path(v: object) -> Path | None:
+    return Path(str(v)) if v is not None else None
+
+
+def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
+    path = _path
+    return DaemonConfig(
+        str(s["url"]), rate_hz=int(s["rate"]), output_mode=MODES[s["mode"]],
+        udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], 39539),
+        mxtp=_addresses(s["mxtp"], 9763), udp_rate_hz=float(s["udp_rate"]),
+        record_bvh=path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=path(s["capture"]),
+        euler_csv=path(s["euler_csv"]),
+        control=parse_address(s["control"], 9751) if s["control"] else None)
+
+
+def run_host(args: argparse.Namespace) -> int:
     try:
-        config = DaemonConfig(url, rate_hz=rate, output_mode=MODES[mode],
-                              udp=_addresses(udp, NATIVE_PORT), udp_rate_hz=udp_rate,
-                              vmc=_addresses(vmc, 39539), mxtp=_addresses(mxtp, 9763),
-                              record_bvh=record, bvh_fps=bvh_fps, capture=capture,
-                              euler_csv=euler_csv)
-        daemon = Daemon(config)
-    except ValueError as e:
+        settings = host_settings(args)
+        daemon = Daemon(_daemon_config(settings))
+    except (ValueError, OSError) as e:
         print(f"suitlink host: {e}", file=sys.stderr)
         return 2
     stop = _stop_on_signals()
+    reload = threading.Event()
+    signal.signal(signal.SIGHUP, lambda signum, frame: reload.set())
+    if daemon.control is not None:
+        print(f"control: {daemon.control.address[0]}:{daemon.control.address[1]}",
+              file=sys.stderr, flush=True)
+    duration, status_every = settings["duration"], float(settings["status_every"])
     start = time.monotonic()
     next_status = status_every
     try:
@@ -68,20 +105,35 @@ def run_host(url: str, udp: list[str] | None, udp_rate: float, rate: int, mode: 
             now = time.monotonic() - start
             if duration is not None and now >= duration:
                 break
+            if reload.is_set():
+                reload.clear()
+                _reload_outputs(daemon, args)
             daemon.step(now)
             if status_every and now >= next_status:
                 next_status += status_every
                 st = daemon.status()
                 print(f"{now:7.1f}s {st['state']:<11} frames {st['frames']} poses {st['poses']} "
-                      f"lost {st['decoder']['seq_lost']} reconnects {st['connects'] - 1} "
+                      f"lost {st['decoder']['seq_lost']} reconnects {max(st['connects'] - 1, 0)} "
                       f"latency {st['latency']}", file=sys.stderr, flush=True)
     finally:
         status = daemon.status()
         daemon.close()
-    if stats_json is not None:
-        stats_json.write_text(json.dumps(status, indent=1))
+    if settings["stats_json"] is not None:
+        Path(settings["stats_json"]).write_text(json.dumps(status, indent=1))
     print(json.dumps(status), flush=True)
     return 0
+
+
+def _reload_outputs(daemon: Daemon, args: argparse.Namespace) -> None:
+    """SIGHUP: read the config file again and replace the UDP outputs; keep everything else."""
+    try:
+        cfg = _daemon_config(host_settings(args))
+    except (ValueError, OSError) as e:
+        daemon.errors.append(f"reload refused: {e}")
+        print(f"suitlink host: reload refused: {e}", file=sys.stderr, flush=True)
+        return
+    daemon.replace_outputs(cfg)
+    print("suitlink host: outputs reloaded", file=sys.stderr, flush=True)
 
 
 def run_listen(address: str, duration: float | None, as_json: bool, fmt: str = "native") -> int:

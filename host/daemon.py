@@ -10,6 +10,7 @@ clock and the link factory are injected, so tests run it against the emulator in
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import deque
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..protocol import OrientationFrame, RawFrame, encode
-from ..protocol.catalogue import OutputMode
+from ..protocol.catalogue import Calibrate, CalibrationKind, CalibrationResult, OutputMode
 from ..protocol.host_session import (
     Configured,
     Connected,
@@ -29,11 +30,13 @@ from ..protocol.host_session import (
     HostConfig,
     HostSession,
     LinkLost,
+    Notice,
     StreamFrame,
 )
 from ..transport import Link, LinkError, open_link
 from .bvh_recorder import BvhRecorder
 from .capture import CONFIG, RESTART, ROUTER, CaptureWriter
+from .control import ControlServer
 from .euler_csv import EulerCsv
 from .outputs import UdpOutput
 from .pipeline import Pipeline, Pose
@@ -57,6 +60,7 @@ class DaemonConfig:
     bvh_fps: float = 24.0
     capture: Path | None = None
     euler_csv: Path | None = None
+    control: tuple[str, int] | None = None
     link_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -89,21 +93,32 @@ class Daemon:
         self.stats = DaemonStats()
         self.pipeline = Pipeline(auto_calibrate_s=config.auto_calibrate_s)
         self.outputs: list[UdpOutput] = []
-        for fmt, dests in (("native", config.udp), ("vmc", config.vmc), ("mxtp", config.mxtp)):
-            if dests:
-                self.outputs.append(UdpOutput(list(dests), config.udp_rate_hz, fmt,
-                                              self.pipeline.model))
+        self.outputs = self._make_outputs(config)
         self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
             if config.record_bvh is not None else None
         self.capture = CaptureWriter(config.capture) if config.capture is not None else None
         self.euler = EulerCsv(config.euler_csv) if config.euler_csv is not None else None
         self.on_pose: Callable[[Pose], None] | None = None  #: called with every pose
+        self.control = ControlServer(*config.control, self.command) if config.control else None
+        self.calibration: dict[str, Any] = {}
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
         self._backoff = config.backoff_min_s
         self.last_pose: Pose | None = None
         self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
+
+    def _make_outputs(self, config: DaemonConfig) -> list[UdpOutput]:
+        return [UdpOutput(list(dests), config.udp_rate_hz, fmt, self.pipeline.model)
+                for fmt, dests in (("native", config.udp), ("vmc", config.vmc),
+                                   ("mxtp", config.mxtp)) if dests]
+
+    def replace_outputs(self, config: DaemonConfig) -> None:
+        """New UDP outputs (SIGHUP); the link, the session and the pipeline go on."""
+        new = self._make_outputs(config)
+        for o in self.outputs:
+            o.close()
+        self.outputs = new
 
     def _new_session(self) -> HostSession:
         c = self.config
@@ -125,6 +140,8 @@ class Daemon:
 
     def step(self, now: float, read_timeout_s: float = 0.005) -> None:
         """One turn: (re)connect if due, read, run the session, push poses out."""
+        if self.control is not None:
+            self.control.poll()
         if self.link is None:
             if now < self._retry_at:
                 return
@@ -192,6 +209,11 @@ class Daemon:
             self.stats.reboots_seen += 1
             self.pipeline.restart()
             self._capture(now, b"", RESTART)
+        elif isinstance(ev, Notice) and isinstance(ev.frame.message, CalibrationResult):
+            r = ev.frame.message
+            self.calibration = {"kind": CalibrationKind(r.kind).name.lower(),
+                                "ok_mask": r.ok_mask, "failed_mask": r.failed_mask,
+                                "quality": r.quality, "state": "done"}
         elif isinstance(ev, LinkLost):
             self._lost(now, f"session: {ev.reason}")
         elif isinstance(ev, StreamFrame):
@@ -226,6 +248,64 @@ class Daemon:
                     self.errors.append(f"{now:.2f}s BVH recording stopped: {e}")
                     self.recorder = None
 
+    def command(self, line: str) -> str:
+        """One control command (see :mod:`.control`); returns the reply line."""
+        words = line.split()
+        if not words:
+            return json.dumps({"error": "empty command"})
+        cmd = words[0]
+        if cmd == "status":
+            return json.dumps(self.status())
+        if cmd == "metrics":
+            return self.metrics()
+        if cmd == "heading-reset":
+            if self.pipeline.s2s is None or self.last_pose is None:
+                return json.dumps({"error": "not calibrated yet"})
+            self.pipeline.heading_reset()
+            return json.dumps({"ok": "heading reset"})
+        if cmd == "calibrate" and len(words) >= 2:
+            kind = words[1]
+            if kind == "npose":
+                self.pipeline.request_calibration()
+                return json.dumps({"ok": "N-pose taken at the next sample"})
+            if kind in ("gyro", "mag"):
+                try:
+                    ms = int(words[2]) if len(words) > 2 else (2000 if kind == "gyro" else 15000)
+                except ValueError:
+                    return json.dumps({"error": f"duration {words[2]!r} is not whole ms"})
+                if not 100 <= ms <= 65535:
+                    return json.dumps({"error": "duration must be 100..65535 ms"})
+                if self.link is None:
+                    return json.dumps({"error": "no router connected"})
+                k = CalibrationKind.GYRO_BIAS if kind == "gyro" else CalibrationKind.MAGNETOMETER
+                self.session.request(Calibrate(int(k), (1 << 17) - 1, ms), self.clock())
+                self.calibration = {"kind": kind, "state": "running", "duration_ms": ms}
+                return json.dumps({"ok": f"{kind} calibration started for {ms} ms"})
+            return json.dumps({"error": f"unknown calibration {kind!r}: npose, gyro, mag"})
+        if cmd == "help":
+            return json.dumps({"commands": ["status", "metrics", "heading-reset",
+                                            "calibrate npose", "calibrate gyro [MS]",
+                                            "calibrate mag [MS]"]})
+        return json.dumps({"error": f"unknown command {cmd!r}; try help"})
+
+    def metrics(self) -> str:
+        """Counters and gauges in the Prometheus text format."""
+        st = self.status()
+        lines = [f"suitlink_streaming {int(st['state'] == 'streaming')}",
+                 f"suitlink_frames_total {st['frames']}", f"suitlink_poses_total {st['poses']}",
+                 f"suitlink_connects_total {st['connects']}",
+                 f"suitlink_link_losses_total {st['link_losses']}",
+                 f"suitlink_frames_lost_total {st['decoder']['seq_lost']}",
+                 f"suitlink_crc_errors_total {st['decoder']['crc_errors']}",
+                 f"suitlink_missing_samples_total {st['missing_samples']}"]
+        for o in st["outputs"]:
+            lines.append(f'suitlink_datagrams_sent_total{{format="{o["format"]}"}} {o["sent"]}')
+            lines.append(f'suitlink_send_errors_total{{format="{o["format"]}"}} '
+                         f'{o["send_errors"]}')
+        for k, v in st["latency"].items():
+            lines.append(f'suitlink_latency_us{{quantile="{k}"}} {v:.1f}')
+        return "\n".join(lines)
+
     def status(self) -> dict[str, Any]:
         """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency."""
         p = self.pipeline.stats
@@ -235,6 +315,7 @@ class Daemon:
             "connects": self.stats.connects, "link_losses": self.stats.link_losses,
             "open_failures": self.stats.open_failures, "reboots_seen": self.stats.reboots_seen,
             "frames": self.stats.frames, "poses": self.stats.poses,
+            "rate_hz": self.pipeline.info.rate_hz if self.pipeline.info else None,
             "calibrated": self.pipeline.s2s is not None,
             "decoder": d.as_dict(),
             "missing_samples": p.missing_samples, "saturated_samples": p.saturated_samples,
@@ -245,10 +326,36 @@ class Daemon:
             "latency": self.stats.latency_percentiles(),
             "bvh_frames": self.recorder.frames if self.recorder is not None else None,
             "recent_errors": list(self.errors)[-5:],
+            "calibration": self.calibration,
+            "sensors": self._sensor_states(),
         }
+
+    def _sensor_states(self) -> list[str]:
+        """Per sensor: ok, lost (not seen for 0.5 s), saturated or mag-disturbed (this sample)."""
+        pose = self.last_pose
+        if pose is None:
+            return []
+        from ..protocol.catalogue import SensorStatusBits
+
+        seen = self.pipeline.stats.last_seen_us
+        out = []
+        for i in range(17):
+            if seen[i] < 0 or pose.device_time_us - seen[i] > 500_000:
+                out.append("lost")
+            elif not pose.present[i]:
+                out.append("stale")
+            elif pose.status[i] & SensorStatusBits.SATURATED:
+                out.append("saturated")
+            elif pose.status[i] & SensorStatusBits.MAG_DISTURBED:
+                out.append("magnetic disturbance")
+            else:
+                out.append("ok")
+        return out
 
     def close(self) -> None:
         self._close_link("at exit")
+        if self.control is not None:
+            self.control.close()
         for sink in (self.recorder, self.capture, self.euler):
             if sink is not None:
                 sink.close()

@@ -143,6 +143,13 @@ class Pipeline:
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
 
+    def heading_reset(self) -> None:
+        """Turn the whole body to face north (Unity's forward) again; tilt is untouched."""
+        if self.s2s is None:
+            raise RuntimeError("heading reset needs a calibration first")
+        pelvis = mul(self.reset_q, self.s2s.apply(self._q_sensors))[0]
+        self.reset_q = mul(heading_reset(pelvis, np.pi / 2), self.reset_q)
+
     def calibrate_to(self, q_segments17: Array) -> None:
         """Calibrate against a known pose: the 17 sensed segments' true orientations (→ ENU) at
         the latest sample (a pose measured some other way, or an emulator's ground truth)."""

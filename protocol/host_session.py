@@ -373,6 +373,10 @@ class HostSession:
                 host_s = self.estimate.device_to_host_us(dev_us) / 1e6
             self._events.append(StreamFrame(frame, dev_us, host_s))
             return
+        if frame.is_response and isinstance(msg, CalibrationResult):
+            # the end of a CALIBRATE whose ACK already closed the request
+            self._events.append(Notice(frame))
+            return
         if frame.is_response:
             p = self._pending.get(frame.ref_seq)
             if p is None:
