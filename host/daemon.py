@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 
 from ..protocol import OrientationFrame, RawFrame, encode
-from ..protocol.catalogue import Calibrate, CalibrationKind, CalibrationResult, OutputMode
+from ..protocol.catalogue import (
+    Calibrate,
+    CalibrationKind,
+    CalibrationResult,
+    OutputMode,
+    Status,
+)
 from ..protocol.host_session import (
     Configured,
     Connected,
@@ -101,6 +107,7 @@ class Daemon:
         self.on_pose: Callable[[Pose], None] | None = None  #: called with every pose
         self.control = ControlServer(*config.control, self.command) if config.control else None
         self.calibration: dict[str, Any] = {}
+        self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
@@ -209,6 +216,11 @@ class Daemon:
             self.stats.reboots_seen += 1
             self.pipeline.restart()
             self._capture(now, b"", RESTART)
+        elif isinstance(ev, Notice) and isinstance(ev.frame.message, Status):
+            for rec in ev.frame.message.sensors:
+                self.sensor_health[rec.sensor] = {
+                    "battery_pct": rec.battery_pct, "rssi_dbm": rec.rssi_dbm,
+                    "temperature_c": rec.temperature_cc / 100, "radio_lost": rec.radio_lost}
         elif isinstance(ev, Notice) and isinstance(ev.frame.message, CalibrationResult):
             r = ev.frame.message
             self.calibration = {"kind": CalibrationKind(r.kind).name.lower(),
@@ -328,6 +340,7 @@ class Daemon:
             "recent_errors": list(self.errors)[-5:],
             "calibration": self.calibration,
             "sensors": self._sensor_states(),
+            "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
         }
 
     def _sensor_states(self) -> list[str]:

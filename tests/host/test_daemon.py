@@ -113,3 +113,41 @@ def test_udp_goes_out_at_its_rate_and_dead_destinations_cost_nothing() -> None:
     np.testing.assert_allclose(np.linalg.norm(got[-1].rotations_xyzw, axis=1), 1, atol=1e-5)
     assert daemon.session.state.value == "streaming"
     rx.close()
+
+
+def test_injected_damage_equals_what_the_daemon_counts() -> None:
+    daemon, cable, clock = rig("bitflip=2e-4,drop=1e-4,junk=3,stall=0.4@2")
+    run(daemon, cable, 6.0, clock=clock)
+    # one last clean frame, so a damaged final frame shows as a gap too
+    cable.router.session.send(cable.router.session.info, cable.router.device_us(clock[0]))
+    daemon.session.receive_data(cable.router.session.data_to_send(), clock[0])
+    c = cable.router.counters
+    st = daemon.status()
+    assert c.frames_damaged > 5 and c.junk_bursts > 5 and c.stalls == 1
+    assert st["decoder"]["seq_lost"] == c.frames_damaged + c.frames_lost_link
+    assert st["sensor_health"]["6"]["battery_pct"] <= 100
+    assert st["state"] == "streaming"
+
+
+def test_every_missing_sensor_sample_is_counted() -> None:
+    daemon, cable, clock = rig("dropout=6:3-4,loss=0.01")
+    run(daemon, cable, 6.0, clock=clock)
+    c = cable.router.counters
+    # every sensor sample the router left out is one the pipeline found missing
+    assert daemon.pipeline.stats.missing_samples == sum(c.per_sensor_missing) > 100
+    assert daemon.status()["sensors"] == ["ok"] * 17  # all back after the dropout
+
+
+def test_back_within_a_second_of_the_links_return() -> None:
+    daemon, cable, clock = rig()
+    t = run(daemon, cable, 3.0, clock=clock)
+    cable.unplug()
+    t = run(daemon, cable, 4.0, start=t, clock=clock)  # long enough for the backoff to cap
+    cable.plug()
+    back = t
+    while not (daemon.stats.connects == 2 and daemon.session.state.value == "streaming"):
+        t = run(daemon, cable, 0.005, start=t, clock=clock)
+        assert t - back < 1.0 + 0.3, "not streaming again within a second (plus a handshake)"
+    poses = daemon.stats.poses
+    run(daemon, cable, 0.5, start=t, clock=clock)
+    assert daemon.stats.poses > poses + 40
