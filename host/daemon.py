@@ -67,6 +67,7 @@ class DaemonConfig:
     capture: Path | None = None
     euler_csv: Path | None = None
     control: tuple[str, int] | None = None
+    max_backlog: int = 4  #: more stream frames than this in one read: pose only the newest
     link_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -108,6 +109,8 @@ class Daemon:
         self.control = ControlServer(*config.control, self.command) if config.control else None
         self.calibration: dict[str, Any] = {}
         self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
+        self._index = 0
+        self._pose_from = -1
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
@@ -166,7 +169,13 @@ class Daemon:
         arrival = self.clock()
         self._capture(now, data, ROUTER)
         events = self.session.receive_data(data, now) + self.session.tick(now)
-        for ev in events:
+        # Bounded latency: when the CPU fell behind and a read brings a backlog, every frame is
+        # still fused (the filter needs every sample) but only the newest becomes a pose; the
+        # others are dropped from the skeleton and the outputs, and counted.
+        frames = [i for i, ev in enumerate(events) if isinstance(ev, StreamFrame)]
+        self._pose_from = frames[-1] if len(frames) > self.config.max_backlog else -1
+        for i, ev in enumerate(events):
+            self._index = i
             self._on_event(ev, now, arrival)
 
     def _capture(self, now: float, data: bytes, kind: int) -> None:
@@ -233,8 +242,9 @@ class Daemon:
             if not isinstance(msg, (RawFrame, OrientationFrame)):
                 return
             self.stats.frames += 1
+            want = self._index >= self._pose_from
             pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
-                                      arrival)
+                                      arrival, want_pose=want)
             if pose is None:
                 return
             self.stats.poses += 1
@@ -330,7 +340,8 @@ class Daemon:
             "rate_hz": self.pipeline.info.rate_hz if self.pipeline.info else None,
             "calibrated": self.pipeline.s2s is not None,
             "decoder": d.as_dict(),
-            "missing_samples": p.missing_samples, "saturated_samples": p.saturated_samples,
+            "missing_samples": p.missing_samples, "poses_skipped": p.poses_skipped,
+            "saturated_samples": p.saturated_samples,
             "mag_disturbed_samples": p.mag_disturbed_samples,
             "outputs": [{"format": o.format, "destinations": [f"{h}:{pt}" for h, pt in o.destinations],
                          "sent": o.stats.sent, "send_errors": o.stats.send_errors,

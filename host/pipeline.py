@@ -66,6 +66,7 @@ class PipelineStats:
     saturated_samples: int = 0
     mag_disturbed_samples: int = 0
     dt_anomalies: int = 0  #: sample gaps outside 0.2–5 periods (clamped)
+    poses_skipped: int = 0  #: frames fused but not posed, because newer ones were waiting
     last_seen_us: list[int] = field(default_factory=lambda: [-1] * N)
 
 
@@ -98,7 +99,9 @@ class Pipeline:
         self._calibrate_at_us = -1
 
     def push(self, frame_msg: RawFrame | OrientationFrame, seq: int, device_time_us: int,
-             host_time_s: float | None, arrival_s: float) -> Pose | None:
+             host_time_s: float | None, arrival_s: float, want_pose: bool = True) -> Pose | None:
+        """Fuse one frame (always: the filter must see every sample) and, if ``want_pose``,
+        build its pose; a frame fused without a pose is counted in ``poses_skipped``."""
         info = self.info
         if info is None:
             return None
@@ -125,6 +128,9 @@ class Pipeline:
             self.s2s is None and device_time_us - self._first_us >= self.auto_calibrate_s * 1e6)
         if due:
             self.calibrate(q)
+        if not want_pose:
+            st.poses_skipped += 1
+            return None
         if self.s2s is not None:
             segs = mul(self.reset_q, self.s2s.apply(q))
             calibrated = True

@@ -151,3 +151,21 @@ def test_back_within_a_second_of_the_links_return() -> None:
     poses = daemon.stats.poses
     run(daemon, cable, 0.5, start=t, clock=clock)
     assert daemon.stats.poses > poses + 40
+
+
+def test_a_backlog_is_fused_but_only_its_newest_frame_is_posed() -> None:
+    daemon, cable, clock = rig()
+    run(daemon, cable, 2.0, clock=clock)
+    frames0, poses0 = daemon.pipeline.stats.frames, daemon.stats.poses
+    # the daemon stalls for half a second while the router keeps sampling
+    t = clock[0]
+    for _ in range(100):
+        t += 0.005
+        clock[0] = t
+        cable.advance(t)
+    daemon.step(t)  # one read brings the whole backlog
+    fused = daemon.pipeline.stats.frames - frames0
+    assert fused >= 45  # every sample went through the filter...
+    assert daemon.stats.poses - poses0 == 1  # ...but one pose, the newest, went out
+    assert daemon.pipeline.stats.poses_skipped == fused - 1
+    assert daemon.status()["poses_skipped"] == fused - 1
