@@ -82,6 +82,13 @@ def test_sighup_moves_the_outputs_and_flags_win(tmp_path: Path) -> None:
                        'status_every = 0\n')
         host.send_signal(signal.SIGHUP)
         assert count(b, 3.0) > 60  # the new destination gets the stream
+        a.setblocking(False)
+        while True:  # what reached the old one before the reload
+            try:
+                a.recv(2048)
+            except BlockingIOError:
+                break
+        a.settimeout(0.05)
         assert count(a, 1.0) == 0  # and the old one no longer does
         host.send_signal(signal.SIGTERM)
         out, err = host.communicate(timeout=30)
