@@ -34,17 +34,14 @@ def mul(a: npt.ArrayLike, b: npt.ArrayLike) -> Array:
     """Hamilton product a ⊗ b (apply b, then a)."""
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)
-    w1, x1, y1, z1 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    w2, x2, y2, z2 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
-    )
+    # a ⊗ b = L(a) b, with L(a) gathered from a in one call (numpy's cost is per call)
+    left = a[..., _L_IDX] * _L_SGN
+    out: Array = np.matmul(left, b[..., None])[..., 0]
+    return out
+
+
+_L_IDX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_L_SGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], np.float64)
 
 
 def conj(q: npt.ArrayLike) -> Array:
