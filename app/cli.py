@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output mode at power-up (the host may change it)")
     em.add_argument("--site", metavar="FIELD_UT,DIP_DEG[,DECL_DEG]",
                     help="the local geomagnetic field (default 49,65: central Europe)")
+    em.add_argument("--misbehave", default="", metavar="KIND,...",
+                    help="deliberate protocol faults for conformance testing: bad_crc, "
+                         "skip_seq, wrong_nack, late_reply, rate_off")
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
@@ -149,6 +152,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--bvh-fps", type=_positive_float, default=24.0)
     rp.add_argument("--euler-csv", type=Path)
 
+    co = sub.add_parser("conformance", help="the protocol's conformance checks against a device",
+                        description="Run every check against the device on URL (any link of "
+                        "suitlink host) and print each with its evidence; exit 0 only if all "
+                        "pass.")
+    co.add_argument("url")
+    co.add_argument("--json", type=Path, help="write the report here")
+    co.add_argument("--stream-seconds", type=_positive_float, default=3.0)
+
     de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
     de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
                     help="as for suitlink emulate")
@@ -184,6 +195,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                       "vmc": "127.0.0.1:39539",
                                                       "mxtp": "127.0.0.1:9763"}[fmt]
         return run_listen(where, args.duration, args.json, fmt)
+    if args.command == "conformance":
+        from .hosting import run_conformance_cli
+
+        return run_conformance_cli(args.url, args.json, args.stream_seconds)
     if args.command == "replay":
         from .hosting import run_replay
 
@@ -199,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_emulate(pty=args.pty, tcp=args.tcp, usb=args.usb, rate=args.rate, motion=args.motion,
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
                            truth=args.truth, duration=args.duration, mode=args.mode,
-                           site=args.site)
+                           site=args.site, misbehave=args.misbehave)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

@@ -53,7 +53,8 @@ def _parse_site(text: str) -> Site:
 
 def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
-                duration: float | None, mode: str, site: str | None = None) -> int:
+                duration: float | None, mode: str, site: str | None = None,
+                misbehave: str = "") -> int:
     try:
         rates = default_device_info().rates_hz
         if rate not in rates:
@@ -62,7 +63,8 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         source = motion_source(motion, bvh_map)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
         router = Router(source, RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode],
-                                             site=where, record_truth=truth is not None), plan)
+                                             site=where, record_truth=truth is not None,
+                                             misbehave=misbehave), plan)
         endpoint: PtyEndpoint | TcpEndpoint
         if tcp is not None:
             endpoint = TcpEndpoint(*_parse_tcp(tcp))
@@ -73,7 +75,7 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         else:
             endpoint = PtyEndpoint()
             print(f"pty: {endpoint.path}", flush=True)
-    except (BvhError, MotionError, FaultError, LinkError) as e:
+    except (BvhError, MotionError, FaultError, LinkError, ValueError) as e:
         print(f"suitlink emulate: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()

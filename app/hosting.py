@@ -268,3 +268,25 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
                       "truncated": report.truncated, "decoder": report.decoder,
                       "bvh_frames": recorder.frames if recorder else None}), flush=True)
     return 0
+
+
+def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> int:
+    from .host.conformance import run_conformance
+    from .transport import open_link
+
+    try:
+        link = open_link(url)
+    except LinkError as e:
+        print(f"suitlink conformance: {e}", file=sys.stderr)
+        return 2
+    try:
+        report = run_conformance(link, stream_s=stream_s)
+    except LinkError as e:
+        print(f"suitlink conformance: the link failed during the checks: {e}", file=sys.stderr)
+        return 1
+    finally:
+        link.close()
+    print(report.text(), flush=True)
+    if json_path is not None:
+        json_path.write_text(json.dumps(report.as_dict(), indent=1))
+    return 0 if report.passed else 1

@@ -42,6 +42,7 @@ from ..protocol.device_session import (
     StatusRequested,
 )
 from .faults import FaultCounters, FaultPlan, LinkFaults
+from .misbehave import Misbehaviour
 from .motion import MotionClip
 from .sensors import Ranges, SensorErrors, Site, Suit
 
@@ -73,6 +74,7 @@ class RouterConfig:
     errors: SensorErrors = dataclasses.field(default_factory=SensorErrors)
     site: Site = dataclasses.field(default_factory=Site)
     record_truth: bool = False
+    misbehave: str = ""  #: see :mod:`.misbehave` (for conformance testing)
 
 
 @dataclass
@@ -97,6 +99,7 @@ class Router:
                                    output_mode=int(c.output_mode))
         self.session = DeviceSession(info)
         self._link = LinkFaults(self.faults, self.counters, c.seed + 7)
+        self.misbehaviour = Misbehaviour.parse(c.misbehave)
         self._rng = np.random.default_rng(c.seed + 3)
         self._boot_host_s = 0.0
         self._reboots_done = 0
@@ -147,7 +150,7 @@ class Router:
     def data_to_send(self, host_s: float) -> bytes:
         dt = max(host_s - self._last_t_s, 0.0)
         self._last_t_s = host_s
-        wire = self.session.data_to_send()
+        wire = self.misbehaviour.apply(self.session.data_to_send(), host_s)
         self.counters.frames_sent += wire.count(b"\x00") // 2
         return self._link.apply(wire, host_s, dt)
 
@@ -159,7 +162,7 @@ class Router:
         now = self.device_us(host_s)
         for ev in self.session.tick(now):
             self._on_event(ev, now)
-        period = 1e6 / self.session.info.rate_hz
+        period = 1e6 / self.session.info.rate_hz * self.misbehaviour.rate_factor
         sampling = self.session.streaming or self._calibration is not None
         if not sampling:
             self._next_us = now + period
