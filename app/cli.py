@@ -142,6 +142,12 @@ def build_parser() -> argparse.ArgumentParser:
     li.add_argument("--duration", type=_positive_float)
     li.add_argument("--json", action="store_true", help="print only the final JSON summary")
 
+    ct = sub.add_parser("ctl", help="send one command to a daemon's control socket",
+                        description="e.g. suitlink ctl 127.0.0.1:9751 calibrate npose; "
+                        "commands: status, metrics, heading-reset, calibrate npose|tpose|gyro|mag")
+    ct.add_argument("address", metavar="HOST:PORT")
+    ct.add_argument("words", nargs="+", metavar="COMMAND")
+
     rp = sub.add_parser("replay", help="a capture through the same pipeline and outputs")
     rp.add_argument("capture", type=Path)
     rp.add_argument("--udp", action="append", metavar="HOST:PORT")
@@ -199,6 +205,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .hosting import run_conformance_cli
 
         return run_conformance_cli(args.url, args.json, args.stream_seconds)
+    if args.command == "ctl":
+        from .hosting import run_ctl
+
+        return run_ctl(args.address, " ".join(args.words))
     if args.command == "replay":
         from .hosting import run_replay
 

@@ -81,7 +81,7 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         mxtp=_addresses(s["mxtp"], 9763), udp_rate_hz=float(s["udp_rate"]),
         record_bvh=path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=path(s["capture"]),
         euler_csv=path(s["euler_csv"]),
-        control=parse_address(s["control"], 9751) if s["control"] else None)
+        control=parse_address(s["control"], 9751, allow_zero=True) if s["control"] else None)
 
 
 def run_host(args: argparse.Namespace) -> int:
@@ -139,7 +139,7 @@ def _reload_outputs(daemon: Daemon, args: argparse.Namespace) -> None:
 def run_listen(address: str, duration: float | None, as_json: bool, fmt: str = "native") -> int:
     try:
         host, port = parse_address(address, {"native": NATIVE_PORT, "vmc": 39539,
-                                             "mxtp": 9763}[fmt])
+                                             "mxtp": 9763}[fmt], allow_zero=True)
         listener = Listener(host, port, fmt)
     except (ValueError, OSError) as e:
         print(f"suitlink listen: {e}", file=sys.stderr)
@@ -290,3 +290,25 @@ def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> in
     if json_path is not None:
         json_path.write_text(json.dumps(report.as_dict(), indent=1))
     return 0 if report.passed else 1
+
+
+def run_ctl(address: str, line: str) -> int:
+    """One command to a daemon's control socket; prints the reply."""
+    import socket
+
+    try:
+        host, port = parse_address(address, 9751)
+        with socket.create_connection((host, port), timeout=5) as s:
+            s.sendall(line.encode() + b"\n")
+            reply = b""
+            while not reply.endswith(b"\n"):
+                chunk = s.recv(65536)
+                if not chunk:
+                    break
+                reply += chunk
+    except (ValueError, OSError) as e:
+        print(f"suitlink ctl: {address}: {e}", file=sys.stderr)
+        return 2
+    text = reply.decode().strip()
+    print(text)
+    return 1 if text.startswith('{"error"') else 0

@@ -287,9 +287,9 @@ class Daemon:
             return json.dumps({"ok": "heading reset"})
         if cmd == "calibrate" and len(words) >= 2:
             kind = words[1]
-            if kind == "npose":
-                self.pipeline.request_calibration()
-                return json.dumps({"ok": "N-pose taken at the next sample"})
+            if kind in ("npose", "tpose"):
+                self.pipeline.request_calibration(kind)
+                return json.dumps({"ok": f"{kind} taken at the next sample"})
             if kind in ("gyro", "mag"):
                 try:
                     ms = int(words[2]) if len(words) > 2 else (2000 if kind == "gyro" else 15000)
@@ -303,10 +303,12 @@ class Daemon:
                 self.session.request(Calibrate(int(k), (1 << 17) - 1, ms), self.clock())
                 self.calibration = {"kind": kind, "state": "running", "duration_ms": ms}
                 return json.dumps({"ok": f"{kind} calibration started for {ms} ms"})
-            return json.dumps({"error": f"unknown calibration {kind!r}: npose, gyro, mag"})
+            return json.dumps({"error": f"unknown calibration {kind!r}: npose, tpose, gyro, "
+                                        "mag"})
         if cmd == "help":
             return json.dumps({"commands": ["status", "metrics", "heading-reset",
-                                            "calibrate npose", "calibrate gyro [MS]",
+                                            "calibrate npose", "calibrate tpose",
+                                            "calibrate gyro [MS]",
                                             "calibrate mag [MS]"]})
         return json.dumps({"error": f"unknown command {cmd!r}; try help"})
 

@@ -16,10 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.calibration import SensorToSegment, heading_reset
+from ..fusion.calibration import SensorToSegment, heading_reset, pose_orientations
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
 from ..fusion.quaternion import mul, normalize
 from ..fusion.skeleton import (
+    SENSOR_NAMES,
     BodyModel,
     local_rotations,
     segments_from_sensors,
@@ -34,6 +35,8 @@ __all__ = ["Pipeline", "PipelineStats", "Pose"]
 
 Array = npt.NDArray[np.float64]
 N = 17
+_RIGHT_ARM = [SENSOR_NAMES.index(s) for s in ("RightUpperArm", "RightForeArm", "RightHand")]
+_LEFT_ARM = [SENSOR_NAMES.index(s) for s in ("LeftUpperArm", "LeftForeArm", "LeftHand")]
 
 
 @dataclass(frozen=True)
@@ -94,8 +97,11 @@ class Pipeline:
         """After a link loss or a reboot: keep the calibration, forget the timing."""
         self._last_us = None
 
-    def request_calibration(self) -> None:
-        """Take the next sample as an N-pose (sensor-to-segment and heading)."""
+    def request_calibration(self, pose: str = "npose") -> None:
+        """Take the next sample as an N-pose or T-pose (sensor-to-segment and heading)."""
+        if pose not in ("npose", "tpose"):
+            raise ValueError(f"unknown pose {pose!r}: npose or tpose")
+        self._pose = pose
         self._calibrate_at_us = -1
 
     def push(self, frame_msg: RawFrame | OrientationFrame, seq: int, device_time_us: int,
@@ -143,9 +149,13 @@ class Pipeline:
                     self.root_m, calibrated, from_device, present, status)
 
     def calibrate(self, q_sensors: Array | None = None) -> None:
-        """N-pose calibration now, facing north (Unity's forward), from these orientations."""
+        """Calibration now, in the requested pose (N-pose unless a T-pose was asked for),
+        facing north (Unity's forward), from these orientations."""
         q = self._q_sensors if q_sensors is None else q_sensors
-        self.s2s = SensorToSegment.from_pose(q, np.pi / 2)
+        pose = getattr(self, "_pose", "npose")
+        body = pose_orientations(N, pose, _RIGHT_ARM, _LEFT_ARM)  # type: ignore[arg-type]
+        self.s2s = SensorToSegment.from_pose(q, np.pi / 2, pose, body)  # type: ignore[arg-type]
+        self._pose = "npose"
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
 

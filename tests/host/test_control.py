@@ -66,3 +66,63 @@ def test_commands_over_the_control_socket() -> None:
 def test_control_is_loopback_only_unless_allowed() -> None:
     with pytest.raises(ValueError, match="only loopback"):
         ControlServer("0.0.0.0", 0, lambda s: s)
+
+
+def test_t_pose_calibration() -> None:
+    # The calibration itself, fed the sensors' true orientations (as ORIENTATION_FRAMEs):
+    # calibrated in the T-pose, the body must read as an N-pose once the arms are down.
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import Suit
+    from suitlink.fusion import quaternion as qt
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.protocol import OrientationFrame
+
+    suit = Suit(build_script("tpose:6,npose:4", 100.0), seed=2)
+    pipe = Pipeline(auto_calibrate_s=1e9)
+    pipe.configure(default_device_info(100))
+
+    def push(k: int):  # type: ignore[no-untyped-def]
+        q = np.round(suit.q_sensor[k] * (1 << 30)).astype(np.int64)
+        return pipe.push(OrientationFrame.from_slots(q), k, k * 10_000, None, 0.0)
+
+    for k in range(300):
+        push(k)
+    pipe.request_calibration("tpose")
+    for k in range(300, 950):
+        pose = push(k)
+    assert pose is not None and pose.calibrated
+    rel = qt.mul(qt.conj(pose.q_global[0]), pose.q_global)
+    assert np.degrees(qt.angle_between(rel, np.array([1.0, 0, 0, 0]))).max() < 0.5
+    with pytest.raises(ValueError, match="unknown pose"):
+        pipe.request_calibration("ipose")
+
+
+def test_suitlink_ctl_talks_to_a_running_daemon() -> None:
+    import signal
+    import subprocess
+    import sys
+
+    emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty"],
+                           stdout=subprocess.PIPE, text=True)
+    assert emu.stdout is not None
+    path = emu.stdout.readline().split(": ", 1)[1].strip()
+    host = subprocess.Popen([sys.executable, "-m", "suitlink", "host", path, "--control",
+                             "127.0.0.1:0", "--status-every", "0", "--duration", "30"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert host.stderr is not None
+        address = host.stderr.readline().split(": ", 1)[1].strip()
+        replies = []
+        for words in (["status"], ["calibrate", "npose"], ["fly"]):
+            r = subprocess.run([sys.executable, "-m", "suitlink", "ctl", address, *words],
+                               capture_output=True, text=True, timeout=30, check=False)
+            assert r.stdout, (words, r.returncode, r.stderr, address)
+            replies.append((r.returncode, json.loads(r.stdout)))
+        assert replies[0][0] == 0 and "state" in replies[0][1]
+        assert replies[1][0] == 0 and "npose" in replies[1][1]["ok"]
+        assert replies[2][0] == 1 and "unknown command" in replies[2][1]["error"]
+    finally:
+        host.send_signal(signal.SIGTERM)
+        host.communicate(timeout=30)
+        emu.send_signal(signal.SIGTERM)
+        emu.communicate(timeout=30)
