@@ -166,6 +166,20 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--json", type=Path, help="write the report here")
     co.add_argument("--stream-seconds", type=_positive_float, default=3.0)
 
+    an = sub.add_parser("analyze", help="the seed paper's error analysis between two recordings",
+                        description="Compare REFERENCE and CANDIDATE (BVH files, captures, or "
+                        "the emulator's ground-truth .npz): per bone and per axis RMSE and max "
+                        "error in degrees, and over all bones.")
+    an.add_argument("reference", type=Path)
+    an.add_argument("candidate", type=Path)
+    an.add_argument("--bones", nargs="+", help="only these bones (default: all in both)")
+    an.add_argument("--fps", type=_positive_float, default=24.0,
+                    help="compare at this frame rate (default 24, as in the seed)")
+    an.add_argument("--plot", type=Path, metavar="DIR", help="write trend plots (PNG) here")
+    an.add_argument("--plot-bones", nargs="+", default=["LeftShoulder", "LeftUpperLeg"],
+                    help="bones to plot (default: left shoulder and left thigh, as the paper)")
+    an.add_argument("--json", type=Path, help="write the report here")
+
     de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
     de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
                     help="as for suitlink emulate")
@@ -201,6 +215,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                       "vmc": "127.0.0.1:39539",
                                                       "mxtp": "127.0.0.1:9763"}[fmt]
         return run_listen(where, args.duration, args.json, fmt)
+    if args.command == "analyze":
+        from .analyze import run_analyze
+
+        return run_analyze(args.reference, args.candidate, args.bones, args.fps, args.plot,
+                           args.plot_bones, args.json)
     if args.command == "conformance":
         from .hosting import run_conformance_cli
 

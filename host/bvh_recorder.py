@@ -24,7 +24,7 @@ from ..fusion.quaternion import to_matrix
 from ..fusion.skeleton import PARENTS, SEGMENTS, BodyModel
 from .pipeline import Pose
 
-__all__ = ["BvhRecorder", "bvh_rotation_zxy"]
+__all__ = ["BvhRecorder", "bvh_rotation_zxy", "to_bvh_axes"]
 
 Array = npt.NDArray[np.float64]
 # body axes (x forward, y left, z up) → BVH axes (X left, Y up, Z forward): a cyclic permutation
@@ -35,6 +35,17 @@ _FRAMES_FIELD = 12
 _LEAVES = {"Head": (0.0, 0.0, 0.12), "RightHand": (0.0, 0.0, -0.10),
            "LeftHand": (0.0, 0.0, -0.10), "RightToe": (0.06, 0.0, 0.0),
            "LeftToe": (0.06, 0.0, 0.0)}
+
+
+def to_bvh_axes(q_local: npt.ArrayLike) -> Array:
+    """(…, 23, 4) parent-relative rotations (the root's global, ENU) → (…, 23, 3, 3) rotation
+    matrices as the BVH file holds them: joints in BVH axes, the root from its rest frame to
+    the BVH world (Y up, facing +Z)."""
+    m = _BODY_TO_BVH
+    q = np.asarray(q_local, np.float64)
+    rots: Array = m @ to_matrix(q) @ m.T
+    rots[..., 0, :, :] = _ENU_TO_BVH @ to_matrix(q[..., 0, :]) @ m.T
+    return rots
 
 
 def bvh_rotation_zxy(r: Array) -> Array:
@@ -62,7 +73,7 @@ class BvhRecorder:
         self._f.write(self._hierarchy())
         self._f.write("MOTION\nFrames: ")
         self._count_at = self._f.tell()
-        self._f.write(" " * _FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.6f}\n")
+        self._f.write(" " * _FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.8f}\n")
         self._f.flush()
 
     def _hierarchy(self) -> str:
@@ -114,12 +125,7 @@ class BvhRecorder:
         return True
 
     def _frame_line(self, pose: Pose) -> str:
-        m = _BODY_TO_BVH
-        local = to_matrix(pose.q_local)  # (23, 3, 3) in body axes
-        rots = m @ local @ m.T
-        # the root: body rest frame (BVH axes) → BVH world, through ENU
-        rots[0] = _ENU_TO_BVH @ to_matrix(pose.q_global[0]) @ m.T
-        angles = bvh_rotation_zxy(rots)
+        angles = bvh_rotation_zxy(to_bvh_axes(pose.q_local))
         pos = _ENU_TO_BVH @ pose.root_m * 100.0
         values = [*pos.tolist(), *angles.reshape(-1).tolist()]
         return " ".join(f"{v:.4f}" for v in values)
