@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--misbehave", default="", metavar="KIND,...",
                     help="deliberate protocol faults for conformance testing: bad_crc, "
                          "skip_seq, wrong_nack, late_reply, rate_off")
+    em.add_argument("--clock-start", type=int, default=0, metavar="US",
+                    help="the router's clock at boot, µs (e.g. 4294000000 to see the 2^32 wrap "
+                         "after about a second)")
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
@@ -243,7 +246,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_emulate(pty=args.pty, tcp=args.tcp, usb=args.usb, rate=args.rate, motion=args.motion,
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
                            truth=args.truth, duration=args.duration, mode=args.mode,
-                           site=args.site, misbehave=args.misbehave)
+                           site=args.site, misbehave=args.misbehave,
+                           clock_start=args.clock_start)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

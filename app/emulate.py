@@ -54,8 +54,10 @@ def _parse_site(text: str) -> Site:
 def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
                 duration: float | None, mode: str, site: str | None = None,
-                misbehave: str = "") -> int:
+                misbehave: str = "", clock_start: int = 0) -> int:
     try:
+        if not 0 <= clock_start < 1 << 32:
+            raise MotionError(f"--clock-start {clock_start}: must be in 0..2^32-1 µs")
         rates = default_device_info().rates_hz
         if rate not in rates:
             raise MotionError(f"--rate {rate}: the router offers {', '.join(map(str, rates))} Hz")
@@ -64,7 +66,8 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
         router = Router(source, RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode],
                                              site=where, record_truth=truth is not None,
-                                             misbehave=misbehave), plan)
+                                             misbehave=misbehave,
+                                             clock_start_us=clock_start), plan)
         endpoint: PtyEndpoint | TcpEndpoint
         if tcp is not None:
             endpoint = TcpEndpoint(*_parse_tcp(tcp))

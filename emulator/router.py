@@ -75,6 +75,7 @@ class RouterConfig:
     site: Site = dataclasses.field(default_factory=Site)
     record_truth: bool = False
     misbehave: str = ""  #: see :mod:`.misbehave` (for conformance testing)
+    clock_start_us: int = 0  #: the device clock at boot (near 2**32 to show the wrap soon)
 
 
 @dataclass
@@ -123,7 +124,8 @@ class Router:
 
     def device_us(self, host_s: float) -> int:
         """The router's clock: from its boot, on a crystal ``drift_ppm`` fast."""
-        return int((host_s - self._boot_host_s) * 1e6 * (1 + self.faults.drift_ppm * 1e-6))
+        return self.config.clock_start_us + \
+            int((host_s - self._boot_host_s) * 1e6 * (1 + self.faults.drift_ppm * 1e-6))
 
     @property
     def suit(self) -> Suit:

@@ -226,9 +226,11 @@ def run_conformance(link: Link, *, clock: Callable[[], float] = time.monotonic,
                                          "streaming"))
         period = 1e6 / rate
         off = int(np.sum(np.abs(d - period) > 0.2 * period))
+        wraps = int(np.sum(np.diff(dev) < 0))
         add(Check("timestamps", off == 0 and bool(np.all(d < 1 << 31)),
                   f"{off} of {len(d)} sample intervals off the period by > 20 %; monotonic "
-                  f"modulo 2^32 (the wrap rule of docs/protocol.md)"))
+                  f"modulo 2^32 (the wrap rule of docs/protocol.md); "
+                  f"{'the clock wrapped and the intervals held' if wraps else 'no wrap seen'}"))
     st = p.decoder.stats
     add(Check("crc_framing", st.crc_errors == 0 and st.version_errors == 0,
               f"{st.frames} frames, {st.crc_errors} CRC errors, {st.version_errors} version "

@@ -9,12 +9,12 @@ import sys
 
 import pytest
 
-from suitlink.host.conformance import run_conformance
+from suitlink.host.conformance import Report, run_conformance
 from suitlink.transport import open_link
 
 
-def against(misbehave: str = "") -> tuple[list[str], int]:
-    args = ["--misbehave", misbehave] if misbehave else []
+def against(misbehave: str = "", *extra: str) -> Report:
+    args = (["--misbehave", misbehave] if misbehave else []) + list(extra)
     emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty", *args],
                            stdout=subprocess.PIPE, text=True)
     assert emu.stdout is not None
@@ -25,12 +25,20 @@ def against(misbehave: str = "") -> tuple[list[str], int]:
     finally:
         emu.send_signal(signal.SIGTERM)
         emu.communicate(timeout=30)
-    return report.failed(), len(report.checks)
+    return report
 
 
 def test_the_emulator_conforms() -> None:
-    failed, n = against()
-    assert failed == [] and n >= 14
+    report = against()
+    assert report.failed() == [] and len(report.checks) >= 14
+
+
+def test_the_clock_wrap_is_seen_and_passes() -> None:
+    # the device clock starts 1.5 s before 2^32 µs: the stream wraps during the check
+    report = against("", "--clock-start", str((1 << 32) - 1_500_000))
+    assert report.failed() == []
+    ts = next(c for c in report.checks if c.name == "timestamps")
+    assert "the clock wrapped and the intervals held" in ts.evidence
 
 
 @pytest.mark.parametrize(("misbehave", "check"), [
@@ -41,7 +49,7 @@ def test_the_emulator_conforms() -> None:
     ("rate_off", "stream_rate"),
 ])
 def test_each_misbehaviour_fails_its_check(misbehave: str, check: str) -> None:
-    failed, _ = against(misbehave)
+    failed = against(misbehave).failed()
     assert check in failed, failed
 
 
