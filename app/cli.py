@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ._version import __version__
-from .fusion.offline import FILTERS
+from .fusion import FILTERS
 
 
 def _positive_float(text: str) -> float:

@@ -23,13 +23,13 @@ from .fusion.skeleton import SEGMENTS
 from .host.config import ConfigError, load_config
 from .host.daemon import Daemon, DaemonConfig
 from .host.listen import Listener
-from .host.outputs import parse_address
+from .host.outputs import FORMATS, make_outputs, parse_address
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint
 
 __all__ = ["run_demo", "run_host", "run_listen"]
 
-NATIVE_PORT = 9750
+NATIVE_PORT, VMC_PORT, MXTP_PORT = (FORMATS[f][1] for f in ("native", "vmc", "mxtp"))
 MODES = {"raw": OutputMode.RAW, "orientation": OutputMode.ORIENTATION}
 
 
@@ -74,13 +74,12 @@ def _path(v: object) -> Path | None:
 
 
 def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
-    path = _path
     return DaemonConfig(
         str(s["url"]), rate_hz=int(s["rate"]), output_mode=MODES[s["mode"]],
-        udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], 39539),
-        mxtp=_addresses(s["mxtp"], 9763), udp_rate_hz=float(s["udp_rate"]),
-        record_bvh=path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=path(s["capture"]),
-        euler_csv=path(s["euler_csv"]),
+        udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], VMC_PORT),
+        mxtp=_addresses(s["mxtp"], MXTP_PORT), udp_rate_hz=float(s["udp_rate"]),
+        record_bvh=_path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=_path(s["capture"]),
+        euler_csv=_path(s["euler_csv"]),
         control=parse_address(s["control"], 9751, allow_zero=True) if s["control"] else None)
 
 
@@ -138,8 +137,7 @@ def _reload_outputs(daemon: Daemon, args: argparse.Namespace) -> None:
 
 def run_listen(address: str, duration: float | None, as_json: bool, fmt: str = "native") -> int:
     try:
-        host, port = parse_address(address, {"native": NATIVE_PORT, "vmc": 39539,
-                                             "mxtp": 9763}[fmt], allow_zero=True)
+        host, port = parse_address(address, FORMATS[fmt][1], allow_zero=True)
         listener = Listener(host, port, fmt)
     except (ValueError, OSError) as e:
         print(f"suitlink listen: {e}", file=sys.stderr)
@@ -232,14 +230,13 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
     from .host.bvh_recorder import BvhRecorder
     from .host.capture import CaptureError, replay
     from .host.euler_csv import EulerCsv
-    from .host.outputs import UdpOutput
     from .host.pipeline import Pipeline, Pose
 
     try:
         pipeline = Pipeline()
-        outputs = [UdpOutput(list(_addresses(d, port)), udp_rate, fmt, pipeline.model)
-                   for fmt, d, port in (("native", udp, NATIVE_PORT), ("vmc", vmc, 39539),
-                                        ("mxtp", mxtp, 9763)) if d]
+        outputs = make_outputs({"native": _addresses(udp, NATIVE_PORT),
+                                "vmc": _addresses(vmc, VMC_PORT),
+                                "mxtp": _addresses(mxtp, MXTP_PORT)}, udp_rate, pipeline.model)
         recorder = BvhRecorder(record, pipeline.model, bvh_fps) if record else None
         euler = EulerCsv(euler_csv) if euler_csv else None
     except ValueError as e:

@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .protocol import DeviceInfo, RawFrame
+from .emulator.router import default_device_info
+from .protocol import RawFrame
 from .protocol.device_session import DeviceSession
 from .protocol.host_session import HostConfig, HostSession, StreamFrame
 
@@ -27,17 +28,6 @@ class LoopbackReport:
     decoder: dict[str, int]
 
 
-def default_device_info(rate_hz: int = 100) -> DeviceInfo:
-    return DeviceInfo(
-        fw_major=0, fw_minor=1, fw_patch=0, protocol_version=0x10, serial=1, sensor_count=17,
-        placements=tuple(range(17)), rates_hz=(60, 100, 120, 200, 240, 500, 1000),
-        acc_ranges_g=(2, 4, 8, 16), gyr_ranges_dps=(250, 500, 1000, 2000), mag_ranges_ut=(4900,),
-        rate_hz=rate_hz, acc_range_g=16, gyr_range_dps=2000, mag_range_ut=4900,
-        acc_lsb_g=16 / 32768, gyr_lsb_dps=2000 / 32768, mag_lsb_ut=4900 / 32768,
-        output_mode=1, streaming=0,
-    )
-
-
 def run_loopback(seconds: float, rate_hz: int, loss: float, seed: int) -> LoopbackReport:
     if not 0 <= loss < 1:
         raise ValueError(f"loss must be in [0, 1), got {loss}")
@@ -45,7 +35,7 @@ def run_loopback(seconds: float, rate_hz: int, loss: float, seed: int) -> Loopba
         raise ValueError(f"seconds must be > 0, got {seconds}")
     rng = random.Random(seed)
     gen = np.random.default_rng(seed)
-    dev = DeviceSession(default_device_info())
+    dev = DeviceSession(default_device_info(serial=1))
     host = HostSession(HostConfig(rate_hz=rate_hz, stream_on_connect=True))
     dt = 1.0 / rate_hz
     t = 0.0

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.quaternion import conj, from_axis_angle, from_matrix, mul, normalize
+from ..fusion.quaternion import from_axis_angle, from_matrix, mul, normalize, rotate, rotate_inverse
 from ..fusion.skeleton import DERIVED, PARENTS, SEGMENTS, slerp
 from .motion import MotionClip
 
@@ -348,7 +348,7 @@ def bvh_motion(bvh: Bvh, jmap: JointMap, rate_hz: float | None = None) -> Motion
         d_n = _n_pose_direction(seg)
         d_bvh = bvh.bone_direction(j)
         if d_n is not None and d_bvh is not None:
-            d_body = np.asarray(mul(mul(conj(b), np.array([0.0, *d_bvh])), b))[1:]
+            d_body = rotate_inverse(b, d_bvh)
             rest = _between(d_n, d_body)
         q[:, seg] = normalize(mul(mul(c, g[:, j]), mul(b, rest)))
         have[seg] = True
@@ -363,6 +363,6 @@ def bvh_motion(bvh: Bvh, jmap: JointMap, rate_hz: float | None = None) -> Motion
         missing = [SEGMENTS[i] for i in np.flatnonzero(~have)]
         raise BvhError(f"{bvh.source}: the joint map gives no joint for {', '.join(missing)}")
     root = bvh.root_position() * jmap.scale_m
-    root_enu = np.asarray(mul(mul(c, np.column_stack([np.zeros(frames), root])), conj(c)))[:, 1:]
+    root_enu = rotate(c, root)
     clip = MotionClip(bvh.rate_hz, q, root_enu, bvh.source)
     return clip if rate_hz is None else clip.resample(rate_hz)

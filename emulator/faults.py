@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["FaultCounters", "FaultError", "FaultPlan", "LinkFaults"]
 
@@ -154,10 +155,13 @@ class FaultCounters:
     radio_lost: int = 0  #: sensor samples lost on the radio (random loss)
     dropout_samples: int = 0  #: sensor samples missing because of a dropout fault
     magnet_samples: int = 0  #: sensor samples taken beside a magnet
-    per_sensor_missing: list[int] = field(default_factory=lambda: [0] * 17)
+    per_sensor_missing: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(17, np.int64))  #: per slot, either cause
 
     def as_dict(self) -> dict[str, object]:
-        return asdict(self)
+        out = asdict(self)
+        out["per_sensor_missing"] = self.per_sensor_missing.tolist()
+        return out
 
 
 class LinkFaults:

@@ -113,7 +113,11 @@ class Router:
         self._dropped_prev = np.zeros(N, bool)
         self._radio_lost = np.zeros(N, np.int64)
         self._gyro_offset = np.zeros((N, 3), np.int64)
-        self._mag_cal: dict[int, tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
+        # stored magnetometer calibrations, applied to every sample in one call: identity and
+        # zero offset for the sensors without one
+        self._mag_hard = np.zeros((N, 3))
+        self._mag_soft = np.tile(np.eye(3), (N, 1, 1))
+        self._mag_calibrated = np.zeros(N, bool)
         self._calibration: _Calibration | None = None
         self._fusion: EkfFixed | None = None
         self.truth: dict[str, list[object]] = {k: [] for k in
@@ -206,7 +210,14 @@ class Router:
                                              now + ev.duration_ms * 1000, [])
         elif isinstance(ev, MagCalibrationStored):
             r = ev.request
-            self._mag_cal[r.sensor] = (np.array(r.hard_iron_ut), np.array(r.soft_iron).reshape(3, 3))
+            self._store_mag_cal(r.sensor, np.array(r.hard_iron_ut),
+                                np.array(r.soft_iron).reshape(3, 3))
+
+    def _store_mag_cal(self, sensor: int, hard: npt.NDArray[np.float64],
+                       soft: npt.NDArray[np.float64]) -> None:
+        self._mag_hard[sensor] = hard
+        self._mag_soft[sensor] = soft
+        self._mag_calibrated[sensor] = True
 
     def _send_status(self, now: int, ref: int | None) -> None:
         self._last_status_us = now
@@ -244,7 +255,7 @@ class Router:
                 if not fit.good:
                     failed |= 1 << i
                     continue
-                self._mag_cal[i] = (fit.hard_iron_ut, fit.soft_iron / fit.field_ut *
+                self._store_mag_cal(i, fit.hard_iron_ut, fit.soft_iron / fit.field_ut *
                                     float(np.linalg.norm(self.config.site.field_enu())))
                 worst = max(worst, fit.residual_pct / 100)
                 ok |= 1 << i
@@ -261,9 +272,11 @@ class Router:
         self._sample_k += 1
         counts = sample.counts.astype(np.int64)
         counts[:, 3:6] -= self._gyro_offset
-        for i, (hard, soft) in self._mag_cal.items():
+        if self._mag_calibrated.any():
             lsb = self.session.info.mag_lsb_ut
-            counts[i, 6:9] = np.round(soft @ (counts[i, 6:9] * lsb - hard) / lsb).astype(np.int64)
+            fixed = np.einsum("nij,nj->ni", self._mag_soft, counts[:, 6:9] * lsb - self._mag_hard)
+            counts[:, 6:9] = np.where(self._mag_calibrated[:, None],
+                                      np.round(fixed / lsb).astype(np.int64), counts[:, 6:9])
         counts16 = np.clip(counts, -32768, 32767).astype(np.int16)
         if self._calibration is not None:
             self._calibration.samples.append(counts16)
@@ -284,8 +297,7 @@ class Router:
             present &= ~lost
             self._radio_lost += lost
             self.counters.radio_lost += int(lost.sum())
-        for s in np.flatnonzero(~present).tolist():
-            self.counters.per_sensor_missing[s] += 1
+        self.counters.per_sensor_missing += ~present
         status = np.where(sample.saturated, int(SensorStatusBits.SATURATED), 0).astype(np.uint8)
         for w in f.magnets:
             if w.active(t_s):

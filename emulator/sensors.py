@@ -121,6 +121,10 @@ class Suit:
                                     for _ in range(3 * N_SENSORS)]).reshape(N_SENSORS, 3, 3, 3)
         self.disturbance_ut = np.zeros((N_SENSORS, 3))  #: set by a magnetic-disturbance fault
         self._walk = np.zeros((N_SENSORS, 3))
+        # constants of every sample
+        self._root_rate = np.sqrt(clip.rate_hz)  # white noise: density × √(sample rate)
+        self._field_enu = self.site.field_enu()
+        self._lsb9 = np.repeat(np.array(self.ranges.lsb), 3)  # acc, gyr, mag × x y z
         self._precompute(seg_idx)
 
     def _mount_positions(self, seg_idx: npt.NDArray[np.intp], rng: np.random.Generator) -> Array:
@@ -162,19 +166,17 @@ class Suit:
         q_seg23, _ = clip.frame(k)
         yaw = mul(q_seg23[0], conj(clip.q[i, 0]))  # the loop's heading offset (identity at first)
         q_s = normalize(mul(yaw, self.q_sensor[i]))
-        root_dt = np.sqrt(1.0 / self.dt_s)
         self._walk += e.gyr_bias_walk * np.sqrt(self.dt_s) * rng.standard_normal((N_SENSORS, 3))
         gyr = self.rate[i] + self.gyr_bias + self._walk + \
-            e.gyr_noise_density * root_dt * rng.standard_normal((N_SENSORS, 3))
+            e.gyr_noise_density * self._root_rate * rng.standard_normal((N_SENSORS, 3))
         acc = self.force[i] + self.acc_bias + \
-            e.acc_noise_density * root_dt * rng.standard_normal((N_SENSORS, 3))
-        field = self.site.field_enu() + self.disturbance_ut
+            e.acc_noise_density * self._root_rate * rng.standard_normal((N_SENSORS, 3))
+        field = self._field_enu + self.disturbance_ut
         mag = rotate_inverse(q_s, field) + self.hard_iron + \
             e.mag_noise_ut * rng.standard_normal((N_SENSORS, 3))
         phys = np.concatenate([acc, gyr, mag], axis=1)  # (17, 9)
         phys = np.einsum("nkij,nkj->nki", self.distortion, phys.reshape(N_SENSORS, 3, 3))
-        lsb = np.repeat(np.array(self.ranges.lsb), 3)
-        raw = np.round(phys.reshape(N_SENSORS, 9) / lsb)
+        raw = np.round(phys.reshape(N_SENSORS, 9) / self._lsb9)
         saturated = np.any(np.abs(raw) > 32767, axis=1)
         counts = np.clip(raw, -32768, 32767).astype(np.int16)
         return SuitSample(counts, saturated, q_s, q_seg23)

@@ -7,11 +7,12 @@ given (rows outside ``valid`` are fed as zeros, which the twin skips as "no acce
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
+from . import FILTERS
 from .ekf import GRAVITY_M_S2, Ekf, EkfParams
 from .ekf_fixed import EkfFixed, SensorScales
 from .euler6 import Euler6
@@ -19,7 +20,7 @@ from .euler6 import Euler6
 __all__ = ["FILTERS", "FilterName", "fuse", "quantise"]
 
 FilterName = Literal["ekf", "ekf-fixed", "euler6"]
-FILTERS: tuple[FilterName, ...] = ("ekf", "ekf-fixed", "euler6")
+assert get_args(FilterName) == FILTERS
 Array = npt.NDArray[np.float64]
 
 

@@ -27,6 +27,7 @@ from ..protocol.catalogue import (
     CalibrationKind,
     CalibrationResult,
     OutputMode,
+    SensorStatusBits,
     Status,
 )
 from ..protocol.host_session import (
@@ -44,7 +45,7 @@ from .bvh_recorder import BvhRecorder
 from .capture import CONFIG, RESTART, ROUTER, CaptureWriter
 from .control import ControlServer
 from .euler_csv import EulerCsv
-from .outputs import UdpOutput
+from .outputs import UdpOutput, make_outputs
 from .pipeline import Pipeline, Pose
 
 __all__ = ["Daemon", "DaemonConfig", "DaemonStats"]
@@ -109,8 +110,6 @@ class Daemon:
         self.control = ControlServer(*config.control, self.command) if config.control else None
         self.calibration: dict[str, Any] = {}
         self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
-        self._index = 0
-        self._pose_from = -1
         self.session = self._new_session()
         self.link: Link | None = None
         self._retry_at = 0.0
@@ -119,9 +118,8 @@ class Daemon:
         self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
 
     def _make_outputs(self, config: DaemonConfig) -> list[UdpOutput]:
-        return [UdpOutput(list(dests), config.udp_rate_hz, fmt, self.pipeline.model)
-                for fmt, dests in (("native", config.udp), ("vmc", config.vmc),
-                                   ("mxtp", config.mxtp)) if dests]
+        return make_outputs({"native": config.udp, "vmc": config.vmc, "mxtp": config.mxtp},
+                            config.udp_rate_hz, self.pipeline.model)
 
     def replace_outputs(self, config: DaemonConfig) -> None:
         """New UDP outputs (SIGHUP); the link, the session and the pipeline go on."""
@@ -173,10 +171,9 @@ class Daemon:
         # still fused (the filter needs every sample) but only the newest becomes a pose; the
         # others are dropped from the skeleton and the outputs, and counted.
         frames = [i for i, ev in enumerate(events) if isinstance(ev, StreamFrame)]
-        self._pose_from = frames[-1] if len(frames) > self.config.max_backlog else -1
+        pose_from = frames[-1] if len(frames) > self.config.max_backlog else -1
         for i, ev in enumerate(events):
-            self._index = i
-            self._on_event(ev, now, arrival)
+            self._on_event(ev, now, arrival, want_pose=i >= pose_from)
 
     def _capture(self, now: float, data: bytes, kind: int) -> None:
         if self.capture is None:
@@ -217,7 +214,7 @@ class Daemon:
                 self.errors.append(f"{when} close failed: {e}")
         self.link = None
 
-    def _on_event(self, ev: object, now: float, arrival: float) -> None:
+    def _on_event(self, ev: object, now: float, arrival: float, want_pose: bool = True) -> None:
         if isinstance(ev, (Connected, Configured)):
             self.pipeline.configure(ev.info)
             self._capture(now, encode(ev.info, seq=0, time_us=0), CONFIG)
@@ -242,9 +239,8 @@ class Daemon:
             if not isinstance(msg, (RawFrame, OrientationFrame)):
                 return
             self.stats.frames += 1
-            want = self._index >= self._pose_from
             pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
-                                      arrival, want_pose=want)
+                                      arrival, want_pose=want_pose)
             if pose is None:
                 return
             self.stats.poses += 1
@@ -361,8 +357,6 @@ class Daemon:
         pose = self.last_pose
         if pose is None:
             return []
-        from ..protocol.catalogue import SensorStatusBits
-
         seen = self.pipeline.stats.last_seen_us
         out = []
         for i in range(17):

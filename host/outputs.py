@@ -34,7 +34,7 @@ FORMATS: dict[str, tuple[Encoder, int]] = {
     "mxtp": (mxtp.encode, 9763),
 }
 
-__all__ = ["FORMATS", "OutputStats", "UdpOutput", "parse_address"]
+__all__ = ["FORMATS", "OutputStats", "UdpOutput", "make_outputs", "parse_address"]
 
 
 def parse_address(text: str, default_port: int, allow_zero: bool = False) -> tuple[str, int]:
@@ -107,3 +107,10 @@ class UdpOutput:
     def close(self) -> None:
         for s in self.socks:
             s.close()
+
+
+def make_outputs(destinations: dict[str, tuple[tuple[str, int], ...]], rate_hz: float,
+                 model: BodyModel) -> list[UdpOutput]:
+    """One output per format that has destinations (``{"native": (...), "vmc": ..., ...}``)."""
+    return [UdpOutput(list(dests), rate_hz, fmt, model)
+            for fmt, dests in destinations.items() if dests]

@@ -12,6 +12,7 @@ sensors' orientations stand in for the segments'.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -70,7 +71,9 @@ class PipelineStats:
     mag_disturbed_samples: int = 0
     dt_anomalies: int = 0  #: sample gaps outside 0.2–5 periods (clamped)
     poses_skipped: int = 0  #: frames fused but not posed, because newer ones were waiting
-    last_seen_us: list[int] = field(default_factory=lambda: [-1] * N)
+    frames_refused: int = 0  #: frames whose mask names a slot beyond the 17
+    last_seen_us: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.full(N, -1, np.int64))  #: device time each was last seen
 
 
 class Pipeline:
@@ -86,6 +89,7 @@ class Pipeline:
         self._last_us: int | None = None
         self._first_us: int | None = None
         self._calibrate_at_us: int | None = None
+        self._pose: Literal["npose", "tpose"] = "npose"  #: the pose of the next calibration
         self.root_m = self.model.offsets_m[0].copy()
 
     def configure(self, info: DeviceInfo) -> None:
@@ -99,9 +103,12 @@ class Pipeline:
 
     def request_calibration(self, pose: str = "npose") -> None:
         """Take the next sample as an N-pose or T-pose (sensor-to-segment and heading)."""
-        if pose not in ("npose", "tpose"):
+        if pose == "npose":
+            self._pose = "npose"
+        elif pose == "tpose":
+            self._pose = "tpose"
+        else:
             raise ValueError(f"unknown pose {pose!r}: npose or tpose")
-        self._pose = pose
         self._calibrate_at_us = -1
 
     def push(self, frame_msg: RawFrame | OrientationFrame, seq: int, device_time_us: int,
@@ -112,13 +119,19 @@ class Pipeline:
         if info is None:
             return None
         st = self.stats
+        try:
+            if isinstance(frame_msg, RawFrame):
+                samples, status, present = frame_msg.to_slots(N)
+            else:
+                quat, status, present = frame_msg.to_slots(N)
+        except ValueError:  # the mask names a slot this 17-sensor pipeline does not have
+            st.frames_refused += 1
+            return None
         st.frames += 1
         if isinstance(frame_msg, RawFrame):
-            samples, status, present = frame_msg.to_slots(N)
             q = self._fuse(samples, present, device_time_us, info)
             from_device = False
         else:
-            quat, status, present = _orientation_slots(frame_msg)
             q = np.where(present[:, None], quat / float(1 << 30), self._q_sensors)
             q = normalize(q)
             from_device = True
@@ -126,8 +139,7 @@ class Pipeline:
         st.missing_samples += int(N - present.sum())
         st.saturated_samples += int(np.count_nonzero(status & SensorStatusBits.SATURATED))
         st.mag_disturbed_samples += int(np.count_nonzero(status & SensorStatusBits.MAG_DISTURBED))
-        for i in np.flatnonzero(present).tolist():
-            st.last_seen_us[i] = device_time_us
+        st.last_seen_us[present] = device_time_us
         if self._first_us is None:
             self._first_us = device_time_us
         due = self._calibrate_at_us == -1 or (
@@ -152,9 +164,8 @@ class Pipeline:
         """Calibration now, in the requested pose (N-pose unless a T-pose was asked for),
         facing north (Unity's forward), from these orientations."""
         q = self._q_sensors if q_sensors is None else q_sensors
-        pose = getattr(self, "_pose", "npose")
-        body = pose_orientations(N, pose, _RIGHT_ARM, _LEFT_ARM)  # type: ignore[arg-type]
-        self.s2s = SensorToSegment.from_pose(q, np.pi / 2, pose, body)  # type: ignore[arg-type]
+        body = pose_orientations(N, self._pose, _RIGHT_ARM, _LEFT_ARM)
+        self.s2s = SensorToSegment.from_pose(q, np.pi / 2, self._pose, body)
         self._pose = "npose"
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
@@ -196,17 +207,3 @@ class Pipeline:
             mag[absent] = np.nan
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6).copy()
 
-
-def _orientation_slots(m: OrientationFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8],
-                                                    npt.NDArray[np.bool_]]:
-    quat = np.zeros((N, 4), np.int64)
-    status = np.zeros(N, np.uint8)
-    present = np.zeros(N, bool)
-    slots = m.slots
-    if slots.size and slots[-1] >= N:
-        slots = slots[slots < N]
-    e = m.entries[: slots.size]
-    quat[slots] = e["quat"]
-    status[slots] = e["status"]
-    present[slots] = True
-    return quat, status, present

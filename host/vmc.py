@@ -45,6 +45,9 @@ def _mapped_parent(i: int) -> int:
 
 
 _ANCESTOR = {i: _mapped_parent(i) for i in _MAPPED}
+assert _MAPPED[0] == 0  # the Hips come first: their rotation is the root's own
+_CHILDREN = np.array(_MAPPED[1:])
+_ANCESTORS = np.array([_ANCESTOR[i] for i in _MAPPED[1:]])
 _BODY_TO_UNITY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 
@@ -96,17 +99,12 @@ def encode_bundle(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes
     root_pos, rot = pose.unity()
     msgs = [osc_message("/VMC/Ext/T", pose.device_time_us / 1e6), osc_message("/VMC/Ext/OK", 1)]
     msgs.append(osc_message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
+    # every bone's rotation relative to its nearest mapped ancestor, in one call
     g = pose.q_global
-    for i in _MAPPED:
-        name = BONES[SEGMENTS[i]]
-        if i == 0:
-            p = root_pos
-            q = rot[0]
-        else:
-            p = offsets[i]
-            a = _ANCESTOR[i]
-            q = unity_local_rotation(mul(conj(g[a]), g[i]))
-        msgs.append(osc_message("/VMC/Ext/Bone/Pos", name, *(float(v) for v in p),
+    local = unity_local_rotation(mul(conj(g[_ANCESTORS]), g[_CHILDREN]))
+    for k, i in enumerate(_MAPPED):
+        p, q = (root_pos, rot[0]) if i == 0 else (offsets[i], local[k - 1])
+        msgs.append(osc_message("/VMC/Ext/Bone/Pos", BONES[SEGMENTS[i]], *(float(v) for v in p),
                                 float(q[1]), float(q[2]), float(q[3]), float(q[0])))
     return _bundle(msgs)
 

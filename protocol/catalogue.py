@@ -798,6 +798,21 @@ class OrientationFrame(_StreamFrame):
         entries["status"] = st[idx]
         return cls(mask=int(np.sum(1 << idx.astype(np.int64))), entries=entries)
 
+    def to_slots(
+        self, n: int = SENSOR_SLOTS
+    ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
+        """(n, 4) int32 Q1.30 quaternions, (n,) status and (n,) present; absent slots are 0."""
+        slots = self.slots
+        if slots.size and slots[-1] >= n:
+            raise ValueError(f"mask names slot {int(slots[-1])}, beyond the {n} slots asked for")
+        quat = np.zeros((n, 4), np.int32)
+        status = np.zeros(n, np.uint8)
+        present = np.zeros(n, bool)
+        quat[slots] = self.entries["quat"]
+        status[slots] = self.entries["status"]
+        present[slots] = True
+        return quat, status, present
+
     def quaternions(self) -> npt.NDArray[np.float64]:
         """(k, 4) float quaternions, w first, one row per entry."""
         return self.entries["quat"].astype(np.float64) / float(1 << 30)

@@ -18,7 +18,6 @@ from suitlink.protocol.catalogue import (
     CalibrationResult,
     GetStatus,
     Heartbeat,
-    Nack,
     NackCode,
     OrientationFrame,
     OutputMode,
@@ -293,7 +292,9 @@ def test_nacks_are_counted_by_code() -> None:
     assert Counter(rig.router.session.nacks_sent)[int(NackCode.BAD_PARAMETER)] == 1
     assert any(isinstance(e, RequestFailed) and isinstance(e.request, SetRate)
                for e in rig.events)
-    assert not any(isinstance(getattr(e, "frame", None), Nack) for e in rig.events)
+    # a NACK ends the request as a failure, never as a reply
+    assert not any(isinstance(e, ReplyReceived) and isinstance(e.request, SetRate)
+                   for e in rig.events)
 
 
 def test_jitter_wanders_the_sample_instants() -> None:

@@ -15,18 +15,7 @@ from suitlink.fusion import quaternion as qt
 from suitlink.host import native
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.protocol.catalogue import OutputMode
-
-
-def run(daemon: Daemon, cable: SimulatedCable, seconds: float, start: float = 0.0, dt: float = 0.005,
-        clock: list[float] | None = None) -> float:
-    t = start
-    for _ in range(round(seconds / dt)):
-        t += dt
-        if clock is not None:
-            clock[0] = t
-        cable.advance(t)
-        daemon.step(t)
-    return t
+from support.hosting import run_simulated
 
 
 def rig(faults: str = "", udp: tuple[tuple[str, int], ...] = (), mode: OutputMode = OutputMode.RAW,
@@ -43,7 +32,7 @@ def rig(faults: str = "", udp: tuple[tuple[str, int], ...] = (), mode: OutputMod
 
 def test_poses_flow_and_the_body_is_calibrated() -> None:
     daemon, cable, clock = rig(truth=True)
-    run(daemon, cable, 8.0, clock=clock)
+    run_simulated(daemon, cable, clock, 8.0)
     assert daemon.session.state.value == "streaming"
     assert daemon.stats.poses > 700 and daemon.pipeline.s2s is not None
     pose = daemon.last_pose
@@ -61,30 +50,29 @@ def test_poses_flow_and_the_body_is_calibrated() -> None:
 
 def test_unplug_and_return_reconnects_without_a_restart() -> None:
     daemon, cable, clock = rig()
-    t = run(daemon, cable, 3.0, clock=clock)
+    t = run_simulated(daemon, cable, clock, 3.0)
     before = daemon.stats.poses
     cable.unplug()
-    t = run(daemon, cable, 2.0, start=t, clock=clock)
+    t = run_simulated(daemon, cable, clock, 2.0, start=t)
     assert daemon.stats.link_losses >= 1 and daemon.stats.open_failures >= 1
     cable.plug()
-    t_back = t
-    t = run(daemon, cable, 3.0, start=t, clock=clock)
+    t = run_simulated(daemon, cable, clock, 3.0, start=t)
     assert daemon.session.state.value == "streaming" and daemon.stats.poses > before + 150
-    # back within a second of the link's return: the backoff is capped at 1 s
+    # reconnected by itself (test_back_within_a_second_of_the_links_return times it)
     assert cable.opens >= 2 and daemon.stats.connects == cable.opens
-    assert t - t_back > 1.0
+    assert cable.opens == 2  # one reconnect: no link churn once the cable is back
 
 
 def test_router_reboot_is_ridden_out() -> None:
     daemon, cable, clock = rig("reboot@3")
-    run(daemon, cable, 6.0, clock=clock)
+    run_simulated(daemon, cable, clock, 6.0)
     assert daemon.stats.reboots_seen == 1
     assert daemon.session.state.value == "streaming"
 
 
 def test_orientation_mode_uses_the_routers_filter() -> None:
     daemon, cable, clock = rig(mode=OutputMode.ORIENTATION)
-    run(daemon, cable, 3.0, clock=clock)
+    run_simulated(daemon, cable, clock, 3.0)
     assert daemon.last_pose is not None and daemon.last_pose.from_device
     assert daemon.stats.poses > 250
 
@@ -100,7 +88,7 @@ def test_udp_goes_out_at_its_rate_and_dead_destinations_cost_nothing() -> None:
     closed.close()  # nothing listens there: ICMP port unreachable
     dests = (rx.getsockname(), ("127.0.0.1", dead_port), ("192.0.2.1", 9))  # TEST-NET too
     daemon, cable, clock = rig(udp=dests)
-    run(daemon, cable, 4.0, clock=clock)
+    run_simulated(daemon, cable, clock, 4.0)
     got = []
     while True:
         try:
@@ -117,7 +105,7 @@ def test_udp_goes_out_at_its_rate_and_dead_destinations_cost_nothing() -> None:
 
 def test_injected_damage_equals_what_the_daemon_counts() -> None:
     daemon, cable, clock = rig("bitflip=2e-4,drop=1e-4,junk=3,stall=0.4@2")
-    run(daemon, cable, 6.0, clock=clock)
+    run_simulated(daemon, cable, clock, 6.0)
     # one last clean frame, so a damaged final frame shows as a gap too
     cable.router.session.send(cable.router.session.info, cable.router.device_us(clock[0]))
     daemon.session.receive_data(cable.router.session.data_to_send(), clock[0])
@@ -131,7 +119,7 @@ def test_injected_damage_equals_what_the_daemon_counts() -> None:
 
 def test_every_missing_sensor_sample_is_counted() -> None:
     daemon, cable, clock = rig("dropout=6:3-4,loss=0.01")
-    run(daemon, cable, 6.0, clock=clock)
+    run_simulated(daemon, cable, clock, 6.0)
     c = cable.router.counters
     # every sensor sample the router left out is one the pipeline found missing
     assert daemon.pipeline.stats.missing_samples == sum(c.per_sensor_missing) > 100
@@ -140,22 +128,22 @@ def test_every_missing_sensor_sample_is_counted() -> None:
 
 def test_back_within_a_second_of_the_links_return() -> None:
     daemon, cable, clock = rig()
-    t = run(daemon, cable, 3.0, clock=clock)
+    t = run_simulated(daemon, cable, clock, 3.0)
     cable.unplug()
-    t = run(daemon, cable, 4.0, start=t, clock=clock)  # long enough for the backoff to cap
+    t = run_simulated(daemon, cable, clock, 4.0, start=t)  # long enough for the backoff to cap
     cable.plug()
     back = t
     while not (daemon.stats.connects == 2 and daemon.session.state.value == "streaming"):
-        t = run(daemon, cable, 0.005, start=t, clock=clock)
+        t = run_simulated(daemon, cable, clock, 0.005, start=t)
         assert t - back < 1.0 + 0.3, "not streaming again within a second (plus a handshake)"
     poses = daemon.stats.poses
-    run(daemon, cable, 0.5, start=t, clock=clock)
+    run_simulated(daemon, cable, clock, 0.5, start=t)
     assert daemon.stats.poses > poses + 40
 
 
 def test_a_backlog_is_fused_but_only_its_newest_frame_is_posed() -> None:
     daemon, cable, clock = rig()
-    run(daemon, cable, 2.0, clock=clock)
+    run_simulated(daemon, cable, clock, 2.0)
     frames0, poses0 = daemon.pipeline.stats.frames, daemon.stats.poses
     # the daemon stalls for half a second while the router keeps sampling
     t = clock[0]
@@ -169,3 +157,18 @@ def test_a_backlog_is_fused_but_only_its_newest_frame_is_posed() -> None:
     assert daemon.stats.poses - poses0 == 1  # ...but one pose, the newest, went out
     assert daemon.pipeline.stats.poses_skipped == fused - 1
     assert daemon.status()["poses_skipped"] == fused - 1
+
+
+def test_a_frame_naming_an_unknown_slot_is_refused_not_fatal() -> None:
+    from suitlink.emulator.router import default_device_info
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.protocol import OrientationFrame, RawFrame
+
+    pipe = Pipeline()
+    pipe.configure(default_device_info(100))
+    wide = RawFrame.from_slots(np.zeros((20, 9)))  # slots 17..19 do not exist on this suit
+    assert pipe.push(wide, 1, 0, None, 0.0) is None
+    assert pipe.push(OrientationFrame.from_slots(np.zeros((20, 4))), 2, 10_000, None, 0.0) is None
+    assert pipe.stats.frames_refused == 2 and pipe.stats.frames == 0
+    ok = RawFrame.from_slots(np.tile([0, 0, 2048, 0, 0, 0, 0, 150, -300], (17, 1)))
+    assert pipe.push(ok, 3, 20_000, None, 0.0) is not None

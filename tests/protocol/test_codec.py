@@ -350,3 +350,21 @@ def test_feed_batch_gives_what_feed_gives(case) -> None:
     assert np.array_equal(got, want)
     assert [f for b in batches for f in b.other] == rest
     assert batched.stats == plain.stats
+
+
+def test_orientation_frame_slots_round_trip() -> None:
+    from suitlink.protocol import OrientationFrame
+
+    rng = np.random.default_rng(3)
+    q = rng.integers(-(2**30), 2**30, (17, 4)).astype(np.int32)
+    present = rng.random(17) < 0.7
+    status = rng.integers(0, 8, 17).astype(np.uint8)
+    frame = OrientationFrame.from_slots(q, status, present)
+    got_q, got_status, got_present = frame.to_slots(17)
+    np.testing.assert_array_equal(got_present, present)
+    np.testing.assert_array_equal(got_q[present], q[present])
+    assert not got_q[~present].any()
+    np.testing.assert_array_equal(got_status[present], status[present])
+    late = OrientationFrame.from_slots(q[:11], present=np.arange(11) == 10)
+    with pytest.raises(ValueError, match="slot 10, beyond the 4 slots"):
+        late.to_slots(4)
