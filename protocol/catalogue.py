@@ -684,6 +684,18 @@ class _StreamFrame(Message):
         """Per-entry status byte (see :class:`SensorStatusBits`)."""
         return self.entries["status"]
 
+    def _slot_arrays(self, n: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8],
+                                            npt.NDArray[np.bool_]]:
+        """(slots, per-slot status, per-slot presence) for n slots; the caller fills the data."""
+        slots = self.slots
+        if slots.size and slots[-1] >= n:
+            raise ValueError(f"mask names slot {int(slots[-1])}, beyond the {n} slots asked for")
+        status = np.zeros(n, np.uint8)
+        present = np.zeros(n, bool)
+        status[slots] = self.entries["status"]
+        present[slots] = True
+        return slots, status, present
+
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
@@ -743,18 +755,12 @@ class RawFrame(_StreamFrame):
         self, n: int = SENSOR_SLOTS
     ) -> tuple[npt.NDArray[np.int16], npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
         """(n, 9) int16 samples, (n,) status and (n,) present; absent slots are zero."""
-        slots = self.slots
-        if slots.size and slots[-1] >= n:
-            raise ValueError(f"mask names slot {int(slots[-1])}, beyond the {n} slots asked for")
+        slots, status, present = self._slot_arrays(n)
         samples = np.zeros((n, 9), np.int16)
-        status = np.zeros(n, np.uint8)
-        present = np.zeros(n, bool)
         e = self.entries
         samples[slots, 0:3] = e["acc"]
         samples[slots, 3:6] = e["gyr"]
         samples[slots, 6:9] = e["mag"]
-        status[slots] = e["status"]
-        present[slots] = True
         return samples, status, present
 
 
@@ -802,15 +808,9 @@ class OrientationFrame(_StreamFrame):
         self, n: int = SENSOR_SLOTS
     ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
         """(n, 4) int32 Q1.30 quaternions, (n,) status and (n,) present; absent slots are 0."""
-        slots = self.slots
-        if slots.size and slots[-1] >= n:
-            raise ValueError(f"mask names slot {int(slots[-1])}, beyond the {n} slots asked for")
+        slots, status, present = self._slot_arrays(n)
         quat = np.zeros((n, 4), np.int32)
-        status = np.zeros(n, np.uint8)
-        present = np.zeros(n, bool)
         quat[slots] = self.entries["quat"]
-        status[slots] = self.entries["status"]
-        present[slots] = True
         return quat, status, present
 
     def quaternions(self) -> npt.NDArray[np.float64]:
