@@ -3,22 +3,72 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from ._version import __version__
 from .fusion import FILTERS
 
 
-def _positive_float(text: str) -> float:
+def _number(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _number(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be greater than zero")
     return value
+
+
+def _non_negative(text: str) -> float:
+    value = _number(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be zero or more")
+    return value
+
+
+def _simulated_seconds(text: str) -> float:
+    value = _positive_float(text)
+    if value > 86400:
+        raise argparse.ArgumentTypeError(f"{text!r}: at most 86400 simulated seconds (a day)")
+    return value
+
+
+def output_file(text: str) -> Path:
+    """A file we are going to write: refused now, before any work, if it cannot be."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a directory")
+    parent = path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"{text}: not writable")
+    return path
+
+
+def output_dir(text: str) -> Path:
+    """A directory we are going to write into (created if its parent exists)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: exists and is not a directory")
+    target = path if path.exists() else path.parent
+    if not target.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: directory {str(target)!r} does not exist")
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: not writable")
+    return path
 
 
 def _rate(text: str) -> int:
@@ -41,8 +91,16 @@ def _probability(text: str) -> float:
     return value
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument error is one line naming the command and the problem (no usage block: the
+    operator's journal should say what was wrong, ``--help`` says how it is used)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="suitlink",
         description="Protocol stack and tools for a 17-sensor inertial motion-capture suit.",
     )
@@ -57,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
         "loopback",
         help="run a host and a device session through the codec in simulated time",
     )
-    lb.add_argument("--seconds", type=_positive_float, default=5.0, help="simulated seconds")
+    lb.add_argument("--seconds", type=_simulated_seconds, default=5.0,
+                    help="simulated seconds (at most a day)")
     lb.add_argument("--rate", type=_rate, default=240, help="sample rate to configure, Hz")
     lb.add_argument("--loss", type=_probability, default=0.0,
                     help="probability that the link drops a device frame")
@@ -70,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "sampling_rate (Hz); or .csv with columns gyr_x..z, acc_x..z, optional "
                         "mag_x..z and time_s. Output: quat (w first, sensor → ENU) and euler_deg.")
     fu.add_argument("input", type=Path, help="recording, .npz or .csv")
-    fu.add_argument("output", type=Path, help="result, .npz or .csv")
+    fu.add_argument("output", type=output_file, help="result, .npz or .csv")
     fu.add_argument("--filter", choices=FILTERS, default="ekf",
                     help="ekf (default), ekf-fixed (the integer twin), euler6 (the paper's)")
     fu.add_argument("--rate", type=_positive_float, help="sampling rate in Hz (overrides the file)")
@@ -103,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the router's clock at boot, µs (e.g. 4294000000 to see the 2^32 wrap "
                          "after about a second)")
     em.add_argument("--seed", type=int, default=0)
-    em.add_argument("--truth", type=Path, help="write the ground truth here (.npz)")
+    em.add_argument("--truth", type=output_file, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho = sub.add_parser("host", help="the daemon: read a router, fuse, stream poses over UDP",
                         description="Open the router's link (a serial path or pyserial URL, "
@@ -125,16 +184,19 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--rate", type=_rate, help="sample rate to configure, Hz (default 100)")
     ho.add_argument("--mode", choices=("raw", "orientation"),
                     help="raw (default): the host runs the EKF; orientation: the router does")
-    ho.add_argument("--record", type=Path, metavar="FILE.bvh",
+    ho.add_argument("--record", type=output_file, metavar="FILE.bvh",
                     help="record the skeleton as BVH (from the first calibrated pose)")
     ho.add_argument("--bvh-fps", type=_positive_float, help="BVH frames per second (default 24)")
-    ho.add_argument("--capture", type=Path, help="append every byte received to this capture")
-    ho.add_argument("--euler-csv", type=Path, help="write every pose's Euler angles here")
-    ho.add_argument("--control", metavar="HOST:PORT",
-                    help="local control socket (loopback; see docs/outputs.md)")
+    ho.add_argument("--capture", type=output_file,
+                    help="append every byte received to this capture")
+    ho.add_argument("--euler-csv", type=output_file, help="write every pose's Euler angles here")
+    ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
+                    help="local control socket: a loopback port (commands that change state "
+                    "need the token the daemon writes) or a Unix socket (mode 0600)")
     ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
-    ho.add_argument("--stats-json", type=Path, help="write the final status here as JSON")
-    ho.add_argument("--status-every", type=float,
+    ho.add_argument("--stats-json", type=output_file,
+                    help="write the final status here as JSON")
+    ho.add_argument("--status-every", type=_non_negative,
                     help="seconds between status lines on stderr (default 5; 0: none)")
 
     li = sub.add_parser("listen", help="receive and check what the daemon sends over UDP")
@@ -148,8 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
     ct = sub.add_parser("ctl", help="send one command to a daemon's control socket",
                         description="e.g. suitlink ctl 127.0.0.1:9751 calibrate npose; "
                         "commands: status, metrics, heading-reset, calibrate npose|tpose|gyro|mag")
-    ct.add_argument("address", metavar="HOST:PORT")
+    ct.add_argument("address", metavar="HOST:PORT|unix:PATH")
     ct.add_argument("words", nargs="+", metavar="COMMAND")
+    ct.add_argument("--token-file", type=Path,
+                    help="the daemon's control token (default: where the daemon writes it)")
 
     rp = sub.add_parser("replay", help="a capture through the same pipeline and outputs")
     rp.add_argument("capture", type=Path)
@@ -157,16 +221,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--vmc", action="append", metavar="HOST:PORT")
     rp.add_argument("--mxtp", action="append", metavar="HOST:PORT")
     rp.add_argument("--udp-rate", type=_positive_float, default=60.0)
-    rp.add_argument("--record", type=Path, metavar="FILE.bvh")
+    rp.add_argument("--record", type=output_file, metavar="FILE.bvh")
     rp.add_argument("--bvh-fps", type=_positive_float, default=24.0)
-    rp.add_argument("--euler-csv", type=Path)
+    rp.add_argument("--euler-csv", type=output_file)
 
     co = sub.add_parser("conformance", help="the protocol's conformance checks against a device",
                         description="Run every check against the device on URL (any link of "
                         "suitlink host) and print each with its evidence; exit 0 only if all "
                         "pass.")
     co.add_argument("url")
-    co.add_argument("--json", type=Path, help="write the report here")
+    co.add_argument("--json", type=output_file, help="write the report here")
     co.add_argument("--stream-seconds", type=_positive_float, default=3.0)
 
     an = sub.add_parser("analyze", help="the seed paper's error analysis between two recordings",
@@ -178,10 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--bones", nargs="+", help="only these bones (default: all in both)")
     an.add_argument("--fps", type=_positive_float, default=24.0,
                     help="compare at this frame rate (default 24, as in the seed)")
-    an.add_argument("--plot", type=Path, metavar="DIR", help="write trend plots (PNG) here")
+    an.add_argument("--plot", type=output_dir, metavar="DIR", help="write trend plots (PNG) here")
     an.add_argument("--plot-bones", nargs="+", default=["LeftShoulder", "LeftUpperLeg"],
                     help="bones to plot (default: left shoulder and left thigh, as the paper)")
-    an.add_argument("--json", type=Path, help="write the report here")
+    an.add_argument("--json", type=output_file, help="write the report here")
 
     de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
     de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
@@ -195,6 +259,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        return _run(parser, args)
+    except BrokenPipeError:
+        # the reader went away (suitlink spec | head): not an error of ours, and nothing to say
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        return 130
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.command == "spec":
         from .protocol.spec import markdown_messages, message_table
 
@@ -228,9 +304,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return run_conformance_cli(args.url, args.json, args.stream_seconds)
     if args.command == "ctl":
-        from .hosting import run_ctl
+        from .ctl import run_ctl
 
-        return run_ctl(args.address, " ".join(args.words))
+        return run_ctl(args.address, " ".join(args.words), args.token_file)
     if args.command == "replay":
         from .hosting import run_replay
 

@@ -14,12 +14,12 @@ import threading
 from pathlib import Path
 from types import FrameType
 
-from .emulator.bvh import BvhError
 from .emulator.faults import FaultError, FaultPlan
 from .emulator.motion import MotionError
 from .emulator.router import Router, RouterConfig, default_device_info
 from .emulator.runner import motion_source, serve
 from .emulator.sensors import Site
+from .formats.bvh import BvhError
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint, TcpEndpoint
 

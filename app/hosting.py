@@ -10,7 +10,7 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,10 +24,14 @@ from .host.config import ConfigError, load_config
 from .host.daemon import Daemon, DaemonConfig
 from .host.listen import Listener
 from .host.outputs import FORMATS, make_outputs, parse_address
+from .host.status import status_line
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint
 
-__all__ = ["run_demo", "run_host", "run_listen"]
+if TYPE_CHECKING:
+    from .host.dispatch import Listener as PoseListener
+
+__all__ = ["run_demo", "run_host", "run_listen", "run_replay"]
 
 NATIVE_PORT, VMC_PORT, MXTP_PORT = (FORMATS[f][1] for f in ("native", "vmc", "mxtp"))
 MODES = {"raw": OutputMode.RAW, "orientation": OutputMode.ORIENTATION}
@@ -79,8 +83,17 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], VMC_PORT),
         mxtp=_addresses(s["mxtp"], MXTP_PORT), udp_rate_hz=float(s["udp_rate"]),
         record_bvh=_path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=_path(s["capture"]),
-        euler_csv=_path(s["euler_csv"]),
-        control=parse_address(s["control"], 9751, allow_zero=True) if s["control"] else None)
+        euler_csv=_path(s["euler_csv"]), control=_control(s["control"]))
+
+
+def _control(text: str | None) -> tuple[str, int] | str | None:
+    if not text:
+        return None
+    if text.startswith("unix:"):
+        if len(text) == 5:
+            raise ValueError("control unix: needs a path (unix:/run/user/UID/suitlink.sock)")
+        return text[5:]
+    return parse_address(text, 9751, allow_zero=True)
 
 
 def run_host(args: argparse.Namespace) -> int:
@@ -94,8 +107,9 @@ def run_host(args: argparse.Namespace) -> int:
     reload = threading.Event()
     signal.signal(signal.SIGHUP, lambda signum, frame: reload.set())
     if daemon.control is not None:
-        print(f"control: {daemon.control.address[0]}:{daemon.control.address[1]}",
-              file=sys.stderr, flush=True)
+        print(f"control: {daemon.control.address_text}", file=sys.stderr, flush=True)
+        if daemon.control.token_file is not None:
+            print(f"control token: {daemon.control.token_file}", file=sys.stderr, flush=True)
     duration, status_every = settings["duration"], float(settings["status_every"])
     start = time.monotonic()
     next_status = status_every
@@ -110,16 +124,24 @@ def run_host(args: argparse.Namespace) -> int:
             daemon.step(now)
             if status_every and now >= next_status:
                 next_status += status_every
-                st = daemon.status()
-                print(f"{now:7.1f}s {st['state']:<11} frames {st['frames']} poses {st['poses']} "
-                      f"lost {st['decoder']['seq_lost']} reconnects {max(st['connects'] - 1, 0)} "
-                      f"latency {st['latency']}", file=sys.stderr, flush=True)
+                daemon.check_health(now)
+                print(status_line(now, daemon.status()), file=sys.stderr, flush=True)
     finally:
+        daemon.check_health(time.monotonic() - start)
         status = daemon.status()
         daemon.close()
     if settings["stats_json"] is not None:
-        Path(settings["stats_json"]).write_text(json.dumps(status, indent=1))
+        try:
+            Path(settings["stats_json"]).write_text(json.dumps(status, indent=1))
+        except OSError as e:
+            print(json.dumps(status), flush=True)
+            print(f"suitlink host: --stats-json {settings['stats_json']}: {e}", file=sys.stderr)
+            return 2
     print(json.dumps(status), flush=True)
+    if status["connects"] == 0:
+        print(f"suitlink host: the router link never opened: {status['link_error']}",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -226,45 +248,39 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
 def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: list[str] | None,
                udp_rate: float, record: Path | None, bvh_fps: float,
                euler_csv: Path | None) -> int:
-    """A capture through the same pipeline and outputs, as fast as it goes."""
+    """A capture through the same reader logic, pipeline and listeners, as fast as it goes."""
+    from .formats.capture import CaptureError
+    from .fusion.skeleton import BodyModel
     from .host.bvh_recorder import BvhRecorder
-    from .host.capture import CaptureError, replay
     from .host.euler_csv import EulerCsv
-    from .host.pipeline import Pipeline, Pose
+    from .host.replay import replay
 
+    listeners: list[PoseListener] = []
     try:
-        pipeline = Pipeline()
-        outputs = make_outputs({"native": _addresses(udp, NATIVE_PORT),
-                                "vmc": _addresses(vmc, VMC_PORT),
-                                "mxtp": _addresses(mxtp, MXTP_PORT)}, udp_rate, pipeline.model)
-        recorder = BvhRecorder(record, pipeline.model, bvh_fps) if record else None
-        euler = EulerCsv(euler_csv) if euler_csv else None
-    except ValueError as e:
+        model = BodyModel.from_height(1.75)
+        listeners += make_outputs({"native": _addresses(udp, NATIVE_PORT),
+                                   "vmc": _addresses(vmc, VMC_PORT),
+                                   "mxtp": _addresses(mxtp, MXTP_PORT)}, udp_rate, model)
+        recorder = BvhRecorder(record, model, bvh_fps) if record else None
+        if recorder is not None:
+            listeners.append(recorder)
+        if euler_csv:
+            listeners.append(EulerCsv(euler_csv))
+    except (ValueError, OSError) as e:
+        for x in listeners:
+            x.close()
         print(f"suitlink replay: {e}", file=sys.stderr)
         return 2
-
-    def on_pose(pose: Pose) -> None:
-        t = pose.device_time_us / 1e6
-        for o in outputs:
-            o.offer(pose, t, time.time_ns() // 1000)
-        if recorder is not None and pose.calibrated:
-            recorder.offer(pose)
-        if euler is not None:
-            euler.write(pose)
-
     try:
-        report = replay(path, pipeline, on_pose)
+        report = replay(path, listeners=listeners)
     except CaptureError as e:
         print(f"suitlink replay: {e}", file=sys.stderr)
         return 2
-    finally:
-        for sink in (recorder, euler, *outputs):
-            if sink is not None:
-                sink.close()
     print(json.dumps({"chunks": report.chunks, "frames": report.frames, "poses": report.poses,
                       "truncated": report.truncated, "decoder": report.decoder,
-                      "bvh_frames": recorder.frames if recorder else None}), flush=True)
-    return 0
+                      "bvh_frames": recorder.frames if recorder else None,
+                      "detached": list(report.detached)}), flush=True)
+    return 1 if report.detached else 0
 
 
 def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> int:
@@ -287,25 +303,3 @@ def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> in
     if json_path is not None:
         json_path.write_text(json.dumps(report.as_dict(), indent=1))
     return 0 if report.passed else 1
-
-
-def run_ctl(address: str, line: str) -> int:
-    """One command to a daemon's control socket; prints the reply."""
-    import socket
-
-    try:
-        host, port = parse_address(address, 9751)
-        with socket.create_connection((host, port), timeout=5) as s:
-            s.sendall(line.encode() + b"\n")
-            reply = b""
-            while not reply.endswith(b"\n"):
-                chunk = s.recv(65536)
-                if not chunk:
-                    break
-                reply += chunk
-    except (ValueError, OSError) as e:
-        print(f"suitlink ctl: {address}: {e}", file=sys.stderr)
-        return 2
-    text = reply.decode().strip()
-    print(text)
-    return 1 if text.startswith('{"error"') else 0

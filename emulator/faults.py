@@ -85,13 +85,16 @@ class FaultPlan:
                     lists["reboots"].append(_seconds(key[7:]))
                 elif key in ("bitflip", "drop", "loss"):
                     p = float(value)
-                    if not 0 <= p < 1:
+                    if not 0 <= p < 1:  # NaN fails this too
                         raise FaultError(f"{item!r}: a probability must be in [0, 1)")
                     kw[key] = p
                 elif key == "junk":
                     kw["junk_per_s"] = _nonneg(value, item)
                 elif key == "drift":
-                    kw["drift_ppm"] = float(value)
+                    ppm = float(value)
+                    if not (np.isfinite(ppm) and abs(ppm) <= 10_000):
+                        raise FaultError(f"{item!r}: clock drift must be within ±10000 ppm")
+                    kw["drift_ppm"] = ppm
                 elif key == "jitter":
                     kw["jitter_us"] = _nonneg(value, item)
                 elif key in ("stall", "linkdrop"):
@@ -133,8 +136,8 @@ def _seconds(text: str) -> float:
 
 def _nonneg(text: str, item: str) -> float:
     v = float(text)
-    if v < 0:
-        raise FaultError(f"{item!r}: must not be negative")
+    if not (np.isfinite(v) and v >= 0):
+        raise FaultError(f"{item!r}: must not be negative, and finite")
     return v
 
 

@@ -210,6 +210,17 @@ class Ekf:
     def quaternion(self) -> Array:
         return self.state.q
 
+    def forget(self, which: npt.ArrayLike) -> None:
+        """Start these sensors again (bool mask or indices): the next sample with a usable
+        accelerometer initialises them as at the first step. For a sensor whose state a bad
+        sample made non-finite; the others are untouched."""
+        idx = np.flatnonzero(np.asarray(which)) if np.asarray(which).dtype == bool \
+            else np.asarray(which, np.intp)
+        fresh = EkfState.empty(idx.size)
+        s = self.state
+        for f in dataclasses.fields(s):
+            getattr(s, f.name)[idx] = getattr(fresh, f.name)
+
     def _init(self, idx: npt.NDArray[np.intp], acc: Array, mag: Array | None) -> None:
         s, p = self.state, self.params
         if mag is None or not np.all(np.isfinite(mag[idx])):

@@ -14,47 +14,28 @@ complete frames it holds; :meth:`BvhRecorder.repair` fixes a file cut mid-line.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.quaternion import to_matrix
+from ..formats.bvh import (
+    BODY_TO_BVH,
+    ENU_TO_BVH,
+    FRAMES_FIELD,
+    bvh_rotation_zxy,
+    repair_bvh,
+    to_bvh_axes,
+)
 from ..fusion.skeleton import PARENTS, SEGMENTS, BodyModel
 from .pipeline import Pose
 
 __all__ = ["BvhRecorder", "bvh_rotation_zxy", "to_bvh_axes"]
 
 Array = npt.NDArray[np.float64]
-# body axes (x forward, y left, z up) → BVH axes (X left, Y up, Z forward): a cyclic permutation
-_BODY_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-# ENU → BVH world with the N-pose facing north: X = west, Y = up, Z = north
-_ENU_TO_BVH = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
-_FRAMES_FIELD = 12
 _LEAVES = {"Head": (0.0, 0.0, 0.12), "RightHand": (0.0, 0.0, -0.10),
            "LeftHand": (0.0, 0.0, -0.10), "RightToe": (0.06, 0.0, 0.0),
            "LeftToe": (0.06, 0.0, 0.0)}
-
-
-def to_bvh_axes(q_local: npt.ArrayLike) -> Array:
-    """(…, 23, 4) parent-relative rotations (the root's global, ENU) → (…, 23, 3, 3) rotation
-    matrices as the BVH file holds them: joints in BVH axes, the root from its rest frame to
-    the BVH world (Y up, facing +Z)."""
-    m = _BODY_TO_BVH
-    q = np.asarray(q_local, np.float64)
-    rots: Array = m @ to_matrix(q) @ m.T
-    rots[..., 0, :, :] = _ENU_TO_BVH @ to_matrix(q[..., 0, :]) @ m.T
-    return rots
-
-
-def bvh_rotation_zxy(r: Array) -> Array:
-    """(…, 3, 3) rotation matrices → (…, 3) angles in degrees (z, x, y) with R = Rz·Rx·Ry."""
-    x = np.arcsin(np.clip(r[..., 2, 1], -1.0, 1.0))
-    z = np.arctan2(-r[..., 0, 1], r[..., 1, 1])
-    y = np.arctan2(-r[..., 2, 0], r[..., 2, 2])
-    out: Array = np.degrees(np.stack([z, x, y], axis=-1))
-    return out
 
 
 class BvhRecorder:
@@ -62,6 +43,7 @@ class BvhRecorder:
         if not 0 < fps <= 1000:
             raise ValueError(f"BVH frame rate {fps} is outside (0, 1000]")
         self.path = path
+        self.name = f"bvh {path}"
         self.model = model or BodyModel.from_height(1.75)
         self.fps = fps
         self.frames = 0
@@ -73,11 +55,11 @@ class BvhRecorder:
         self._f.write(self._hierarchy())
         self._f.write("MOTION\nFrames: ")
         self._count_at = self._f.tell()
-        self._f.write(" " * _FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.8f}\n")
+        self._f.write(" " * FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.8f}\n")
         self._f.flush()
 
     def _hierarchy(self) -> str:
-        off = self.model.offsets_m * 100.0 @ _BODY_TO_BVH.T  # cm, BVH axes
+        off = self.model.offsets_m * 100.0 @ BODY_TO_BVH.T  # cm, BVH axes
         children: dict[int, list[int]] = {i: [] for i in range(len(SEGMENTS))}
         for i, p in enumerate(PARENTS[1:], start=1):
             children[p].append(i)
@@ -99,7 +81,7 @@ class BvhRecorder:
                 joint(c, depth + 1)
             if not children[i]:
                 end = np.array(_LEAVES.get(SEGMENTS[i], (0.0, 0.0, 0.05))) * \
-                    self.model.height_m * 100.0 @ _BODY_TO_BVH.T
+                    self.model.height_m * 100.0 @ BODY_TO_BVH.T
                 lines.append(f"{pad}\tEnd Site")
                 lines.append(f"{pad}\t{{")
                 lines.append(f"{pad}\t\tOFFSET {end[0]:.4f} {end[1]:.4f} {end[2]:.4f}")
@@ -108,6 +90,12 @@ class BvhRecorder:
 
         joint(0, 0)
         return "\n".join(lines) + "\n"
+
+    def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool:
+        """Listener entry: calibrated poses only (an uncalibrated body is not a take)."""
+        if pose.calibrated:
+            self.offer(pose)
+        return False
 
     def offer(self, pose: Pose) -> bool:
         """Record ``pose`` if a frame is due at its device time; True if a frame was written."""
@@ -126,14 +114,14 @@ class BvhRecorder:
 
     def _frame_line(self, pose: Pose) -> str:
         angles = bvh_rotation_zxy(to_bvh_axes(pose.q_local))
-        pos = _ENU_TO_BVH @ pose.root_m * 100.0
+        pos = ENU_TO_BVH @ pose.root_m * 100.0
         values = [*pos.tolist(), *angles.reshape(-1).tolist()]
         return " ".join(f"{v:.4f}" for v in values)
 
     def _write_count(self) -> None:
         end = self._f.tell()
         self._f.seek(self._count_at)
-        self._f.write(f"{self.frames:<{_FRAMES_FIELD}d}")
+        self._f.write(f"{self.frames:<{FRAMES_FIELD}d}")
         self._f.seek(end)
         self._f.flush()
 
@@ -142,25 +130,4 @@ class BvhRecorder:
             self._write_count()
             self._f.close()
 
-    @staticmethod
-    def repair(path: Path) -> int:
-        """Cut a partial last line and set the frame count to the complete lines; returns it."""
-        data = path.read_bytes()
-        head, sep, motion = data.partition(b"\nMOTION\n")
-        if not sep:
-            raise ValueError(f"{path}: no MOTION section")
-        lines = motion.split(b"\n")
-        if len(lines) < 2 or not lines[1].startswith(b"Frame Time:"):
-            raise ValueError(f"{path}: no frame time")
-        body = lines[2:]
-        if not data.endswith(b"\n") and body:
-            body = body[:-1]  # the writer died inside this line
-        body = [ln for ln in body if ln.strip()]
-        n_values = len(body[0].split()) if body else 0
-        good = [ln for ln in body if len(ln.split()) == n_values]
-        text = head + b"\nMOTION\nFrames: " + str(len(good)).encode().ljust(_FRAMES_FIELD) + \
-            b"\n" + lines[1] + b"\n" + b"".join(ln + b"\n" for ln in good)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_bytes(text)
-        os.replace(tmp, path)
-        return len(good)
+    repair = staticmethod(repair_bvh)

@@ -1,16 +1,23 @@
-"""The daemon: a reader, a session, a pipeline and outputs, kept running whatever the link does.
+"""The daemon: a reader, the pipeline, a dispatcher of listeners — composed, and kept running.
 
-:class:`Daemon` opens the link by URL (any transport of suitlink.transport), runs the protocol's
-:class:`HostSession` (handshake, configuration, streaming, heartbeats, time sync, reboot
-detection), feeds stream frames through the :class:`Pipeline` and offers each pose to every
-output. When the link fails (EIO, unplug, silence) it closes it and reopens with a backoff from
-0.05 s up to 1 s, and resumes; the daemon itself never exits on a link or consumer error. The
-clock and the link factory are injected, so tests run it against the emulator in simulated time.
+* the **reader** (:mod:`.reader`) brings session events: a live link (opened by URL, reopened
+  with a backoff, one HostSession per connection, counters that survive reconnects) or a capture
+  file read back through the same session logic, which makes replay the live path by
+  construction;
+* the **pipeline** (:mod:`.pipeline`) fuses each stream frame and makes a pose; it is the
+  validation boundary, so nothing non-finite reaches a listener;
+* the **dispatcher** (:mod:`.dispatch`) offers each pose to every listener (UDP outputs, BVH,
+  Euler CSV, callbacks) and detaches one that fails;
+* the control language (:mod:`.commands`), the control server (:mod:`.control`) and the status
+  and metrics (:mod:`.status`) live in their own modules; this one only wires them together.
+
+The clock and the link factory are injected, so tests run it against the emulator in simulated
+time. Nothing that arrives from the device or a client, and nothing a listener does, can make
+:meth:`Daemon.step` raise.
 """
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import deque
@@ -21,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from ..protocol import OrientationFrame, RawFrame, encode
+from ..formats.capture import CaptureWriter
+from ..protocol import OrientationFrame, RawFrame
 from ..protocol.catalogue import (
     Calibrate,
     CalibrationKind,
@@ -35,18 +43,22 @@ from ..protocol.host_session import (
     Connected,
     DeviceRebooted,
     HostConfig,
+    HostEvent,
     HostSession,
-    LinkLost,
+    HostState,
     Notice,
     StreamFrame,
 )
-from ..transport import Link, LinkError, open_link
+from ..transport import Link, open_link
+from . import commands
 from .bvh_recorder import BvhRecorder
-from .capture import CONFIG, RESTART, ROUTER, CaptureWriter
 from .control import ControlServer
+from .dispatch import Callback, Dispatcher, Listener
 from .euler_csv import EulerCsv
 from .outputs import UdpOutput, make_outputs
-from .pipeline import Pipeline, Pose
+from .pipeline import DeviceInfoError, Pipeline, Pose
+from .reader import CaptureReader, LinkDown, LinkOpened, LinkReader
+from .status import Health, prometheus
 
 __all__ = ["Daemon", "DaemonConfig", "DaemonStats"]
 
@@ -67,13 +79,17 @@ class DaemonConfig:
     bvh_fps: float = 24.0
     capture: Path | None = None
     euler_csv: Path | None = None
-    control: tuple[str, int] | None = None
+    control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
+    control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
+    control_max_clients: int = 16
     max_backlog: int = 4  #: more stream frames than this in one read: pose only the newest
     link_options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
 class DaemonStats:
+    """The daemon's own counters, over its whole life (reconnects included)."""
+
     connects: int = 0
     link_losses: int = 0
     open_failures: int = 0
@@ -90,48 +106,87 @@ class DaemonStats:
                 "max_us": float(a.max())}
 
 
+Reader = LinkReader | CaptureReader
+
+
 class Daemon:
     def __init__(self, config: DaemonConfig, *, clock: Callable[[], float] = time.monotonic,
                  wall_us: Callable[[], int] = lambda: time.time_ns() // 1000,
-                 link_factory: Callable[..., Link] = open_link) -> None:
+                 link_factory: Callable[..., Link] = open_link,
+                 reader: Reader | None = None) -> None:
         self.config = config
         self.clock = clock
         self.wall_us = wall_us
-        self.link_factory = link_factory
         self.stats = DaemonStats()
+        self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
         self.pipeline = Pipeline(auto_calibrate_s=config.auto_calibrate_s)
-        self.outputs: list[UdpOutput] = []
-        self.outputs = self._make_outputs(config)
-        self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
-            if config.record_bvh is not None else None
-        self.capture = CaptureWriter(config.capture) if config.capture is not None else None
-        self.euler = EulerCsv(config.euler_csv) if config.euler_csv is not None else None
-        self.on_pose: Callable[[Pose], None] | None = None  #: called with every pose
-        self.control = ControlServer(*config.control, self.command) if config.control else None
+        self.health = Health()
         self.calibration: dict[str, Any] = {}
         self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
-        self.session = self._new_session()
-        self.link: Link | None = None
-        self._retry_at = 0.0
-        self._backoff = config.backoff_min_s
         self.last_pose: Pose | None = None
-        self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
+        self.link_error: str | None = None  #: why the link is down, while it is
+        listeners: list[Listener] = list(self._make_outputs(config))
+        self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
+            if config.record_bvh is not None else None
+        if self.recorder is not None:
+            listeners.append(self.recorder)
+        if config.euler_csv is not None:
+            listeners.append(EulerCsv(config.euler_csv))
+        self.dispatcher = Dispatcher(listeners)
+        if reader is None:
+            capture = CaptureWriter(config.capture) if config.capture is not None else None
+            reader = LinkReader(
+                config.url, HostConfig(rate_hz=config.rate_hz, output_mode=config.output_mode,
+                                       stream_on_connect=True),
+                link_factory=link_factory, link_options=config.link_options,
+                backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
+                capture=capture, on_capture_error=self.errors.append)
+        self.reader: Reader = reader
+        self.control = self._make_control(config)
+
+    def _make_control(self, config: DaemonConfig) -> ControlServer | None:
+        if config.control is None:
+            return None
+        return ControlServer(config.control, self.command, max_clients=config.control_max_clients,
+                             token_file=config.control_token_file)
+
+    # -- composition ------------------------------------------------------------------------------
 
     def _make_outputs(self, config: DaemonConfig) -> list[UdpOutput]:
         return make_outputs({"native": config.udp, "vmc": config.vmc, "mxtp": config.mxtp},
                             config.udp_rate_hz, self.pipeline.model)
 
+    @property
+    def outputs(self) -> list[UdpOutput]:
+        return [x for x in self.dispatcher.listeners if isinstance(x, UdpOutput)]
+
     def replace_outputs(self, config: DaemonConfig) -> None:
         """New UDP outputs (SIGHUP); the link, the session and the pipeline go on."""
         new = self._make_outputs(config)
         for o in self.outputs:
-            o.close()
-        self.outputs = new
+            self.dispatcher.remove(o)
+        for o in new:
+            self.dispatcher.add(o)
 
-    def _new_session(self) -> HostSession:
-        c = self.config
-        return HostSession(HostConfig(rate_hz=c.rate_hz, output_mode=c.output_mode,
-                                      stream_on_connect=True))
+    def add_listener(self, listener: Listener) -> None:
+        self.dispatcher.add(listener)
+
+    @property
+    def on_pose(self) -> None:
+        return None
+
+    @on_pose.setter
+    def on_pose(self, fn: Callable[[Pose], object]) -> None:
+        """Shorthand: a function called with every pose, as one more listener."""
+        self.dispatcher.add(Callback("on_pose", fn))
+
+    @property
+    def session(self) -> HostSession:
+        return self.reader.session
+
+    @property
+    def link(self) -> Link | None:
+        return self.reader.link if isinstance(self.reader, LinkReader) else None
 
     # -- the loop -------------------------------------------------------------------------------
 
@@ -146,82 +201,57 @@ class Daemon:
         finally:
             self.close()
 
+    def replay(self) -> None:
+        """Read a :class:`CaptureReader` to its end, at the host times the capture recorded."""
+        reader = self.reader
+        if not isinstance(reader, CaptureReader):
+            raise TypeError("replay needs a CaptureReader")
+        while (t := reader.next_time()) is not None:
+            self.step(t)
+
     def step(self, now: float, read_timeout_s: float = 0.005) -> None:
-        """One turn: (re)connect if due, read, run the session, push poses out."""
+        """One turn: control requests, one read from the reader, its events handled."""
+        self.health.step(now)
         if self.control is not None:
-            self.control.poll()
-        if self.link is None:
-            if now < self._retry_at:
-                return
-            self._open(now)
-            if self.link is None:
-                return
-        try:
-            out = self.session.data_to_send()
-            if out:
-                self.link.write(out)
-            data = self.link.read(65536, timeout_s=read_timeout_s)
-        except LinkError as e:
-            self._lost(now, f"link error: {e}")
-            return
-        arrival = self.clock()
-        self._capture(now, data, ROUTER)
-        events = self.session.receive_data(data, now) + self.session.tick(now)
-        # Bounded latency: when the CPU fell behind and a read brings a backlog, every frame is
-        # still fused (the filter needs every sample) but only the newest becomes a pose; the
-        # others are dropped from the skeleton and the outputs, and counted.
+            self.control.poll(now)
+        events = self.reader.poll(now, read_timeout_s)
+        if events:
+            self.handle(events, now, self.clock())
+
+    def handle(self, events: list[HostEvent], now: float, arrival: float) -> None:
+        """One read's events. Bounded latency: when the CPU fell behind and a read brings a
+        backlog, every frame is still fused (the filter needs every sample) but only the newest
+        becomes a pose; the others are counted in ``poses_skipped``."""
         frames = [i for i, ev in enumerate(events) if isinstance(ev, StreamFrame)]
         pose_from = frames[-1] if len(frames) > self.config.max_backlog else -1
         for i, ev in enumerate(events):
-            self._on_event(ev, now, arrival, want_pose=i >= pose_from)
+            if isinstance(ev, StreamFrame):
+                self._on_frame(ev, now, arrival, want_pose=i >= pose_from)
+            else:
+                self._on_event(ev, now)
 
-    def _capture(self, now: float, data: bytes, kind: int) -> None:
-        if self.capture is None:
-            return
-        try:
-            self.capture.write(now, data, kind)
-        except OSError as e:  # disk full: stop capturing, keep running
-            self.errors.append(f"{now:.2f}s capture stopped: {e}")
-            self.capture = None
-
-    def _open(self, now: float) -> None:
-        try:
-            self.link = self.link_factory(self.config.url, **self.config.link_options)
-        except LinkError as e:
-            self.stats.open_failures += 1
-            self.errors.append(f"{now:.2f}s open failed: {e}")
-            self._retry_at = now + self._backoff
-            self._backoff = min(self._backoff * 2, self.config.backoff_max_s)
-            return
-        self.stats.connects += 1
-        self._backoff = self.config.backoff_min_s
-        self.session = self._new_session()
-        self.session.connect(now)
-        self.pipeline.restart()
-        self._capture(now, b"", RESTART)
-
-    def _lost(self, now: float, why: str) -> None:
-        self.stats.link_losses += 1
-        self.errors.append(f"{now:.2f}s {why}")
-        self._close_link(f"{now:.2f}s")
-        self._retry_at = now + self._backoff
-
-    def _close_link(self, when: str) -> None:
-        if self.link is not None:
+    def _on_event(self, ev: HostEvent, now: float) -> None:
+        if isinstance(ev, LinkOpened):
+            self.stats.connects += 1
+            self.link_error = None
+            self.pipeline.restart()
+        elif isinstance(ev, LinkDown):
+            if ev.reason.startswith("open failed"):
+                self.stats.open_failures += 1
+            else:
+                self.stats.link_losses += 1
+            self.link_error = ev.reason
+            self.errors.append(f"{now:.2f}s {ev.reason}")
+        elif isinstance(ev, (Connected, Configured)):
             try:
-                self.link.close()
-            except OSError as e:
-                self.errors.append(f"{when} close failed: {e}")
-        self.link = None
-
-    def _on_event(self, ev: object, now: float, arrival: float, want_pose: bool = True) -> None:
-        if isinstance(ev, (Connected, Configured)):
-            self.pipeline.configure(ev.info)
-            self._capture(now, encode(ev.info, seq=0, time_us=0), CONFIG)
+                self.pipeline.configure(ev.info)
+            except DeviceInfoError as e:
+                self.errors.append(f"{now:.2f}s {e}")
+            if isinstance(self.reader, LinkReader):
+                self.reader.record_config(now, ev.info)
         elif isinstance(ev, DeviceRebooted):
             self.stats.reboots_seen += 1
             self.pipeline.restart()
-            self._capture(now, b"", RESTART)
         elif isinstance(ev, Notice) and isinstance(ev.frame.message, Status):
             for rec in ev.frame.message.sensors:
                 self.sensor_health[rec.sensor] = {
@@ -229,138 +259,138 @@ class Daemon:
                     "temperature_c": rec.temperature_cc / 100, "radio_lost": rec.radio_lost}
         elif isinstance(ev, Notice) and isinstance(ev.frame.message, CalibrationResult):
             r = ev.frame.message
-            self.calibration = {"kind": CalibrationKind(r.kind).name.lower(),
-                                "ok_mask": r.ok_mask, "failed_mask": r.failed_mask,
+            try:
+                kind = CalibrationKind(r.kind).name.lower()
+            except ValueError:
+                kind = f"unknown kind {r.kind}"
+            self.calibration = {"kind": kind, "ok_mask": r.ok_mask, "failed_mask": r.failed_mask,
                                 "quality": r.quality, "state": "done"}
-        elif isinstance(ev, LinkLost):
-            self._lost(now, f"session: {ev.reason}")
-        elif isinstance(ev, StreamFrame):
-            msg = ev.frame.message
-            if not isinstance(msg, (RawFrame, OrientationFrame)):
-                return
-            self.stats.frames += 1
-            pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
-                                      arrival, want_pose=want_pose)
-            if pose is None:
-                return
-            self.stats.poses += 1
-            self.last_pose = pose
-            wall = self.wall_us()
-            sent = False
-            for o in self.outputs:
-                sent |= o.offer(pose, now, wall)
-            if sent:
-                self.stats.latency_us.append((self.clock() - arrival) * 1e6)
-            if self.on_pose is not None:
-                self.on_pose(pose)
-            if self.euler is not None:
-                try:
-                    self.euler.write(pose)
-                except OSError as e:
-                    self.errors.append(f"{now:.2f}s Euler CSV stopped: {e}")
-                    self.euler = None
-            if self.recorder is not None and pose.calibrated:
-                try:
-                    self.recorder.offer(pose)
-                except OSError as e:  # disk full, file removed: stop recording, keep running
-                    self.errors.append(f"{now:.2f}s BVH recording stopped: {e}")
-                    self.recorder = None
 
-    def command(self, line: str) -> str:
-        """One control command (see :mod:`.control`); returns the reply line."""
-        words = line.split()
-        if not words:
-            return json.dumps({"error": "empty command"})
-        cmd = words[0]
-        if cmd == "status":
-            return json.dumps(self.status())
-        if cmd == "metrics":
-            return self.metrics()
-        if cmd == "heading-reset":
-            if self.pipeline.s2s is None or self.last_pose is None:
-                return json.dumps({"error": "not calibrated yet"})
-            self.pipeline.heading_reset()
-            return json.dumps({"ok": "heading reset"})
-        if cmd == "calibrate" and len(words) >= 2:
-            kind = words[1]
-            if kind in ("npose", "tpose"):
-                self.pipeline.request_calibration(kind)
-                return json.dumps({"ok": f"{kind} taken at the next sample"})
-            if kind in ("gyro", "mag"):
-                try:
-                    ms = int(words[2]) if len(words) > 2 else (2000 if kind == "gyro" else 15000)
-                except ValueError:
-                    return json.dumps({"error": f"duration {words[2]!r} is not whole ms"})
-                if not 100 <= ms <= 65535:
-                    return json.dumps({"error": "duration must be 100..65535 ms"})
-                if self.link is None:
-                    return json.dumps({"error": "no router connected"})
-                k = CalibrationKind.GYRO_BIAS if kind == "gyro" else CalibrationKind.MAGNETOMETER
-                self.session.request(Calibrate(int(k), (1 << 17) - 1, ms), self.clock())
-                self.calibration = {"kind": kind, "state": "running", "duration_ms": ms}
-                return json.dumps({"ok": f"{kind} calibration started for {ms} ms"})
-            return json.dumps({"error": f"unknown calibration {kind!r}: npose, tpose, gyro, "
-                                        "mag"})
-        if cmd == "help":
-            return json.dumps({"commands": ["status", "metrics", "heading-reset",
-                                            "calibrate npose", "calibrate tpose",
-                                            "calibrate gyro [MS]",
-                                            "calibrate mag [MS]"]})
-        return json.dumps({"error": f"unknown command {cmd!r}; try help"})
+    def _on_frame(self, ev: StreamFrame, now: float, arrival: float, want_pose: bool) -> None:
+        msg = ev.frame.message
+        if not isinstance(msg, (RawFrame, OrientationFrame)):
+            return
+        self.stats.frames += 1
+        pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
+                                  arrival, want_pose=want_pose)
+        if pose is None:
+            return
+        self.stats.poses += 1
+        self.last_pose = pose
+        before = len(self.dispatcher.detached)
+        if self.dispatcher.dispatch(pose, now, self.wall_us()):
+            self.stats.latency_us.append((self.clock() - arrival) * 1e6)
+        for d in self.dispatcher.detached[before:]:
+            self.errors.append(f"{d.at_s:.2f}s {d.name} detached: {d.reason}")
+            if self.recorder is not None and d.name == self.recorder.name:
+                self.recorder = None
+
+    # -- what the control language acts on -------------------------------------------------------
+
+    def command(self, line: str, authorised: bool = True) -> str:
+        """One control command (see :mod:`.commands`); returns the reply line."""
+        return commands.execute(self, line, authorised)
+
+    def calibrate_pose(self, kind: str) -> str:
+        self.pipeline.request_calibration(kind)
+        return f"{kind} taken at the next sample"
+
+    def calibrate_router(self, kind: str, duration_ms: int) -> str:
+        if self.link is None or self.session.state is not HostState.STREAMING:
+            raise RuntimeError("no router connected")
+        k = CalibrationKind.GYRO_BIAS if kind == "gyro" else CalibrationKind.MAGNETOMETER
+        self.session.request(Calibrate(int(k), (1 << 17) - 1, duration_ms), self.clock())
+        self.calibration = {"kind": kind, "state": "running", "duration_ms": duration_ms}
+        return f"{kind} calibration started for {duration_ms} ms"
+
+    def heading_reset(self) -> str:
+        if self.pipeline.s2s is None or self.last_pose is None:
+            raise RuntimeError("not calibrated yet")
+        self.pipeline.heading_reset()
+        return "heading reset"
 
     def metrics(self) -> str:
-        """Counters and gauges in the Prometheus text format."""
-        st = self.status()
-        lines = [f"suitlink_streaming {int(st['state'] == 'streaming')}",
-                 f"suitlink_frames_total {st['frames']}", f"suitlink_poses_total {st['poses']}",
-                 f"suitlink_connects_total {st['connects']}",
-                 f"suitlink_link_losses_total {st['link_losses']}",
-                 f"suitlink_frames_lost_total {st['decoder']['seq_lost']}",
-                 f"suitlink_crc_errors_total {st['decoder']['crc_errors']}",
-                 f"suitlink_missing_samples_total {st['missing_samples']}"]
-        for o in st["outputs"]:
-            lines.append(f'suitlink_datagrams_sent_total{{format="{o["format"]}"}} {o["sent"]}')
-            lines.append(f'suitlink_send_errors_total{{format="{o["format"]}"}} '
-                         f'{o["send_errors"]}')
-        for k, v in st["latency"].items():
-            lines.append(f'suitlink_latency_us{{quantile="{k}"}} {v:.1f}')
-        return "\n".join(lines)
+        return prometheus(self.status())
+
+    def check_health(self, now: float) -> dict[str, Any]:
+        """Close a health window now (the status line calls this every interval)."""
+        p = self.pipeline.stats
+        outs = [(o.format, o.stats.sent // max(len(o.destinations), 1), o.rate_hz)
+                for o in self.outputs]
+        lat = self.stats.latency_percentiles()
+        rep = self.health.report(now, self.stats.frames, self.stats.poses, p.poses_skipped, outs,
+                                 lat.get("p99_us"), self.session.state is HostState.STREAMING)
+        return rep.as_dict()
 
     def status(self) -> dict[str, Any]:
-        """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency."""
+        """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency, health."""
         p = self.pipeline.stats
-        d = self.session.decoder.stats
+        totals = self.reader.totals
+        health = self.health.last
         return {
             "state": self.session.state.value,
             "connects": self.stats.connects, "link_losses": self.stats.link_losses,
             "open_failures": self.stats.open_failures, "reboots_seen": self.stats.reboots_seen,
+            "link_error": self.link_error or totals.last_open_error,
             "frames": self.stats.frames, "poses": self.stats.poses,
             "rate_hz": self.pipeline.info.rate_hz if self.pipeline.info else None,
             "calibrated": self.pipeline.s2s is not None,
-            "decoder": d.as_dict(),
+            "calibration_state": self._calibration_words(),
+            "decoder": self.reader.decoder_totals,
+            "decoder_this_link": self.session.decoder.stats.as_dict(),
             "missing_samples": p.missing_samples, "poses_skipped": p.poses_skipped,
             "saturated_samples": p.saturated_samples,
             "mag_disturbed_samples": p.mag_disturbed_samples,
+            "frames_refused": p.frames_refused, "frames_unconfigured": p.frames_unconfigured,
+            "invalid_samples": p.invalid_samples.tolist(),
+            "invalid_samples_total": int(p.invalid_samples.sum()),
+            "nonfinite_poses": p.nonfinite_poses,
+            "device_info_refused": self.pipeline.refused_info,
+            "device_info_refused_total": p.device_info_refused,
+            "calibration_failures": p.calibration_failures,
+            "calibration_error": self.pipeline.calibration_error,
             "outputs": [{"format": o.format, "destinations": [f"{h}:{pt}" for h, pt in o.destinations],
                          "sent": o.stats.sent, "send_errors": o.stats.send_errors,
                          "skipped": o.stats.skipped} for o in self.outputs],
+            "listeners": [x.name for x in self.dispatcher.listeners],
+            "detached": [{"name": d.name, "at_s": round(d.at_s, 3), "reason": d.reason}
+                         for d in self.dispatcher.detached],
             "latency": self.stats.latency_percentiles(),
+            "health": health.as_dict() if health is not None else None,
             "bvh_frames": self.recorder.frames if self.recorder is not None else None,
             "recent_errors": list(self.errors)[-5:],
             "calibration": self.calibration,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
+            "control": None if self.control is None else {
+                "address": self.control.address_text, "clients": self.control.clients,
+                "token_file": str(self.control.token_file) if self.control.token_file else None,
+                **self.control.stats.__dict__},
         }
 
+    def _calibration_words(self) -> str:
+        pl = self.pipeline
+        if pl.refused_info is not None:
+            return "no usable device info"
+        if pl.s2s is not None:
+            return "calibrated"
+        if pl.calibration_error is not None:
+            return f"calibration failed: {pl.calibration_error}"
+        return "waiting for the N-pose"
+
     def _sensor_states(self) -> list[str]:
-        """Per sensor: ok, lost (not seen for 0.5 s), saturated or mag-disturbed (this sample)."""
+        """Per sensor: ok, lost (not seen for 0.5 s), stale, invalid (its value was refused),
+        saturated or mag-disturbed (this sample)."""
         pose = self.last_pose
         if pose is None:
             return []
         seen = self.pipeline.stats.last_seen_us
+        invalid = self.pipeline.invalid
         out = []
         for i in range(17):
-            if seen[i] < 0 or pose.device_time_us - seen[i] > 500_000:
+            if invalid[i]:
+                out.append("invalid value")
+            elif seen[i] < 0 or pose.device_time_us - seen[i] > 500_000:
                 out.append("lost")
             elif not pose.present[i]:
                 out.append("stale")
@@ -373,11 +403,8 @@ class Daemon:
         return out
 
     def close(self) -> None:
-        self._close_link("at exit")
+        self.reader.close()
         if self.control is not None:
             self.control.close()
-        for sink in (self.recorder, self.capture, self.euler):
-            if sink is not None:
-                sink.close()
-        for o in self.outputs:
-            o.close()
+            self.control = None
+        self.dispatcher.close()

@@ -29,6 +29,11 @@ class EulerCsv:
                                                   for a in ("roll", "pitch", "yaw")]
         self._f.write(",".join(cols) + "\n")
         self.rows = 0
+        self.name = f"euler-csv {path}"
+
+    def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool:
+        self.write(pose)
+        return False
 
     def write(self, pose: Pose) -> None:
         e = np.degrees(quat_to_euler(pose.q_global)).reshape(-1)

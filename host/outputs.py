@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from ..fusion.skeleton import BodyModel
 from . import mxtp, native, vmc
+from .addresses import parse_address
 from .pipeline import Pose
 
 #: encoder(pose, sequence, wall-clock µs, body model) → datagram
@@ -35,21 +36,6 @@ FORMATS: dict[str, tuple[Encoder, int]] = {
 }
 
 __all__ = ["FORMATS", "OutputStats", "UdpOutput", "make_outputs", "parse_address"]
-
-
-def parse_address(text: str, default_port: int, allow_zero: bool = False) -> tuple[str, int]:
-    """``HOST:PORT``, ``HOST`` or ``:PORT`` → (host, port); ValueError names the problem.
-    Port 0 (any free port) only where we listen (``allow_zero``)."""
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        host, port = text, str(default_port)
-    try:
-        p = int(port)
-    except ValueError:
-        raise ValueError(f"{text!r}: port {port!r} is not a number") from None
-    if not (0 if allow_zero else 1) <= p < 65536:
-        raise ValueError(f"{text!r}: port {p} is out of range")
-    return host or "127.0.0.1", p
 
 
 @dataclass
@@ -74,6 +60,8 @@ class UdpOutput:
         if not 0 < rate_hz <= 2000:
             raise ValueError(f"output rate {rate_hz} Hz is outside (0, 2000]")
         self.destinations = destinations
+        self.name = f"{fmt} " + ",".join(f"{h}:{pt}" for h, pt in destinations)
+        self.rate_hz = rate_hz
         self.period_s = 1.0 / rate_hz
         # one socket per destination: an ICMP "port unreachable" from one destination is
         # reported on the next send of the socket it came to, and must not cost another one
@@ -81,6 +69,9 @@ class UdpOutput:
         self.stats = OutputStats()
         self._seq = 0
         self._next_s = 0.0
+
+    def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool:
+        return self.offer(pose, now_s, wall_us)
 
     def offer(self, pose: Pose, now_s: float, wall_us: int) -> bool:
         """Send ``pose`` if this output is due at ``now_s``; True if it went out."""

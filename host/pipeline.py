@@ -1,4 +1,4 @@
-"""decode → fuse → calibrate → skeleton: stream frames in, poses out. Sans-IO, no clock.
+"""decode → validate → fuse → calibrate → skeleton: stream frames in, poses out. Sans-IO, no clock.
 
 :class:`Pipeline` takes the host session's stream frames (RAW_FRAMEs: the host runs the EKF for
 all 17 sensors in one vectorised step; ORIENTATION_FRAMEs: the router ran it) and makes a
@@ -7,6 +7,13 @@ in ENU and in Unity's frame. Calibration: the first ``auto_calibrate_s`` seconds
 taken as an N-pose (the emulator's scripts and the usual studio routine start so) unless a
 calibration is requested explicitly; until then poses carry ``calibrated=False`` and the
 sensors' orientations stand in for the segments'.
+
+The pipeline is the daemon's validation boundary: nothing non-finite leaves it. A DEVICE_INFO
+whose scales disagree with its ranges is refused (:class:`DeviceInfoError`, no poses until a
+good one arrives); an orientation that is not a unit quaternion, or a sensor whose filter state
+a sample made non-finite, is marked invalid for that sample (counted per sensor, the previous
+estimate held, the filter restarted); a calibration that fails is reported and retried, never
+raised.
 """
 
 from __future__ import annotations
@@ -17,9 +24,14 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.calibration import SensorToSegment, heading_reset, pose_orientations
+from ..fusion.calibration import (
+    CalibrationError,
+    SensorToSegment,
+    heading_reset,
+    pose_orientations,
+)
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
-from ..fusion.quaternion import mul, normalize
+from ..fusion.quaternion import mul
 from ..fusion.skeleton import (
     SENSOR_NAMES,
     BodyModel,
@@ -32,12 +44,41 @@ from ..fusion.skeleton import (
 from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
 
-__all__ = ["Pipeline", "PipelineStats", "Pose"]
+__all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "check_device_info"]
 
 Array = npt.NDArray[np.float64]
 N = 17
 _RIGHT_ARM = [SENSOR_NAMES.index(s) for s in ("RightUpperArm", "RightForeArm", "RightHand")]
 _LEFT_ARM = [SENSOR_NAMES.index(s) for s in ("LeftUpperArm", "LeftForeArm", "LeftHand")]
+_NONE = np.zeros(N, bool)
+_NONE.flags.writeable = False
+_UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
+
+
+class DeviceInfoError(ValueError):
+    """A DEVICE_INFO the pipeline cannot use; the message names the field and the value."""
+
+
+def check_device_info(info: DeviceInfo) -> list[str]:
+    """What is wrong with a device's declared settings, in words (empty: usable).
+
+    The spec gives each kind a range and a scale per count (physical = count × lsb). A scale
+    must be finite and positive, and full scale (32768 counts) must lie within a factor of two
+    of the declared range: anything else is a broken or hostile device, whose counts would turn
+    into meaningless or infinite physical values.
+    """
+    problems = []
+    for kind, lsb, rng, unit in (("acc", info.acc_lsb_g, info.acc_range_g, "g"),
+                                 ("gyr", info.gyr_lsb_dps, info.gyr_range_dps, "°/s"),
+                                 ("mag", info.mag_lsb_ut, info.mag_range_ut, "µT")):
+        if not (np.isfinite(lsb) and lsb > 0):
+            problems.append(f"{kind} scale {lsb!r} {unit}/count is not a positive number")
+        elif not 0.5 <= lsb * 32768 / rng <= 2.0:
+            problems.append(f"{kind} scale {lsb:.6g} {unit}/count does not fit its range "
+                            f"±{rng} {unit} (full scale {lsb * 32768:.6g} {unit})")
+    if info.sensor_count > N:
+        problems.append(f"{info.sensor_count} sensor slots, this pipeline has {N}")
+    return problems
 
 
 @dataclass(frozen=True)
@@ -72,6 +113,12 @@ class PipelineStats:
     dt_anomalies: int = 0  #: sample gaps outside 0.2–5 periods (clamped)
     poses_skipped: int = 0  #: frames fused but not posed, because newer ones were waiting
     frames_refused: int = 0  #: frames whose mask names a slot beyond the 17
+    frames_unconfigured: int = 0  #: frames before a usable DEVICE_INFO (none yet, or refused)
+    device_info_refused: int = 0  #: DEVICE_INFOs refused by :func:`check_device_info`
+    invalid_samples: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(N, np.int64))  #: per sensor: non-unit / non-finite
+    nonfinite_poses: int = 0  #: poses withheld because a value was not finite (never sent)
+    calibration_failures: int = 0
     last_seen_us: npt.NDArray[np.int64] = field(
         default_factory=lambda: np.full(N, -1, np.int64))  #: device time each was last seen
 
@@ -91,11 +138,23 @@ class Pipeline:
         self._calibrate_at_us: int | None = None
         self._pose: Literal["npose", "tpose"] = "npose"  #: the pose of the next calibration
         self.root_m = self.model.offsets_m[0].copy()
+        self.invalid = np.zeros(N, bool)  #: sensors whose latest sample was refused
+        self.refused_info: str | None = None  #: why the latest DEVICE_INFO was refused
+        self.calibration_error: str | None = None  #: why the latest calibration failed
 
     def configure(self, info: DeviceInfo) -> None:
-        """Device info (LSB scales, rate) from the session; a new rate restarts the timing."""
-        self.info = info
+        """Device info (LSB scales, rate) from the session; a new rate restarts the timing.
+        Raises :class:`DeviceInfoError` (and takes no poses until a usable one comes) if the
+        device's declared settings cannot be right."""
         self._last_us = None
+        problems = check_device_info(info)
+        if problems:
+            self.info = None
+            self.stats.device_info_refused += 1
+            self.refused_info = "; ".join(problems)
+            raise DeviceInfoError(f"DEVICE_INFO refused: {self.refused_info}")
+        self.info = info
+        self.refused_info = None
 
     def restart(self) -> None:
         """After a link loss or a reboot: keep the calibration, forget the timing."""
@@ -116,9 +175,10 @@ class Pipeline:
         """Fuse one frame (always: the filter must see every sample) and, if ``want_pose``,
         build its pose; a frame fused without a pose is counted in ``poses_skipped``."""
         info = self.info
-        if info is None:
-            return None
         st = self.stats
+        if info is None:
+            st.frames_unconfigured += 1
+            return None
         try:
             if isinstance(frame_msg, RawFrame):
                 samples, status, present = frame_msg.to_slots(N)
@@ -131,12 +191,25 @@ class Pipeline:
         if isinstance(frame_msg, RawFrame):
             q = self._fuse(samples, present, device_time_us, info)
             from_device = False
+            any_bad = not np.isfinite(q).all()
+            bad = np.asarray(~np.isfinite(q).all(axis=1)) if any_bad else _NONE
+            if any_bad:  # a sample drove a filter non-finite: hold, and start it again
+                self.ekf.forget(bad)
         else:
-            q = np.where(present[:, None], quat / float(1 << 30), self._q_sensors)
-            q = normalize(q)
+            qd = quat / float(1 << 30)
+            norm = np.sqrt(np.einsum("ni,ni->n", qd, qd))
+            bad = np.asarray(present & (np.abs(norm - 1.0) > _UNIT_TOLERANCE))
+            any_bad = bool(bad.any())
+            use = present & ~bad
+            q = np.where(use[:, None], qd / np.where(use, norm, 1.0)[:, None], self._q_sensors)
             from_device = True
-        self._q_sensors = q
         st.missing_samples += int(N - present.sum())
+        if any_bad:
+            q = np.where(bad[:, None], self._q_sensors, q)
+            st.invalid_samples += bad
+            present = present & ~bad
+        self.invalid = bad
+        self._q_sensors = q
         st.saturated_samples += int(np.count_nonzero(status & SensorStatusBits.SATURATED))
         st.mag_disturbed_samples += int(np.count_nonzero(status & SensorStatusBits.MAG_DISTURBED))
         st.last_seen_us[present] = device_time_us
@@ -145,7 +218,13 @@ class Pipeline:
         due = self._calibrate_at_us == -1 or (
             self.s2s is None and device_time_us - self._first_us >= self.auto_calibrate_s * 1e6)
         if due:
-            self.calibrate(q)
+            try:
+                self.calibrate(q)
+            except CalibrationError as e:  # reported in the status; the automatic one retries
+                st.calibration_failures += 1
+                self.calibration_error = str(e)
+                self._calibrate_at_us = None
+                self._first_us = device_time_us
         if not want_pose:
             st.poses_skipped += 1
             return None
@@ -156,8 +235,12 @@ class Pipeline:
             segs = q
             calibrated = False
         q23 = segments_from_sensors(segs)
+        q_local = local_rotations(q23)
+        if not (np.isfinite(q23).all() and np.isfinite(q_local).all()):
+            st.nonfinite_poses += 1  # cannot happen past the checks above; never sent if it does
+            return None
         st.poses += 1
-        return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
+        return Pose(seq, device_time_us, host_time_s, arrival_s, q23, q_local,
                     self.root_m, calibrated, from_device, present, status)
 
     def calibrate(self, q_sensors: Array | None = None) -> None:
@@ -169,6 +252,7 @@ class Pipeline:
         self._pose = "npose"
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
+        self.calibration_error = None
 
     def heading_reset(self) -> None:
         """Turn the whole body to face north (Unity's forward) again; tilt is untouched."""

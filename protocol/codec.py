@@ -377,7 +377,7 @@ class Decoder:
         tracker = self.sequence if self._track else None
         if tracker is not None:
             newest = tracker.newest
-            if newest is None or tracker.open_gaps:
+            if newest is None or tracker.gaps:
                 return None
             first, last = int(seq[0]), int(seq[-1])
             n = len(seq)
@@ -435,7 +435,6 @@ class Decoder:
         unpack = _RAW_HEAD.unpack_from
         frombuffer = np.frombuffer
         tracker = self.sequence if self._track else None
-        open_gaps = tracker.open_gaps if tracker is not None else None
         new = object.__new__
         tuple_new = tuple.__new__
         append = out.append
@@ -469,7 +468,7 @@ class Decoder:
                 if seq == ((tracker.newest or 0) + 1) & 0xFFFF and tracker.newest is not None \
                         and not flags & 2:
                     tracker.newest = seq
-                    if open_gaps:
+                    if tracker.gaps:
                         tracker.accept_in_order(seq)
                 elif not tracker.accept(seq, bool(flags & 2)):
                     continue

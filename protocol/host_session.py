@@ -6,6 +6,12 @@ Sans-IO and driven by an injected clock (``now`` in seconds, any monotonic origi
     CONFIGURED --start_streaming()--> STREAMING --stop_streaming()--> CONFIGURED
     any state --silence > link_timeout_s, or a request out of retries--> DISCONNECTED (LinkLost)
     any connected state --frame with SEQ_RESET--> HANDSHAKE (DeviceRebooted; configuration replayed)
+    DISCONNECTED --observe()--> OBSERVING (a recorded stream read back: nothing sent, no timeouts)
+
+Every state change goes through one table, :data:`TRANSITIONS` (cause, from-state → to-state),
+and one method, ``_move``, which refuses a change the table does not name and is the only place
+that resets what a change forgets (the decoder with the link; the device's clock and settings
+with the device).
 
 Requests are matched to replies by sequence number (the reply's ``ref_seq``). A request without a
 reply within ``timeout_s`` is sent again, up to ``retries`` times, each time with a fresh sequence
@@ -49,6 +55,8 @@ from .sequence import TimeUnwrapper
 from .timesync import ClockEstimate, ClockSync
 
 __all__ = [
+    "TRANSITIONS",
+    "Cause",
     "Configured",
     "Connected",
     "DeviceRebooted",
@@ -75,6 +83,47 @@ class HostState(Enum):
     CONFIGURING = "configuring"
     CONFIGURED = "configured"
     STREAMING = "streaming"
+    OBSERVING = "observing"
+
+
+class Cause(Enum):
+    """Why the state changes; the keys of :data:`TRANSITIONS`."""
+
+    CONNECT = "connect"  #: a link was opened: handshake from scratch
+    DEVICE_INFO = "device info"  #: the reply to HELLO
+    CONFIG_DONE = "config done"  #: every configuration request answered
+    STREAM_ON = "stream on"  #: START_STREAM acknowledged
+    STREAM_OFF = "stream off"  #: STOP_STREAM acknowledged
+    REBOOT = "reboot"  #: a device frame with SEQ_RESET after the handshake
+    LOST = "lost"  #: silence, or a request out of retries
+    CLOSE = "close"  #: the link was closed locally
+    OBSERVE = "observe"  #: reading a recorded stream back
+
+
+_S = HostState
+_CONNECTED = (_S.HANDSHAKE, _S.CONFIGURING, _S.CONFIGURED, _S.STREAMING)
+#: (cause, from) → to. Anything not here is a bug in the caller, and raises.
+TRANSITIONS: dict[tuple[Cause, HostState], HostState] = {
+    **{(Cause.CONNECT, s): _S.HANDSHAKE for s in HostState},
+    (Cause.DEVICE_INFO, _S.HANDSHAKE): _S.CONFIGURING,
+    (Cause.CONFIG_DONE, _S.CONFIGURING): _S.CONFIGURED,
+    (Cause.STREAM_ON, _S.CONFIGURED): _S.STREAMING,
+    (Cause.STREAM_OFF, _S.STREAMING): _S.CONFIGURED,
+    **{(Cause.REBOOT, s): _S.HANDSHAKE for s in _CONNECTED},
+    (Cause.REBOOT, _S.OBSERVING): _S.OBSERVING,
+    **{(Cause.LOST, s): _S.DISCONNECTED for s in _CONNECTED},
+    **{(Cause.CLOSE, s): _S.DISCONNECTED for s in HostState},
+    **{(Cause.OBSERVE, s): _S.OBSERVING for s in HostState},
+}
+#: what each cause forgets: "link" (decoder, pending requests, outgoing bytes) and/or
+#: "device" (its settings, clock estimate and time unwrapping)
+_FORGETS: dict[Cause, frozenset[str]] = {
+    Cause.CONNECT: frozenset({"link", "device"}),
+    Cause.LOST: frozenset({"link", "device"}),
+    Cause.CLOSE: frozenset({"link", "device"}),
+    Cause.OBSERVE: frozenset({"link", "device"}),
+    Cause.REBOOT: frozenset({"device"}),
+}
 
 
 @dataclass(frozen=True)
@@ -212,14 +261,39 @@ class HostSession:
 
     def connect(self, now: float) -> None:
         """Start (or restart) the handshake on a freshly opened link."""
-        self._reset_link(now)
-        self.state = HostState.HANDSHAKE
+        self._move(Cause.CONNECT, now)
         self._request(Hello(PROTOCOL_VERSION, 0), now, self._on_hello)
 
     def disconnect(self) -> None:
         """The link was closed locally."""
-        self._reset_link(0.0)
-        self.state = HostState.DISCONNECTED
+        self._move(Cause.CLOSE, 0.0)
+
+    def observe(self, now: float) -> None:
+        """Read a recorded device stream back (a capture): decode and report exactly as when
+        connected, but send nothing, expect no reply and never time out. Replies are taken
+        as they come: a TIME_SYNC_RESPONSE still refines the clock, a CALIBRATION_RESULT is a
+        Notice."""
+        self._move(Cause.OBSERVE, now)
+
+    def _move(self, cause: Cause, now: float) -> None:
+        """The one place the state changes and the one place that forgets."""
+        to = TRANSITIONS.get((cause, self.state))
+        if to is None:
+            raise RuntimeError(f"{cause.value} is not possible in state {self.state.value}")
+        forgets = _FORGETS.get(cause, frozenset())
+        if "link" in forgets:
+            self.decoder.reset()
+            self._out.clear()
+            self._last_rx = self._last_hb = self._last_sync = now
+            self._unsynced = True
+        if forgets:
+            self._pending.clear()
+            self._config_queue.clear()
+            self._unwrap.reset()
+            self.clock = ClockSync()
+            self.estimate = None
+            self.info = None
+        self.state = to
 
     def start_streaming(self, now: float) -> None:
         if self.state not in (HostState.CONFIGURED, HostState.STREAMING):
@@ -229,13 +303,13 @@ class HostSession:
 
     def stop_streaming(self, now: float) -> None:
         self._want_stream = False
-        if self.state is HostState.DISCONNECTED:
+        if self.state in (HostState.DISCONNECTED, HostState.OBSERVING):
             return
         self._request(StopStream(), now, self._on_stop)
 
     def request(self, message: Message, now: float) -> int:
         """Send any request; its outcome arrives as ReplyReceived or RequestFailed. Returns seq."""
-        if self.state is HostState.DISCONNECTED:
+        if self.state in (HostState.DISCONNECTED, HostState.OBSERVING):
             raise RuntimeError("not connected")
         return self._request(message, now, None)
 
@@ -258,6 +332,7 @@ class HostSession:
 
     def receive_data(self, data: bytes, now: float) -> list[HostEvent]:
         events = self._events
+        observing = self.state is HostState.OBSERVING
         for frame in self.decoder.feed(data):
             if self.state is HostState.DISCONNECTED:
                 continue
@@ -268,12 +343,15 @@ class HostSession:
                 self._restart_handshake(now)
                 if not frame.is_response:
                     continue
-            self._dispatch(frame, now)
+            if observing:
+                self._observe_frame(frame, now)
+            else:
+                self._dispatch(frame, now)
         return self._take_events()
 
     def tick(self, now: float) -> list[HostEvent]:
         """Let time pass: retries, heartbeats, time sync, link-loss detection."""
-        if self.state is HostState.DISCONNECTED:
+        if self.state in (HostState.DISCONNECTED, HostState.OBSERVING):
             return self._take_events()
         cfg = self.config
         if now - self._last_rx > cfg.link_timeout_s:
@@ -304,39 +382,27 @@ class HostSession:
         events, self._events = self._events, []
         return events
 
-    def _reset_link(self, now: float) -> None:
-        self.decoder.reset()
-        self._pending.clear()
-        self._config_queue.clear()
-        self._out.clear()
-        self._unwrap.reset()
-        self.clock = ClockSync()
-        self.estimate = None
-        self._last_rx = now
-        self._last_hb = now
-        self._last_sync = now
-        self.info = None
-        self._unsynced = True
-
     def _restart_handshake(self, now: float) -> None:
-        want = self._want_stream
-        self._pending.clear()
-        self._config_queue.clear()
-        self._unwrap.reset()
-        self.clock = ClockSync()
-        self.estimate = None
-        self.info = None
-        self.state = HostState.HANDSHAKE
-        self._want_stream = want
-        self._request(Hello(PROTOCOL_VERSION, 0), now, self._on_hello)
+        self._move(Cause.REBOOT, now)
+        if self.state is HostState.HANDSHAKE:
+            self._request(Hello(PROTOCOL_VERSION, 0), now, self._on_hello)
 
     def _lose(self, reason: str, now: float) -> None:
         self.counters.link_losses += 1
-        want = self._want_stream
-        self._reset_link(now)
-        self._want_stream = want
-        self.state = HostState.DISCONNECTED
+        self._move(Cause.LOST, now)
         self._events.append(LinkLost(reason))
+
+    def _observe_frame(self, frame: Frame, now: float) -> None:
+        """A frame of a recorded stream: as :meth:`_dispatch`, without requests to match."""
+        msg = frame.message
+        if isinstance(msg, (RawFrame, OrientationFrame)) or not frame.is_response:
+            self._dispatch(frame, now)
+        elif isinstance(msg, TimeSyncResponse):
+            self._on_time_sync(msg, now)
+        elif isinstance(msg, CalibrationResult):
+            self._events.append(Notice(frame))
+        elif isinstance(msg, DeviceInfo):
+            self.info = msg
 
     def _send_frame(self, message: Message, now: float) -> int:
         seq = self._seq
@@ -422,9 +488,9 @@ class HostSession:
         if not isinstance(msg, DeviceInfo):
             return
         self._unsynced = False
+        self._move(Cause.DEVICE_INFO, self._last_rx)
         self.info = msg
         self._events.append(Connected(msg))
-        self.state = HostState.CONFIGURING
         cfg = self.config
         queue: list[Message] = []
         if cfg.output_mode is not None:
@@ -441,7 +507,7 @@ class HostSession:
         if self._config_queue:
             self._request(self._config_queue.pop(0), now, self._on_config)
             return
-        self.state = HostState.CONFIGURED
+        self._move(Cause.CONFIG_DONE, now)
         assert self.info is not None
         self._events.append(Configured(self.info, tuple(self._refused)))
         if self._want_stream or self.config.stream_on_connect:
@@ -460,8 +526,8 @@ class HostSession:
 
     def _on_start(self, frame: Frame | None) -> None:
         if frame is not None and isinstance(frame.message, Ack):
-            if self.state is not HostState.STREAMING:
-                self.state = HostState.STREAMING
+            if self.state is HostState.CONFIGURED:
+                self._move(Cause.STREAM_ON, self._last_rx)
                 self._events.append(StreamingChanged(True))
         elif frame is not None and isinstance(frame.message, Nack):
             self._want_stream = False
@@ -470,7 +536,7 @@ class HostSession:
     def _on_stop(self, frame: Frame | None) -> None:
         ok = frame is not None and isinstance(frame.message, Ack)
         if ok and self.state is HostState.STREAMING:
-            self.state = HostState.CONFIGURED
+            self._move(Cause.STREAM_OFF, self._last_rx)
             self._events.append(StreamingChanged(False))
 
 

@@ -11,7 +11,6 @@ the same way, by the forward distance modulo 2^32.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 __all__ = ["SEQ_MODULUS", "TIME_MODULUS", "SequenceTracker", "TimeUnwrapper", "seq_distance"]
@@ -31,8 +30,11 @@ class SequenceTracker:
     """Counts frames lost, late and duplicated from their sequence numbers.
 
     ``lost`` is the number of frames currently believed lost: it rises when a gap opens and falls
-    when a late frame fills one. A gap older than ``window`` frames is final. Memory is bounded by
-    ``window``.
+    when a late frame fills one. A gap older than ``window`` frames is final. The open gaps are
+    one integer used as a bit set relative to the newest number (bit ``b`` set: frame
+    ``newest - b`` is missing), so every operation costs the same few big-integer steps however
+    far a sequence number jumps, and distances are taken modulo 2^16, so a late frame is
+    recognised across the 65535 → 0 wrap like anywhere else.
     """
 
     window: int = 1024
@@ -45,8 +47,9 @@ class SequenceTracker:
     def __post_init__(self) -> None:
         if not 1 <= self.window < 0x8000:
             raise ValueError(f"window must be in 1..32767, got {self.window}")
-        self._missing: set[int] = set()
-        self._missing_order: deque[int] = deque()
+        #: the open gaps as a bit set: bit b means frame (newest - b) mod 2^16 has not arrived
+        self.gaps = 0
+        self._keep = ((1 << (self.window + 1)) - 1) & ~1
 
     def accept(self, seq: int, reset: bool = False) -> bool:
         """Account for frame ``seq``; False means it is a duplicate and must not be processed."""
@@ -65,23 +68,19 @@ class SequenceTracker:
             return False
         if d < 0x8000:
             gap = d - 1
-            if gap:
-                self.lost += gap
-                first = max(newest + 1, seq - self.window)
-                for s in range(first, seq):
-                    s &= 0xFFFF
-                    self._missing.add(s)
-                    self._missing_order.append(s)
+            self.lost += gap
+            moved = self.gaps << d if d <= self.window else 0
+            self.gaps = (moved | (((1 << min(gap, self.window)) - 1) << 1)) & self._keep
             self.newest = seq
-            self._prune()
             return True
         back = SEQ_MODULUS - d
         if back > self.window:
             self.resets += 1
             self._restart(seq)
             return True
-        if seq in self._missing:
-            self._missing.discard(seq)
+        bit = 1 << back
+        if self.gaps & bit:
+            self.gaps &= ~bit
             self.lost -= 1
             self.late += 1
             return True
@@ -89,25 +88,24 @@ class SequenceTracker:
         return False
 
     @property
-    def open_gaps(self) -> deque[int]:
-        """The missing sequence numbers still inside the window, oldest first (read only)."""
-        return self._missing_order
+    def open_gaps(self) -> int:
+        """How many missing frames are still inside the window (late arrivals can fill them)."""
+        return self.gaps.bit_count()
+
+    def missing(self) -> list[int]:
+        """The missing sequence numbers still inside the window, oldest first."""
+        if self.newest is None:
+            return []
+        g, n = self.gaps, self.newest
+        return [(n - b) & 0xFFFF for b in range(self.window, 0, -1) if g >> b & 1]
 
     def accept_in_order(self, seq: int) -> None:
         """Bookkeeping for an in-order frame whose ``newest`` the caller already set."""
-        self._prune()
+        self.gaps = (self.gaps << 1) & self._keep
 
     def _restart(self, seq: int) -> None:
         self.newest = seq
-        self._missing.clear()
-        self._missing_order.clear()
-
-    def _prune(self) -> None:
-        newest = self.newest
-        assert newest is not None
-        order = self._missing_order
-        while order and ((newest - order[0]) & 0xFFFF) > self.window:
-            self._missing.discard(order.popleft())
+        self.gaps = 0
 
 
 @dataclass

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from suitlink.analyze import AnalyzeError, compare, load_recording
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
 from suitlink.emulator.sim import SimulatedCable
+from suitlink.host.analysis import AnalyzeError, compare, load_recording
 from suitlink.host.daemon import Daemon, DaemonConfig
 from support.hosting import run_simulated
 
@@ -111,7 +111,7 @@ def test_clear_errors(tmp_path: Path) -> None:
     a = load_recording(small_bvh(tmp_path / "a.bvh", 24, 3))
     with pytest.raises(AnalyzeError, match="only 24 fps"):
         compare(a, a, fps=60)
-    from suitlink.analyze import Recording
+    from suitlink.host.analysis import Recording
 
     other = Recording("x", 24, ("Root", "Arm"), np.tile([1.0, 0, 0, 0], (50, 2, 1)))
     with pytest.raises(AnalyzeError, match="share no bone"):

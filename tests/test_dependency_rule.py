@@ -1,6 +1,6 @@
 """The dependency rule of the house plan, checked on the source: protocol, transport and fusion
-import nothing else of the project; emulator and host import only those three, never each other;
-no generic top-level name is installed."""
+import nothing else of the project; formats only fusion (its quaternion helpers); emulator and
+host import only those four, never each other; no generic top-level name is installed."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ["protocol", "transport", "fusion", "emulator", "host"]
+ROOMS = ["protocol", "transport", "fusion", "formats", "emulator", "host"]
 ALLOWED = {
     "protocol": set(),
     "transport": set(),
     "fusion": set(),
-    "emulator": {"protocol", "transport", "fusion"},
-    "host": {"protocol", "transport", "fusion"},
+    "formats": {"fusion"},
+    "emulator": {"protocol", "transport", "fusion", "formats"},
+    "host": {"protocol", "transport", "fusion", "formats"},
 }
 
 

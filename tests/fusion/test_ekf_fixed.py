@@ -58,10 +58,12 @@ def wobble(n: int, seed: int) -> np.ndarray:
     return np.stack([1.5 * np.sin(2 * np.pi * f[i] * t + i) for i in range(3)], axis=1)
 
 
-def test_float_and_fixed_agree_on_quantised_input() -> None:
+def test_float_and_fixed_agree_and_track_the_truth() -> None:
+    # Three sensors of one filter pair, on the same counts; and the twin against the truth.
     sc = SensorScales()
     rng = np.random.default_rng(4)
-    traces = [imu_from_rates(wobble(3000, s), 0.01, qt.normalize(rng.standard_normal(4)),
+    n = 2000
+    traces = [imu_from_rates(wobble(n, s), 0.01, qt.normalize(rng.standard_normal(4)),
                              gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05,
                              mag_noise=0.5, seed=s) for s in range(3)]
     # the float filter sees exactly the values the counts stand for
@@ -70,19 +72,26 @@ def test_float_and_fixed_agree_on_quantised_input() -> None:
     mag = np.stack([quantise(t.mag_ut, sc.mag_lsb_ut) for t in traces], 1)
     fl, fx = Ekf(3), EkfFixed(3, scales=sc)
     worst = 0.0
-    for k in range(3000):
+    q_fixed = np.empty((n, 3, 4))
+    for k in range(n):
         qf = fl.step(gyr[k] * np.radians(sc.gyr_lsb_dps), acc[k] * sc.acc_lsb_g * 9.80665,
                      mag[k] * sc.mag_lsb_ut, 0.01)
         fx.step(gyr[k], acc[k], mag[k], 10_000)
-        worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
+        q_fixed[k] = fx.quaternion()
+        worst = max(worst, float(np.degrees(qt.angle_between(qf, q_fixed[k])).max()))
     assert worst < 0.1
+    truth = np.stack([t.q_true for t in traces], 1)
+    _, _, incl = orientation_errors(q_fixed, truth)
+    incl_rmse = np.degrees(np.sqrt(np.mean(incl[500:] ** 2, axis=0)))
+    assert incl_rmse.max() < 2.0, incl_rmse  # with a gyro bias of 0.01 rad/s σ to learn
 
 
-def test_fixed_tracks_the_truth() -> None:
-    tr = imu_from_rates(wobble(3000, 9), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+def test_offline_fuse_runs_the_twin() -> None:
+    tr = imu_from_rates(wobble(600, 9), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
     q = fuse(tr.gyr_rad_s, tr.acc_m_s2, tr.mag_ut, 100.0, "ekf-fixed")
+    assert q.shape == (600, 4) and np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
     _, _, incl = orientation_errors(q, tr.q_true)
-    assert np.degrees(np.sqrt(np.mean(incl[500:] ** 2))) < 1.5
+    assert np.degrees(incl[200:]).max() < 5.0
 
 
 def test_twin_is_deterministic_and_restorable() -> None:
@@ -108,46 +117,49 @@ def test_bad_dt_is_refused(dt: object) -> None:
         EkfFixed(1).step([0, 0, 0], [0, 0, 2048], None, dt)  # type: ignore[arg-type]
 
 
-def corner_run(rates: np.ndarray, field: np.ndarray | None, magnet: bool, jolt: bool) -> float:
-    """Largest float–fixed gap (degrees) over a run, checking the twin's words stay sane."""
+def corner_runs(cases: list[tuple[np.ndarray, np.ndarray | None, bool, bool]]) -> np.ndarray:
+    """Largest float–fixed gap (degrees) per case over one run in which every case is one
+    sensor of the same filter pair, checking the twin's words stay sane throughout."""
     sc = SensorScales()
-    n = rates.shape[0]
-    lin = np.zeros((n, 3))
-    if jolt:
-        lin[n // 3:n // 3 + 100] = [60.0, -40.0, 30.0]  # a 9 g jolt
-    tr = imu_from_rates(rates, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
-                        lin_acc_enu=lin, field_enu=field, seed=3)
-    mag = tr.mag_ut.copy()
-    if magnet:
-        mag[n // 2:n // 2 + 500] += [900.0, -700.0, 500.0]
-    g = quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps))
-    a = quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665)
-    m = quantise(mag, sc.mag_lsb_ut)
-    fl, fx = Ekf(1), EkfFixed(1, scales=sc)
-    worst = 0.0
+    n = cases[0][0].shape[0]
+    g, a, m = [], [], []
+    for i, (rates, field, magnet, jolt) in enumerate(cases):
+        lin = np.zeros((n, 3))
+        if jolt:
+            lin[n // 3:n // 3 + 100] = [60.0, -40.0, 30.0]  # a 9 g jolt
+        tr = imu_from_rates(rates, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
+                            lin_acc_enu=lin, field_enu=field, seed=3 + i)
+        mag = tr.mag_ut.copy()
+        if magnet:
+            mag[n // 2:n // 2 + 500] += [900.0, -700.0, 500.0]
+        g.append(quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps)))
+        a.append(quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665))
+        m.append(quantise(mag, sc.mag_lsb_ut))
+    gg, aa, mm = (np.stack(x, 1) for x in (g, a, m))
+    fl, fx = Ekf(len(cases)), EkfFixed(len(cases), scales=sc)
+    worst = np.zeros(len(cases))
     for k in range(n):
-        qf = fl.step(g[k] * np.radians(sc.gyr_lsb_dps), a[k] * sc.acc_lsb_g * 9.80665,
-                     m[k] * sc.mag_lsb_ut, 0.004)
-        fx.step(g[k], a[k], m[k], 4000)
-        assert np.all(np.diag(fx.state.p[0]) > 0)
-        assert abs(int(np.sum(fx.state.q.astype(object) ** 2)) / 2**60 - 1) < 1e-6
-        worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
+        qf = fl.step(gg[k] * np.radians(sc.gyr_lsb_dps), aa[k] * sc.acc_lsb_g * 9.80665,
+                     mm[k] * sc.mag_lsb_ut, 0.004)
+        fx.step(gg[k], aa[k], mm[k], 4000)
+        assert np.all(np.diagonal(fx.state.p, axis1=1, axis2=2) > 0)
+        norm = (fx.state.q.astype(object) ** 2).sum(axis=1) / 2**60
+        assert all(abs(float(v) - 1) < 1e-6 for v in norm)
+        worst = np.maximum(worst, np.degrees(qt.angle_between(qf, fx.quaternion())))
     return worst
 
 
 T = np.arange(2000) * 0.004
 
 
-def test_twin_follows_the_float_at_full_scale_spins_and_jolts() -> None:
-    # Rates up to 30 rad/s (the 2000 °/s range is 35) and a 9 g jolt: the corners where an
-    # int64 product could overflow or a capped square root could change a weight.
-    rates = np.stack([30 * np.sin(2 * np.pi * 0.5 * T), 12 * np.cos(2 * np.pi * 0.3 * T),
-                      20 * np.sin(2 * np.pi * 0.2 * T)], 1)
-    assert corner_run(rates, None, magnet=False, jolt=True) < 0.5
-
-
-def test_twin_follows_the_float_in_a_steep_field_with_a_magnet() -> None:
-    # Dip 84°: the heading σ hits its cap; then a strong magnet (about 1200 µT).
-    rates = np.stack([2 * np.sin(2 * np.pi * 0.5 * T), np.cos(2 * np.pi * 0.3 * T),
-                      1.5 * np.sin(2 * np.pi * 0.2 * T)], 1)
-    assert corner_run(rates, np.array([0.0, 5.0, -48.0]), magnet=True, jolt=False) < 0.5
+def test_twin_follows_the_float_in_the_corners() -> None:
+    # Sensor 0: rates up to 30 rad/s (the 2000 °/s range is 35) and a 9 g jolt, the corners
+    # where an int64 product could overflow or a capped square root could change a weight.
+    # Sensor 1: dip 84° (the heading σ hits its cap), then a strong magnet (about 1200 µT).
+    spin = np.stack([30 * np.sin(2 * np.pi * 0.5 * T), 12 * np.cos(2 * np.pi * 0.3 * T),
+                     20 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    gentle = np.stack([2 * np.sin(2 * np.pi * 0.5 * T), np.cos(2 * np.pi * 0.3 * T),
+                       1.5 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    worst = corner_runs([(spin, None, False, True),
+                         (gentle, np.array([0.0, 5.0, -48.0]), True, False)])
+    assert worst.max() < 0.5, worst

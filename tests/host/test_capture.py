@@ -12,10 +12,11 @@ import pytest
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
 from suitlink.emulator.sim import SimulatedCable
+from suitlink.formats.capture import CaptureError, read_capture
 from suitlink.fusion.skeleton import SEGMENTS
-from suitlink.host.capture import CaptureError, read_capture, replay
 from suitlink.host.daemon import Daemon, DaemonConfig
-from suitlink.host.pipeline import Pipeline, Pose
+from suitlink.host.pipeline import Pose
+from suitlink.host.replay import replay
 from support.hosting import run_simulated
 
 
@@ -40,7 +41,7 @@ def live_run(tmp_path: Path, faults: str = "", seconds: float = 5.0) -> tuple[li
 def test_replay_gives_the_live_poses_exactly(tmp_path: Path, faults: str) -> None:
     live, cap = live_run(tmp_path, faults)
     replayed: list[Pose] = []
-    report = replay(cap, Pipeline(), replayed.append)
+    report = replay(cap, replayed.append)
     assert report.poses == len(live) > 300 and not report.truncated
     for a, b in zip(live, replayed, strict=True):
         assert a.seq == b.seq and a.device_time_us == b.device_time_us

@@ -1,4 +1,6 @@
-"""The control socket, over a real loopback TCP connection, with the daemon in simulated time."""
+"""The control socket, over real loopback TCP and Unix connections, with the daemon in simulated
+time: commands, the token for commands that change state, and what a hostile local client or a
+web page can try (floods of connections, HTTP, idle connections, long lines, bad bytes)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
 from suitlink.emulator.sim import SimulatedCable
 from suitlink.fusion.calibration import heading_of
-from suitlink.host.control import ControlServer
+from suitlink.host.control import ControlServer, looks_like_http, read_token
 from suitlink.host.daemon import Daemon, DaemonConfig
 from support.hosting import run_simulated
 
@@ -45,6 +47,14 @@ def test_commands_over_the_control_socket() -> None:
     status = json.loads(ask(client, daemon, cable, clock, "status"))
     assert status["state"] == "streaming" and status["sensors"] == ["ok"] * 17
     assert "error" in json.loads(ask(client, daemon, cable, clock, "fly"))
+    # a command that changes state needs the token first; reading does not
+    refused = json.loads(ask(client, daemon, cable, clock, "calibrate gyro 500"))
+    assert "auth TOKEN" in refused["error"]
+    assert "wrong token" in json.loads(ask(client, daemon, cable, clock, "auth 1234"))["error"]
+    token_file = daemon.control.token_file
+    assert token_file is not None and token_file.stat().st_mode & 0o777 == 0o600
+    token = read_token(token_file)
+    assert json.loads(ask(client, daemon, cable, clock, f"auth {token}"))["ok"] == "authorised"
     reply = json.loads(ask(client, daemon, cable, clock, "calibrate gyro 500"))
     assert "started" in reply["ok"]
     run_simulated(daemon, cable, clock, 1.0, start=clock[0])
@@ -65,7 +75,126 @@ def test_commands_over_the_control_socket() -> None:
 
 def test_control_is_loopback_only_unless_allowed() -> None:
     with pytest.raises(ValueError, match="only loopback"):
-        ControlServer("0.0.0.0", 0, lambda s: s)
+        ControlServer(("0.0.0.0", 0), lambda line, auth: line)
+
+
+def _echo_server(**kw: object) -> ControlServer:
+    seen: list[tuple[str, bool]] = []
+
+    def handler(line: str, authorised: bool) -> str:
+        seen.append((line, authorised))
+        return json.dumps({"ok": line, "authorised": authorised})
+
+    server = ControlServer(("127.0.0.1", 0), handler, **kw)  # type: ignore[arg-type]
+    server.seen = seen  # type: ignore[attr-defined]
+    return server
+
+
+def _reply(server: ControlServer, client: socket.socket, now: float = 0.0) -> bytes:
+    client.setblocking(False)
+    buf = b""
+    for _ in range(2000):  # bounded polls, no sleeping
+        server.poll(now)
+        try:
+            chunk = client.recv(65536)
+        except BlockingIOError:
+            continue
+        if not chunk:
+            return buf
+        buf += chunk
+        if buf.endswith(b"\n"):
+            return buf
+    raise AssertionError("no reply")
+
+
+def test_a_web_page_cannot_command_the_daemon() -> None:
+    # What a browser sends for fetch("http://127.0.0.1:9751", {method: "POST",
+    # body: "calibrate npose\n"}): a request line and headers before the body.
+    server = _echo_server()
+    c = socket.create_connection(server.address)  # type: ignore[arg-type]
+    c.sendall(b"POST / HTTP/1.1\r\nHost: 127.0.0.1:9751\r\nOrigin: http://evil.example\r\n"
+              b"Content-Type: text/plain\r\nContent-Length: 16\r\n\r\ncalibrate npose\n")
+    reply = _reply(server, c)
+    assert b"not an HTTP server" in reply and server.seen == []  # type: ignore[attr-defined]
+    assert server.stats.refused_http == 1 and server.clients == 0
+    # a request line alone, arriving in pieces, is refused before it is even complete
+    c = socket.create_connection(server.address)  # type: ignore[arg-type]
+    c.sendall(b"GET /sta")
+    assert b"not an HTTP server" in _reply(server, c)
+    for line in (b"GET / HTTP/1.0", b"origin: x", b"PUT /x HTTP/1.1", b"OPTIONS * HTTP/1.1"):
+        assert looks_like_http(line), line
+    for line in (b"status", b"calibrate npose", b"auth 00ff"):
+        assert not looks_like_http(line), line
+    server.close()
+
+
+def test_thousands_of_connections_cannot_break_it() -> None:
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = min(hard, 4096)
+    if soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    n = min(1100, want - 100)
+    if n < 1030:
+        pytest.skip(f"only {want} file descriptors allowed: cannot open more than 1024 sockets")
+    server = _echo_server(max_clients=8)
+    clients = []
+    try:
+        for _ in range(n):
+            clients.append(socket.create_connection(server.address))  # type: ignore[arg-type]
+            if len(clients) % 50 == 0:
+                server.poll(0.0)
+        for _ in range(n // 64 + 5):
+            server.poll(0.0)
+        # far past select()'s 1024 descriptors: no crash, only max_clients are kept
+        assert server.clients == 8 and server.stats.refused_full == n - 8
+        assert b"too many control connections" in _reply(server, clients[-1])
+        # the kept ones still work, and when they go away newcomers are served again
+        clients[0].sendall(b"status\n")
+        assert b'"ok": "status"' in _reply(server, clients[0])
+        for c in clients[:8]:
+            c.close()
+        for _ in range(5):
+            server.poll(0.0)
+        fresh = socket.create_connection(server.address)  # type: ignore[arg-type]
+        clients.append(fresh)
+        fresh.sendall(b"help\n")
+        assert b'"ok": "help"' in _reply(server, fresh)
+    finally:
+        for c in clients:
+            c.close()
+        server.close()
+
+
+def test_idle_long_and_undecodable_clients_are_closed() -> None:
+    server = _echo_server(idle_timeout_s=5.0)
+    idle = socket.create_connection(server.address)  # type: ignore[arg-type]
+    server.poll(0.0)
+    server.poll(4.0)
+    assert server.clients == 1
+    assert b"idle" in _reply(server, idle, now=6.0) and server.clients == 0
+    long = socket.create_connection(server.address)  # type: ignore[arg-type]
+    long.sendall(b"x" * 5000)
+    assert b"longer than 4096" in _reply(server, long)
+    bad = socket.create_connection(server.address)  # type: ignore[arg-type]
+    bad.sendall(b"\xff\xfe\n")
+    assert b"not UTF-8" in _reply(server, bad)
+    server.close()
+    assert server.token_file is not None and not server.token_file.exists()
+
+
+def test_the_unix_socket_is_private_and_needs_no_token(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "suitlink.sock"
+    seen: list[tuple[str, bool]] = []
+    server = ControlServer(path, lambda line, auth: seen.append((line, auth)) or '{"ok": 1}')
+    assert path.stat().st_mode & 0o777 == 0o600
+    c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    c.connect(str(path))
+    c.sendall(b"calibrate npose\n")
+    assert b'"ok"' in _reply(server, c) and seen == [("calibrate npose", True)]
+    server.close()
+    assert not path.exists()
 
 
 def test_t_pose_calibration() -> None:
@@ -126,3 +255,15 @@ def test_suitlink_ctl_talks_to_a_running_daemon() -> None:
         host.communicate(timeout=30)
         emu.send_signal(signal.SIGTERM)
         emu.communicate(timeout=30)
+
+
+def test_ctl_starts_without_numpy_and_names_an_unreachable_daemon() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from suitlink.cli import main; rc = main(['ctl', '127.0.0.1:1', "
+            "'status']); print('numpy' in sys.modules, rc)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       check=False)
+    assert r.stdout.split() == ["False", "2"], r
+    assert r.stderr.startswith("suitlink ctl: 127.0.0.1:1: ") and "Traceback" not in r.stderr

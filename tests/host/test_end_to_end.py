@@ -71,11 +71,14 @@ def test_bad_values_are_named() -> None:
         assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, args
 
 
-def test_a_missing_device_does_not_stop_the_daemon() -> None:
+def test_a_missing_device_does_not_stop_the_daemon_and_is_named() -> None:
     r = subprocess.run([sys.executable, "-m", "suitlink", "host", "/dev/no-such-router",
-                        "--duration", "1.5", "--status-every", "0"],
+                        "--duration", "1.5", "--status-every", "0.5"],
                        capture_output=True, text=True, timeout=60, check=False)
-    assert r.returncode == 0, r.stderr
+    # it kept retrying for the whole run, said why on every status line, and exits non-zero
+    assert r.returncode == 1, r.stderr
+    assert "link: open failed" in r.stderr and "no-such-router" in r.stderr
+    assert "never opened" in r.stderr.splitlines()[-1] and "Traceback" not in r.stderr
     status = json.loads(r.stdout.strip().splitlines()[-1])
     assert status["open_failures"] >= 2 and status["connects"] == 0
     assert "no-such-router" in status["recent_errors"][-1]

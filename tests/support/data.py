@@ -1,27 +1,27 @@
+"""The small real data the tests use, shipped in tests/data (credits in tests/data/README.md):
+a 30 s cut of two BROAD trials and the CMU walk. Nothing here needs ../shared, so a fresh clone
+runs every test; the benchmarks read the full data sets from ../shared/data."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-BROAD = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "broad"
+DATA = Path(__file__).resolve().parents[1] / "data"
+BROAD_CUTS = {
+    "05_undisturbed_slow_rotation_with_breaks_B": "05_undisturbed_slow_rotation_with_breaks_B_28-58s",
+    "32_disturbed_attached_magnet_1cm": "32_disturbed_attached_magnet_1cm_28-58s",
+}
 
 
 def broad_trial(name: str) -> dict[str, np.ndarray]:
-    """One BROAD trial, or a skip that says why (a fresh clone has no ../shared)."""
-    path = BROAD / f"{name}.npz"
-    if not path.exists():
-        pytest.skip(f"BROAD data not found at {path} (../shared is not checked out beside the repo)")
+    """The shipped cut of a BROAD trial (seconds 28–58; its values unchanged)."""
+    path = DATA / "broad" / f"{BROAD_CUTS[name]}.npz"
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
 
 
-SHARED_BVH = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
-
-
 def cmu_bvh() -> Path:
-    path = SHARED_BVH / "cmu_131_01_walk.bvh"
-    if not path.exists():
-        pytest.skip(f"CMU BVH not found at {path} (../shared is not checked out beside the repo)")
-    return path
+    """CMU subject 131, trial 01 (start, walk, stop), as shipped."""
+    return DATA / "cmu_131_01_walk.bvh"

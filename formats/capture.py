@@ -1,10 +1,12 @@
 """Raw capture: every chunk of bytes the router sent, with the host time it arrived,
-append-only; and replay of a capture through the same pipeline, with identical results.
+append-only. (Replay is :class:`suitlink.host.reader.CaptureReader`: the live path, read back.)
 
 File layout (little-endian): an 8-byte header ``b"SLCAP\\x00\\x01\\x00"`` (magic, version 1),
 then records of ``u64 host time µs (since the daemon started) | u8 kind | u32 length | bytes``:
-kind 0 is bytes as they came from the router; kind 1 a DEVICE_INFO frame, the configuration the
-daemon's pipeline took at that moment; kind 2 (empty) a pipeline restart (reconnect, reboot).
+kind 0 is bytes as they came from the router (one record per read, so a replay sees the same
+batches); kind 1 a DEVICE_INFO frame, the configuration the daemon's pipeline took at that
+moment; kind 2 (empty) a new connection (a router reboot needs no record: the router's frames
+say so themselves).
 Replay applies them in order, so it reproduces the live run exactly. Each record is flushed as
 it is written, so a capture cut short by a crash loses at most its last, partial record, which
 the reader reports and skips.
@@ -13,16 +15,11 @@ the reader reports and skips.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..protocol import Decoder, DeviceInfo, OrientationFrame, RawFrame
-from ..protocol.sequence import TimeUnwrapper
-from .pipeline import Pipeline, Pose
-
-__all__ = ["CONFIG", "MAGIC", "RESTART", "ROUTER", "CaptureError", "CaptureWriter",
-           "ReplayReport", "read_capture", "replay"]
+__all__ = ["CONFIG", "MAGIC", "RESTART", "ROUTER", "CaptureError", "CaptureRead", "CaptureWriter",
+           "read_capture"]
 
 MAGIC = b"SLCAP\x00\x01\x00"
 _REC = struct.Struct("<QBI")
@@ -89,43 +86,3 @@ def read_capture(path: Path) -> CaptureRead:
         chunks.append((t_us / 1e6, kind, data[pos:pos + n]))
         pos += n
     return CaptureRead(chunks, truncated)
-
-
-@dataclass
-class ReplayReport:
-    chunks: int
-    frames: int
-    poses: int
-    truncated: bool
-    decoder: dict[str, int]
-
-
-def replay(path: Path, pipeline: Pipeline, on_pose: Callable[[Pose], None]) -> ReplayReport:
-    """Feed a capture through ``pipeline`` as the daemon did; ``on_pose`` gets every pose."""
-    cap = read_capture(path)
-    decoder = Decoder()
-    unwrap = TimeUnwrapper()
-    frames = poses = 0
-    configured = False
-    config_decoder = Decoder()
-    for t, kind, chunk in cap.chunks:
-        if kind == RESTART:
-            unwrap = TimeUnwrapper()
-            pipeline.restart()
-            continue
-        if kind == CONFIG:
-            for fr in config_decoder.feed(chunk):
-                if isinstance(fr.message, DeviceInfo):
-                    pipeline.configure(fr.message)
-                    configured = True
-            continue
-        for fr in decoder.feed(chunk):
-            msg = fr.message
-            if not isinstance(msg, (RawFrame, OrientationFrame)) or not configured:
-                continue
-            frames += 1
-            pose = pipeline.push(msg, fr.seq, unwrap.unwrap(fr.time_us), None, t)
-            if pose is not None:
-                poses += 1
-                on_pose(pose)
-    return ReplayReport(len(cap.chunks), frames, poses, cap.truncated, decoder.stats.as_dict())
