@@ -319,7 +319,8 @@ class Daemon:
                 for o in self.outputs]
         lat = self.stats.latency_percentiles()
         rep = self.health.report(now, self.stats.frames, self.stats.poses, p.poses_skipped, outs,
-                                 lat.get("p99_us"), self.session.state is HostState.STREAMING)
+                                 lat.get("p99_us"), self.session.state is HostState.STREAMING,
+                                 lost=self.reader.decoder_totals["seq_lost"])
         return rep.as_dict()
 
     def status(self) -> dict[str, Any]:

@@ -46,6 +46,7 @@ class Health:
     _frames0: int = 0
     _poses0: int = 0
     _skipped0: int = 0
+    _lost0: int = 0
     _sent0: dict[str, int] = field(default_factory=dict)
     _last_step: float | None = None
     _max_gap: float = 0.0
@@ -59,10 +60,12 @@ class Health:
 
     def report(self, now_s: float, frames: int, poses: int, skipped: int,
                outputs: list[tuple[str, int, float]], p99_us: float | None,
-               streaming: bool) -> HealthReport:
-        """``outputs``: (name, datagrams sent so far, configured rate Hz)."""
+               streaming: bool, lost: int = 0) -> HealthReport:
+        """``outputs``: (name, datagrams sent so far, configured rate Hz); ``lost``: frames
+        missing by sequence number so far."""
         if self._t0 is None:
             self._t0, self._frames0, self._poses0, self._skipped0 = now_s, frames, poses, skipped
+            self._lost0 = lost
             self._sent0 = {n: s for n, s, _ in outputs}
         dt = max(now_s - self._t0, 1e-9)
         f_rate = (frames - self._frames0) / dt
@@ -85,8 +88,11 @@ class Health:
                                 f"{self.latency_budget_us / 1000:g} ms")
             if self._max_gap > self.stall_s:
                 warnings.append(f"loop stalled for {self._max_gap:.2f} s")
+            if lost > self._lost0:
+                warnings.append(f"{lost - self._lost0} frames lost on the link")
         rep = HealthReport(dt, f_rate, p_rate, rates, self._max_gap, tuple(warnings))
         self._t0, self._frames0, self._poses0, self._skipped0 = now_s, frames, poses, skipped
+        self._lost0 = lost
         self._sent0 = {n: s for n, s, _ in outputs}
         self._max_gap = 0.0
         self.last = rep

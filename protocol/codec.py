@@ -302,6 +302,7 @@ class Decoder:
                  track_sequence: bool = True, seq_window: int = 1024) -> None:
         self._stats = DecoderStats()
         self.sequence = SequenceTracker(window=seq_window)
+        self._seq_before = (0, 0, 0, 0)  # lost, late, duplicates, resets of trackers reset away
         self._keep_unknown = keep_unknown
         self._keep_invalid = keep_invalid
         self._track = track_sequence
@@ -313,8 +314,9 @@ class Decoder:
         """The counters, with the sequence figures brought up to date."""
         st = self._stats
         tr = self.sequence
+        lost, late, dups, resets = self._seq_before
         st.seq_lost, st.seq_late, st.seq_duplicates, st.seq_resets = (
-            tr.lost, tr.late, tr.duplicates, tr.resets)
+            lost + tr.lost, late + tr.late, dups + tr.duplicates, resets + tr.resets)
         return st
 
     @property
@@ -323,10 +325,15 @@ class Decoder:
         return len(self._pending)
 
     def reset(self) -> None:
-        """Forget partial input and sequence history (after the link was reopened)."""
+        """Forget partial input and sequence history (after the link was reopened); the
+        counters, the sequence figures included, go on."""
         self._pending = b""
         self._discarding = False
-        self.sequence = SequenceTracker(window=self.sequence.window)
+        tr = self.sequence
+        lost, late, dups, resets = self._seq_before
+        self._seq_before = (lost + tr.lost, late + tr.late, dups + tr.duplicates,
+                            resets + tr.resets)
+        self.sequence = SequenceTracker(window=tr.window)
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
         """The frames completed by ``data``, in order."""

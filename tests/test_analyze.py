@@ -69,7 +69,10 @@ def test_recordings_are_aligned_in_time(tmp_path: Path) -> None:
     assert abs(abs(r["lag_s"]) - 0.5) < 0.05 and r["max_deg"] < 1.0
 
 
-def live(tmp_path: Path) -> tuple[Path, Path, Path]:
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """One simulated take, shared: its capture, its BVH and the emulator's truth."""
+    tmp_path = tmp_path_factory.mktemp("take")
     router = Router(lambda r: build_script("npose:2,walk:6", r),
                     RouterConfig(rate_hz=100, record_truth=True))
     cable = SimulatedCable(router)
@@ -83,8 +86,8 @@ def live(tmp_path: Path) -> tuple[Path, Path, Path]:
     return tmp_path / "take.slcap", tmp_path / "take.bvh", tmp_path / "truth.npz"
 
 
-def test_a_capture_and_its_bvh_agree(tmp_path: Path) -> None:
-    cap, bvh, truth = live(tmp_path)
+def test_a_capture_and_its_bvh_agree(live: tuple[Path, Path, Path]) -> None:
+    cap, bvh, truth = live
     r = compare(load_recording(bvh), load_recording(cap), fps=24)
     # the same poses; the BVH took the first pose at or after each 1/24 s (up to 10 ms late)
     assert r["rmse_deg"] < 0.5
@@ -93,8 +96,9 @@ def test_a_capture_and_its_bvh_agree(tmp_path: Path) -> None:
     assert 0.0 < t["rmse_deg"] < 20.0  # fusion error against the emulator's truth
 
 
-def test_the_command_writes_the_table_the_json_and_the_plots(tmp_path: Path) -> None:
-    cap, bvh, _ = live(tmp_path)
+def test_the_command_writes_the_table_the_json_and_the_plots(
+        tmp_path: Path, live: tuple[Path, Path, Path]) -> None:
+    cap, bvh, _ = live
     r = subprocess.run([sys.executable, "-m", "suitlink", "analyze", str(bvh), str(cap), "--json",
                         str(tmp_path / "r.json"), "--plot", str(tmp_path / "plots")],
                        capture_output=True, text=True, timeout=120, check=False)

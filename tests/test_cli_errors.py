@@ -84,6 +84,8 @@ def _cases(f: dict[str, Path]) -> list[tuple[list[str], str]]:
         (["host", "mem://x", "--status-every", "nan"], "finite"),
         (["host", "mem://x", "--duration", "nan"], "finite"),
         (["host", "mem://x", "--udp", "127.0.0.1:99999"], "out of range"),
+        (["host", "/dev/null", "--udp", "127.0.0.1:notaport"], "not a number"),
+        (["host", "/dev/null", "--udp-rate", "0"], "greater than zero"),
         (["host", "mem://x", "--control", "unix:"], "needs a path"),
         (["demo", "--rate", "0"], "outside 1..2000"),
         (["listen", "--udp", "127.0.0.1:port"], "not a number"),

@@ -4,7 +4,8 @@ Host side, :func:`open_link`:
 
 * any pyserial URL or device path (``/dev/ttyUSB0``, a pty path, ``socket://HOST:PORT``,
   ``rfc2217://``, ``spy://``, ``loop://``) → :class:`SerialLink`
-* ``mem://`` → one end of :func:`mem_pair` (in-process, with fault hooks)
+* ``mem://NAME`` → the host end of a pair a device side made with
+  ``mem_registry.listen(NAME)`` in the same process (in-process, with fault hooks)
 
 * ``usb://VID:PID`` → :class:`~.usb.UsbLink` through pyusb (``backend=`` an
   :class:`~.usb.EmulatedUsbBackend` for the emulator, else libusb)
@@ -17,35 +18,48 @@ other end of :func:`mem_pair`. Backends are imported when first used.
 
 from __future__ import annotations
 
-from .link import Link, LinkClosed, LinkError
-from .mem import MemLink, mem_pair
+from .link import Link, LinkBase, LinkClosed, LinkError
+from .mem import MemLink, MemRegistry, mem_pair, mem_registry
 from .pty import PtyEndpoint
 from .tcp import TcpEndpoint
 
-__all__ = ["Link", "LinkClosed", "LinkError", "MemLink", "PtyEndpoint", "TcpEndpoint",
-           "mem_pair", "open_link"]
+__all__ = ["SCHEMES", "Link", "LinkBase", "LinkClosed", "LinkError", "MemLink", "MemRegistry",
+           "PtyEndpoint", "TcpEndpoint", "mem_pair", "mem_registry", "open_link"]
+
+
+#: scheme → (module, opener name). Opened lazily: pyusb, hidapi and pyserial are imported only
+#: when a URL of theirs is opened. Anything without ``scheme://`` is a device path for pyserial.
+SCHEMES: dict[str, str] = {
+    "usb": "usb", "hid": "hid", "mem": "mem",
+    **{s: "serial" for s in ("socket", "rfc2217", "spy", "loop", "hwgrep", "alt")},
+}
+
+
+def _vid_pid(url: str, rest: str) -> tuple[int, int]:
+    vid, _, pid = rest.partition(":")
+    try:
+        return int(vid, 16), int(pid, 16)
+    except ValueError:
+        raise LinkError(f"{url}: expected {url.split('://')[0]}://VID:PID in hex") from None
 
 
 def open_link(url: str, **options: object) -> Link:
     """Open the host side of a link by URL; raises :class:`LinkError` naming the problem."""
-    if url.startswith(("usb://", "hid://")):
-        vid, _, pid = url[6:].partition(":")
-        try:
-            v, p = int(vid, 16), int(pid, 16)
-        except ValueError:
-            raise LinkError(f"{url}: expected {url[:6]}VID:PID in hex") from None
-        if url.startswith("usb://"):
-            from .usb import UsbLink
+    scheme, sep, rest = url.partition("://")
+    kind = SCHEMES.get(scheme) if sep else "serial"
+    if kind is None:
+        raise LinkError(f"{url}: unknown link scheme {scheme!r}; known: "
+                        f"{', '.join(sorted(SCHEMES))}, or a device path")
+    if kind == "usb":
+        from .usb import UsbLink
 
-            return UsbLink.find(v, p, backend=options.get("backend"))
+        return UsbLink.find(*_vid_pid(url, rest), backend=options.get("backend"))
+    if kind == "hid":
         from .hid import HidLink
 
-        return HidLink(v, p, options.get("device_factory"))  # type: ignore[arg-type]
-    if url.startswith("mem://"):
-        raise LinkError(f"{url}: mem:// links exist only in-process: use mem_pair()")
-    if "://" in url and url.split("://", 1)[0] not in ("socket", "rfc2217", "spy", "loop",
-                                                        "hwgrep", "alt"):
-        raise LinkError(f"{url}: unknown link scheme {url.split('://', 1)[0]!r}")
+        return HidLink(*_vid_pid(url, rest), options.get("device_factory"))  # type: ignore[arg-type]
+    if kind == "mem":
+        return mem_registry.connect(rest)
     from .serial_link import SerialLink
 
     return SerialLink(url, **options)  # type: ignore[arg-type]

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .link import Link, LinkClosed, LinkError
+from .link import Link, LinkBase, LinkClosed, LinkError
 
 __all__ = ["REPORT", "EmulatedHidDevice", "HidLink"]
 
@@ -107,7 +107,7 @@ class EmulatedHidDevice:
             raise ValueError("not open")
 
 
-class HidLink:
+class HidLink(LinkBase):
     """The host side over a ``hid.device``-like object (``device_factory`` makes one)."""
 
     def __init__(self, vendor: int = VENDOR_ID, product: int = PRODUCT_ID,
@@ -124,15 +124,12 @@ class HidLink:
             raise LinkError(f"{self.name}: cannot open: {e}") from e
         self._dev.set_nonblocking(1)
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         out = bytearray()
         first = True
         while len(out) < max_bytes:
             ms = int((timeout_s or 0) * 1000) if first else 0
-            try:
-                report = self._dev.read(REPORT, ms) if ms else self._dev.read(REPORT)
-            except OSError as e:
-                raise LinkClosed(f"{self.name}: {e}") from e
+            report = self._dev.read(REPORT, ms) if ms else self._dev.read(REPORT)
             first = False
             if not report:
                 break
@@ -140,22 +137,13 @@ class HidLink:
             out += bytes(report[1:1 + n])
         return bytes(out)
 
-    def write(self, data: bytes) -> None:
+    def _write(self, data: bytes) -> None:
         for i in range(0, len(data), PAYLOAD):
             chunk = data[i:i + PAYLOAD]
             report = bytes([0, len(chunk)]) + chunk + bytes(PAYLOAD - len(chunk))
-            try:
-                n = self._dev.write(report)
-            except OSError as e:
-                raise LinkClosed(f"{self.name}: {e}") from e
+            n = self._dev.write(report)
             if n < 0:
                 raise LinkError(f"{self.name}: write refused: {self._dev.error()}")
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self._dev.close()
-
-    def __enter__(self) -> HidLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -11,14 +11,14 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 
-from .link import LinkClosed
+from .link import LinkBase, LinkClosed, LinkError
 
-__all__ = ["MemLink", "mem_pair"]
+__all__ = ["MemLink", "MemRegistry", "mem_pair", "mem_registry"]
 
 Hook = Callable[[bytes], bytes]
 
 
-class MemLink:
+class MemLink(LinkBase):
     def __init__(self, name: str, inbox: deque[bytes], outbox: deque[bytes],
                  limit: int) -> None:
         self.name = name
@@ -27,13 +27,10 @@ class MemLink:
         self._limit = limit
         self.peer: MemLink | None = None
         self.hook: Hook | None = None  #: applied to what this end writes
-        self.closed = False
         self.bytes_written = 0
         self.bytes_read = 0
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         out = bytearray()
         while self._inbox and len(out) < max_bytes:
             chunk = self._inbox.popleft()
@@ -46,9 +43,7 @@ class MemLink:
         self.bytes_read += len(out)
         return bytes(out)
 
-    def write(self, data: bytes) -> None:
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
+    def _write(self, data: bytes) -> None:
         if self.peer is not None and self.peer.closed:
             raise LinkClosed(f"{self.name}: the other end closed")
         if self.hook is not None:
@@ -64,14 +59,8 @@ class MemLink:
         """Bytes waiting to be read at this end."""
         return sum(map(len, self._inbox))
 
-    def close(self) -> None:
-        self.closed = True
-
-    def __enter__(self) -> MemLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def _close(self) -> None:
+        return None
 
 
 def mem_pair(name: str = "mem", limit: int = 64 << 20) -> tuple[MemLink, MemLink]:
@@ -82,3 +71,37 @@ def mem_pair(name: str = "mem", limit: int = 64 << 20) -> tuple[MemLink, MemLink
     b = MemLink(f"mem://{name} (b)", ab, ba, limit)
     a.peer, b.peer = b, a
     return a, b
+
+
+class MemRegistry:
+    """Named in-process endpoints, so ``open_link("mem://NAME")`` works like any other URL.
+
+    The device side calls :meth:`listen` with a name and a callback; every ``connect(NAME)`` (what
+    ``open_link`` does) makes a fresh pair, hands the device end to the callback and returns the
+    host end, as a USB cable plugged in again would.
+    """
+
+    def __init__(self) -> None:
+        self._listeners: dict[str, Callable[[MemLink], None]] = {}
+
+    def listen(self, name: str, on_connect: Callable[[MemLink], None]) -> None:
+        if not name:
+            raise ValueError("a mem:// endpoint needs a name")
+        self._listeners[name] = on_connect
+
+    def unlisten(self, name: str) -> None:
+        self._listeners.pop(name, None)
+
+    def connect(self, name: str) -> MemLink:
+        on_connect = self._listeners.get(name)
+        if on_connect is None:
+            known = ", ".join(sorted(self._listeners)) or "none"
+            raise LinkError(f"mem://{name}: nothing listens on that name in this process "
+                            f"(listening: {known})")
+        host, device = mem_pair(name)
+        on_connect(device)
+        return host
+
+
+#: the process's registry (tests and in-process demos)
+mem_registry = MemRegistry()

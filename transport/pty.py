@@ -13,12 +13,12 @@ import select
 import termios
 import tty
 
-from .link import LinkClosed, LinkError
+from .link import LinkBase, LinkError
 
 __all__ = ["PtyEndpoint"]
 
 
-class PtyEndpoint:
+class PtyEndpoint(LinkBase):
     def __init__(self) -> None:
         try:
             self._master, self._slave = os.openpty()
@@ -31,14 +31,11 @@ class PtyEndpoint:
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
         self.name = f"pty {self.path}"
-        self.closed = False
 
     def fileno(self) -> int:
         return self._master
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         if timeout_s is None or timeout_s > 0:
             ready, _, _ = select.select([self._master], [], [], timeout_s)
             if not ready:
@@ -52,11 +49,9 @@ class PtyEndpoint:
                 return b""
             raise LinkError(f"{self.name}: read failed: {e}") from e
 
-    def write(self, data: bytes) -> None:
+    def _write(self, data: bytes) -> None:
         """Write everything; what a host does not read piles up in the pty's buffer, and when
         that is full the bytes are discarded (a serial line does not wait for its reader)."""
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
         view = memoryview(data)
         while view:
             try:
@@ -68,17 +63,10 @@ class PtyEndpoint:
                 raise LinkError(f"{self.name}: write failed: {e}") from e
             view = view[n:]
 
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            for fd in (self._master, self._slave):
-                try:
-                    os.close(fd)
-                except OSError:
-                    continue
+    def _close(self) -> None:
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:  # already gone with the process's other end: nothing to release
+                continue
 
-    def __enter__(self) -> PtyEndpoint:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from .link import LinkClosed, LinkError
+from .link import LinkBase, LinkError
 
 __all__ = ["SerialLink"]
 
 
-class SerialLink:
+class SerialLink(LinkBase):
     def __init__(self, url: str, baudrate: int = 921_600) -> None:
         import serial
 
@@ -21,31 +21,22 @@ class SerialLink:
         except (serial.SerialException, ValueError, OSError) as e:
             raise LinkError(f"cannot open {url}: {e}") from e
         self._serial = serial
+        self.GONE = (serial.SerialException,)
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
-        try:
-            self._port.timeout = timeout_s
-            first = self._port.read(1)
-            if not first:
-                return b""
-            self._port.timeout = 0
-            return bytes(first + self._port.read(max_bytes - 1))
-        except self._serial.SerialException as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
+        self._port.timeout = timeout_s
+        first = self._port.read(1)
+        if not first:
+            return b""
+        self._port.timeout = 0
+        return bytes(first + self._port.read(max_bytes - 1))
 
-    def write(self, data: bytes) -> None:
+    def _write(self, data: bytes) -> None:
         try:
             self._port.write(data)
         except self._serial.SerialTimeoutException as e:
             raise LinkError(f"{self.name}: write timed out: {e}") from e
-        except self._serial.SerialException as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self._port.close()
 
-    def __enter__(self) -> SerialLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

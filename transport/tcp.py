@@ -10,12 +10,12 @@ from __future__ import annotations
 import select
 import socket
 
-from .link import LinkClosed, LinkError
+from .link import LinkBase, LinkError
 
 __all__ = ["TcpEndpoint"]
 
 
-class TcpEndpoint:
+class TcpEndpoint(LinkBase):
     def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
         try:
             self._server = socket.create_server((host, port), reuse_port=False)
@@ -27,7 +27,6 @@ class TcpEndpoint:
         self._client: socket.socket | None = None
         self.connections = 0
         self.discarded = 0
-        self.closed = False
 
     @property
     def url(self) -> str:
@@ -54,9 +53,7 @@ class TcpEndpoint:
             self._client.close()
             self._client = None
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         watch = [self._server] + ([self._client] if self._client else [])
         ready, _, _ = select.select(watch, [], [], timeout_s)
         if self._server in ready:
@@ -74,9 +71,7 @@ class TcpEndpoint:
             self._drop()
         return data
 
-    def write(self, data: bytes) -> None:
-        if self.closed:
-            raise LinkClosed(f"{self.name}: closed")
+    def _write(self, data: bytes) -> None:
         self._accept()
         if self._client is None:
             self.discarded += len(data)
@@ -89,14 +84,7 @@ class TcpEndpoint:
             self._drop()
             self.discarded += len(data)
 
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            self._drop()
-            self._server.close()
+    def _close(self) -> None:
+        self._drop()
+        self._server.close()
 
-    def __enter__(self) -> TcpEndpoint:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

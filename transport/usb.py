@@ -24,7 +24,7 @@ import socket
 from dataclasses import dataclass, field
 from typing import Any
 
-from .link import Link, LinkClosed, LinkError
+from .link import Link, LinkBase, LinkClosed, LinkError
 
 __all__ = ["EP_IN", "EP_OUT", "PRODUCT_ID", "VENDOR_ID", "EmulatedUsbBackend", "SocketLink",
            "UsbLink"]
@@ -37,7 +37,7 @@ PACKET = 512
 STRINGS = {1: "suitlink", 2: "suitlink emulated router", 3: "EMU-0001"}
 
 
-class SocketLink:
+class SocketLink(LinkBase):
     """The host end of a TCP byte pipe (what ``suitlink emulate --usb`` serves)."""
 
     def __init__(self, address: str) -> None:
@@ -49,32 +49,22 @@ class SocketLink:
             raise LinkError(f"cannot connect to {address}: {e}") from e
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         self._sock.settimeout(timeout_s if timeout_s else 1e-6)
         try:
             data = self._sock.recv(max_bytes)
         except (TimeoutError, BlockingIOError):
             return b""
-        except OSError as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
         if not data:
             raise LinkClosed(f"{self.name}: the emulator closed the connection")
         return data
 
-    def write(self, data: bytes) -> None:
-        try:
-            self._sock.sendall(data)
-        except OSError as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
+    def _write(self, data: bytes) -> None:
+        self._sock.sendall(data)
 
-    def close(self) -> None:
+    def _close(self) -> None:
         self._sock.close()
 
-    def __enter__(self) -> SocketLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 @dataclass
@@ -249,7 +239,7 @@ class EmulatedUsbBackend(_backend_base()):  # type: ignore[misc]
         raise _usb_error(f"control request 0x{bmRequestType:02x}/0x{bRequest:02x} not supported")
 
 
-class UsbLink:
+class UsbLink(LinkBase):
     """The host side over a pyusb device (real or emulated): bulk OUT to send, bulk IN to read."""
 
     def __init__(self, device: Any, name: str = "usb") -> None:
@@ -258,6 +248,7 @@ class UsbLink:
         self.name = name
         self._dev = device
         self._usb = usb.core
+        self.GONE = (usb.core.USBError,)
         try:
             device.set_configuration()
         except usb.core.USBError as e:
@@ -273,28 +264,18 @@ class UsbLink:
             raise LinkError(f"usb://{vendor:04x}:{product:04x}: no such device")
         return cls(dev, f"usb://{vendor:04x}:{product:04x}")
 
-    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
         ms = 1 if not timeout_s else max(1, int(timeout_s * 1000))
         try:
             return bytes(self._dev.read(EP_IN, max_bytes, timeout=ms))
         except self._usb.USBTimeoutError:
             return b""
-        except self._usb.USBError as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
 
-    def write(self, data: bytes) -> None:
-        try:
-            self._dev.write(EP_OUT, data, timeout=1000)
-        except self._usb.USBError as e:
-            raise LinkClosed(f"{self.name}: {e}") from e
+    def _write(self, data: bytes) -> None:
+        self._dev.write(EP_OUT, data, timeout=1000)
 
-    def close(self) -> None:
+    def _close(self) -> None:
         import usb.util
 
         usb.util.dispose_resources(self._dev)
 
-    def __enter__(self) -> UsbLink:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

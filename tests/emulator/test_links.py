@@ -14,6 +14,8 @@ from suitlink.protocol.host_session import HostSession, StreamFrame
 from suitlink.transport import open_link
 from support.hosting import stream
 
+pytestmark = pytest.mark.realtime  # real processes and real time: `-m 'not realtime'` skips
+
 
 def start(*args: str) -> tuple[subprocess.Popen[str], str]:
     proc = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", *args],

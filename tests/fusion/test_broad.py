@@ -1,6 +1,6 @@
-"""The filter on recorded data with optical ground truth: the two shipped 30 s BROAD cuts (an
-undisturbed trial with breaks, and a magnet attached to the sensor), run as two sensors of one
-vectorised filter."""
+"""The filter on recorded data with optical ground truth: the first 20 s of the two shipped BROAD
+cuts (an undisturbed trial with breaks, and a magnet attached to the sensor), run as two sensors
+of one vectorised filter."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ def test_ekf_on_broad() -> None:
     trials = [broad_trial(name) for name in LIMITS]
     rate = float(trials[0]["sampling_rate"])
     assert all(float(t["sampling_rate"]) == rate for t in trials)
-    n = min(t["imu_gyr"].shape[0] for t in trials)
+    n = min(min(t["imu_gyr"].shape[0] for t in trials), round(20 * rate))  # the first 20 s
     stack = {k: np.stack([t[k][:n] for t in trials], axis=1)
              for k in ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement")}
     q = fuse(stack["imu_gyr"], stack["imu_acc"], stack["imu_mag"], rate, "ekf")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
@@ -48,13 +51,111 @@ def test_first_sample_gives_the_true_orientation() -> None:
     assert deg(err).max() < 1e-6
 
 
-def test_tracks_motion_with_noise_and_bias() -> None:
+# -- the scenarios, as sensors of one filter ----------------------------------------------------
+# Each scenario below is one or more sensors (columns) of a single vectorised Ekf stepped once
+# over the longest scenario: the filter treats every sensor independently and causally, so a
+# column padded after its own end (held still) scores exactly as a filter of its own would, and
+# the whole file costs one pass instead of one per scenario. (test_sensors_are_independent...
+# proves the independence this relies on.)
+
+@dataclass
+class Column:
+    trace: ImuTrace  #: inputs and truth (mag may be replaced)
+    first_mag: np.ndarray | None = None  #: a different magnetometer sample at step 0
+
+
+@dataclass
+class Outcome:
+    est: np.ndarray  #: (T, 4) over the scenario's own length
+    truth: np.ndarray
+    bias: np.ndarray  #: (T, 3) the filter's bias estimate at each step
+    at_rest: np.ndarray  #: (T,) the rest detector at each step
+
+
+def _columns() -> dict[str, list[Column]]:
     rng = np.random.default_rng(3)
-    traces = [imu_from_rates(wobble(60, s), DT, qt.normalize(rng.standard_normal(4)),
-                             gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05,
-                             mag_noise=0.5, seed=s) for s in range(4)]
-    est = run(Ekf(4), traces)
-    truth = np.stack([tr.q_true for tr in traces], axis=1)
+    cols: dict[str, list[Column]] = {}
+    cols["tracks"] = [Column(imu_from_rates(
+        wobble(60, s), DT, qt.normalize(rng.standard_normal(4)), gyr_noise=0.01,
+        gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05, mag_noise=0.5, seed=s))
+        for s in range(4)]
+    # the first sample taken mid-jolt, beside a magnet: 16° tilted and 25° off in heading (the
+    # heading takes its time to come back: 90 s)
+    n = 9000
+    lin = np.zeros((n, 3))
+    lin[0] = [3.0, -1.0, 0.0]
+    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([1, 1, 0], 0.5),
+                        lin_acc_enu=lin, acc_noise=0.05, mag_noise=0.5)
+    first = qt.rotate_inverse(tr.q_true[0], qt.rotate(qt.from_axis_angle([0, 0, 1], 0.45),
+                                                      EARTH_FIELD_UT))
+    cols["wrong_start"] = [Column(tr, first)]
+    # a magnet strapped to the sensor from sample 1000 to 3000, and the same motion without it
+    tr = imu_from_rates(wobble(40, 9, amp=0.8), DT, acc_noise=0.05, mag_noise=0.3)
+    mag = tr.mag_ut.copy()
+    mag[1000:3000] += np.array([80.0, -40.0, 60.0])
+    cols["magnet"] = [Column(ImuTrace(tr.q_true, tr.gyr_rad_s, tr.acc_m_s2, mag, DT)),
+                      Column(tr)]
+    # a field rotated about earth-up (norm and dip kept), after a start in the true field
+    q0 = qt.from_axis_angle([1, 2, 0.5], 0.7)
+    turned = qt.rotate(qt.from_axis_angle([0, 0, 1], np.radians(40)), EARTH_FIELD_UT)
+    cols["turned_field"] = [Column(imu_from_rates(np.zeros((3000, 3)), DT, q0, field_enu=turned),
+                                   qt.rotate_inverse(q0, EARTH_FIELD_UT))]
+    lin = np.zeros((3000, 3))
+    lin[1000:1300, 0] = 4.0  # 0.4 g sideways for 3 s
+    cols["push"] = [Column(imu_from_rates(np.zeros((3000, 3)), DT,
+                                          qt.from_axis_angle([0, 1, 0], 0.3), lin_acc_enu=lin,
+                                          acc_noise=0.05))]
+    cols["bias_at_rest"] = [Column(imu_from_rates(
+        np.zeros((2000, 3)), DT, qt.from_axis_angle([1, 0, 0], 0.4),
+        gyr_bias=np.array([0.02, -0.015, 0.01]), gyr_noise=0.005, acc_noise=0.03,
+        mag_noise=0.3))]
+    cols["yaw_bias"] = [Column(imu_from_rates(np.zeros((1000, 3)), DT,
+                                              gyr_bias=np.array([0.0, 0.0, 0.02]),
+                                              gyr_noise=0.005, mag_noise=0.3))]
+    return cols
+
+
+@functools.cache
+def scenarios() -> dict[str, list[Outcome]]:
+    cols = _columns()
+    flat = [c for group in cols.values() for c in group]
+    n_all, t_all = len(flat), max(c.trace.gyr_rad_s.shape[0] for c in flat)
+
+    def padded(x: np.ndarray, still: np.ndarray) -> np.ndarray:
+        out = np.empty((t_all, 3))
+        out[:len(x)] = x
+        out[len(x):] = still
+        return out
+
+    gyr = np.stack([padded(c.trace.gyr_rad_s, np.zeros(3)) for c in flat], 1)
+    acc = np.stack([padded(c.trace.acc_m_s2, c.trace.acc_m_s2[-1]) for c in flat], 1)
+    mag = np.stack([padded(c.trace.mag_ut, c.trace.mag_ut[-1]) for c in flat], 1)
+    for i, c in enumerate(flat):
+        if c.first_mag is not None:
+            mag[0, i] = c.first_mag
+    ekf = Ekf(n_all)
+    est = np.empty((t_all, n_all, 4))
+    bias = np.empty((t_all, n_all, 3))
+    rest = np.empty((t_all, n_all), bool)
+    for k in range(t_all):
+        est[k] = ekf.step(gyr[k], acc[k], mag[k], DT)
+        bias[k] = ekf.state.bias
+        rest[k] = ekf.state.at_rest
+    out: dict[str, list[Outcome]] = {}
+    i = 0
+    for name, group in cols.items():
+        out[name] = []
+        for c in group:
+            n = c.trace.gyr_rad_s.shape[0]
+            out[name].append(Outcome(est[:n, i], c.trace.q_true, bias[:n, i], rest[:n, i]))
+            i += 1
+    return out
+
+
+def test_tracks_motion_with_noise_and_bias() -> None:
+    outs = scenarios()["tracks"]
+    est = np.stack([o.est for o in outs], 1)
+    truth = np.stack([o.truth for o in outs], 1)
     total, _, incl = orientation_errors(est, truth)
     settled = slice(1000, None)
     assert deg(np.sqrt(np.mean(incl[settled] ** 2))) < 1.5
@@ -62,34 +163,18 @@ def test_tracks_motion_with_noise_and_bias() -> None:
 
 
 def test_converges_from_a_wrong_start() -> None:
-    # The first sample is taken mid-jolt, beside a magnet: the start is 16° tilted and 25° off
-    # in heading; the filter must recover from the following, honest samples.
-    n = 9000
-    lin = np.zeros((n, 3))
-    lin[0] = [3.0, -1.0, 0.0]
-    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([1, 1, 0], 0.5), lin_acc_enu=lin,
-                        acc_noise=0.05, mag_noise=0.5)
-    mag = tr.mag_ut.copy()
-    mag[0] = qt.rotate_inverse(tr.q_true[0], qt.rotate(qt.from_axis_angle([0, 0, 1], 0.45),
-                                                       EARTH_FIELD_UT))
-    est = run(Ekf(1), [ImuTrace(tr.q_true, tr.gyr_rad_s, tr.acc_m_s2, mag, DT)])
-    _, heading, incl = orientation_errors(est[:, 0], tr.q_true)
+    # the filter must recover from the honest samples that follow a bad first one
+    o = scenarios()["wrong_start"][0]
+    _, heading, incl = orientation_errors(o.est, o.truth)
     assert deg(incl[0]) > 10 and deg(heading[0]) > 10  # it really started wrong
     assert deg(incl[-1000:]).max() < 0.5
     assert deg(heading[-1000:]).max() < 3.0
 
 
 def test_a_magnet_cannot_tilt_the_estimate() -> None:
-    n = 4000
-    tr = imu_from_rates(wobble(n * DT, 9, amp=0.8), DT, acc_noise=0.05, mag_noise=0.3)
-    mag = tr.mag_ut.copy()
-    mag[1000:3000] += np.array([80.0, -40.0, 60.0])  # a magnet strapped to the sensor
-    disturbed = ImuTrace(tr.q_true, tr.gyr_rad_s, tr.acc_m_s2, mag, DT)
-    ekf = Ekf(1)
-    est = run(ekf, [disturbed])
-    ref = run(Ekf(1), [tr])
-    _, heading, incl = orientation_errors(est[:, 0], tr.q_true)
-    _, _, incl_ref = orientation_errors(ref[:, 0], tr.q_true)
+    disturbed, ref = scenarios()["magnet"]
+    _, heading, incl = orientation_errors(disturbed.est, disturbed.truth)
+    _, _, incl_ref = orientation_errors(ref.est, ref.truth)
     window = slice(1000, 3000)
     assert deg(incl[window]).max() < deg(incl_ref[window]).max() + 0.2
     assert deg(heading[window]).max() < 5.0  # the disturbed field was rejected
@@ -98,27 +183,16 @@ def test_a_magnet_cannot_tilt_the_estimate() -> None:
 def test_a_field_that_passes_the_gates_turns_but_never_tilts() -> None:
     # A field rotated about earth-up keeps its norm and dip: the gates accept it, the heading
     # follows it, and the inclination must not move.
-    n = 3000
-    turned = qt.rotate(qt.from_axis_angle([0, 0, 1], np.radians(40)), EARTH_FIELD_UT)
-    q0 = qt.from_axis_angle([1, 2, 0.5], 0.7)
-    tr = imu_from_rates(np.zeros((n, 3)), DT, q0, field_enu=turned)
-    ekf = Ekf(1)
-    ekf.step(tr.gyr_rad_s[0], tr.acc_m_s2[0], qt.rotate_inverse(q0, EARTH_FIELD_UT), DT)
-    est = run(ekf, [tr], start=1)
-    _, heading, incl = orientation_errors(est[:, 0], tr.q_true[1:])
+    o = scenarios()["turned_field"][0]
+    _, heading, incl = orientation_errors(o.est[1:], o.truth[1:])
     assert deg(heading[0]) < 1.0  # the truth never moves ...
     assert deg(heading[-1]) > 10  # ... but the estimate follows the turned field
     assert deg(incl).max() < 0.05  # and never tilts
 
 
 def test_linear_acceleration_is_de_weighted() -> None:
-    n = 3000
-    lin = np.zeros((n, 3))
-    lin[1000:1300, 0] = 4.0  # 0.4 g sideways for 3 s
-    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([0, 1, 0], 0.3),
-                        lin_acc_enu=lin, acc_noise=0.05)
-    est = run(Ekf(1), [tr])
-    _, _, incl = orientation_errors(est[:, 0], tr.q_true)
+    o = scenarios()["push"][0]
+    _, _, incl = orientation_errors(o.est, o.truth)
     naive = np.degrees(np.arctan(4.0 / 9.81))  # what trusting the accelerometer would give
     peak = int(np.argmax(incl))
     assert deg(incl[peak]) < 0.6 * naive
@@ -127,26 +201,21 @@ def test_linear_acceleration_is_de_weighted() -> None:
 
 
 def test_learns_gyro_bias_at_rest() -> None:
-    bias = np.array([0.02, -0.015, 0.01])
-    tr = imu_from_rates(np.zeros((2000, 3)), DT, qt.from_axis_angle([1, 0, 0], 0.4),
-                        gyr_bias=bias, gyr_noise=0.005, acc_noise=0.03, mag_noise=0.3)
-    ekf = Ekf(1)
-    run(ekf, [tr], stop=120)
-    assert not ekf.state.at_rest[0]  # not yet still for rest_time_s
-    run(ekf, [tr], start=120)
-    assert ekf.state.at_rest[0]
-    np.testing.assert_allclose(ekf.state.bias[0], bias, atol=0.002)
+    o = scenarios()["bias_at_rest"][0]
+    assert not o.at_rest[119]  # not yet still for rest_time_s
+    assert o.at_rest[-1]
+    np.testing.assert_allclose(o.bias[-1], [0.02, -0.015, 0.01], atol=0.002)
 
 
 def test_bias_is_learned_faster_with_the_rest_detector() -> None:
-    bias = np.array([0.0, 0.0, 0.02])  # a yaw bias: only the magnetometer or rest can see it
-    tr = imu_from_rates(np.zeros((1000, 3)), DT, gyr_bias=bias, gyr_noise=0.005, mag_noise=0.3)
+    # a yaw bias: only the magnetometer or rest can see it; the detector off needs its own filter
+    fast = scenarios()["yaw_bias"][0]
+    tr = imu_from_rates(np.zeros((1000, 3)), DT, gyr_bias=np.array([0.0, 0.0, 0.02]),
+                        gyr_noise=0.005, mag_noise=0.3)
     slow = Ekf(1, EkfParams(rest_gyr_rad_s=0.0))  # the detector never fires
-    fast = Ekf(1)
     run(slow, [tr])
-    run(fast, [tr])
-    err_slow = abs(slow.state.bias[0, 2] - bias[2])
-    err_fast = abs(fast.state.bias[0, 2] - bias[2])
+    err_slow = abs(slow.state.bias[0, 2] - 0.02)
+    err_fast = abs(fast.bias[-1, 2] - 0.02)
     assert err_fast < 0.002 < err_slow
 
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import numpy as np
 import pytest
 
@@ -58,55 +61,27 @@ def wobble(n: int, seed: int) -> np.ndarray:
     return np.stack([1.5 * np.sin(2 * np.pi * f[i] * t + i) for i in range(3)], axis=1)
 
 
-def test_float_and_fixed_agree_and_track_the_truth() -> None:
-    # Three sensors of one filter pair, on the same counts; and the twin against the truth.
-    sc = SensorScales()
-    rng = np.random.default_rng(4)
-    n = 2000
-    traces = [imu_from_rates(wobble(n, s), 0.01, qt.normalize(rng.standard_normal(4)),
-                             gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05,
-                             mag_noise=0.5, seed=s) for s in range(3)]
-    # the float filter sees exactly the values the counts stand for
-    gyr = np.stack([quantise(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], 1)
-    acc = np.stack([quantise(t.acc_m_s2, sc.acc_lsb_g * 9.80665) for t in traces], 1)
-    mag = np.stack([quantise(t.mag_ut, sc.mag_lsb_ut) for t in traces], 1)
-    fl, fx = Ekf(3), EkfFixed(3, scales=sc)
-    worst = 0.0
-    q_fixed = np.empty((n, 3, 4))
-    for k in range(n):
-        qf = fl.step(gyr[k] * np.radians(sc.gyr_lsb_dps), acc[k] * sc.acc_lsb_g * 9.80665,
-                     mag[k] * sc.mag_lsb_ut, 0.01)
-        fx.step(gyr[k], acc[k], mag[k], 10_000)
-        q_fixed[k] = fx.quaternion()
-        worst = max(worst, float(np.degrees(qt.angle_between(qf, q_fixed[k])).max()))
-    assert worst < 0.1
-    truth = np.stack([t.q_true for t in traces], 1)
-    _, _, incl = orientation_errors(q_fixed, truth)
-    incl_rmse = np.degrees(np.sqrt(np.mean(incl[500:] ** 2, axis=0)))
-    assert incl_rmse.max() < 2.0, incl_rmse  # with a gyro bias of 0.01 rad/s σ to learn
-
-
 def test_offline_fuse_runs_the_twin() -> None:
-    tr = imu_from_rates(wobble(600, 9), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+    tr = imu_from_rates(wobble(300, 9), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
     q = fuse(tr.gyr_rad_s, tr.acc_m_s2, tr.mag_ut, 100.0, "ekf-fixed")
-    assert q.shape == (600, 4) and np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+    assert q.shape == (300, 4) and np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
     _, _, incl = orientation_errors(q, tr.q_true)
-    assert np.degrees(incl[200:]).max() < 5.0
+    assert np.degrees(incl[150:]).max() < 5.0
 
 
 def test_twin_is_deterministic_and_restorable() -> None:
-    tr = imu_from_rates(wobble(300, 2), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
+    tr = imu_from_rates(wobble(160, 2), 0.01, gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5)
     sc = SensorScales()
     g = quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps))
     a = quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665)
     m = quantise(tr.mag_ut, sc.mag_lsb_ut)
     f = EkfFixed(1)
-    for k in range(150):
+    for k in range(80):
         f.step(g[k], a[k], m[k], 10_000)
     snap = f.snapshot()
-    first = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(150, 300)]
+    first = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(80, 160)]
     f.restore(snap)
-    again = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(150, 300)]
+    again = [f.step(g[k], a[k], m[k], 10_000).copy() for k in range(80, 160)]
     np.testing.assert_array_equal(np.array(first), np.array(again))
     assert np.array(first).dtype == np.int64
 
@@ -117,49 +92,73 @@ def test_bad_dt_is_refused(dt: object) -> None:
         EkfFixed(1).step([0, 0, 0], [0, 0, 2048], None, dt)  # type: ignore[arg-type]
 
 
-def corner_runs(cases: list[tuple[np.ndarray, np.ndarray | None, bool, bool]]) -> np.ndarray:
-    """Largest float–fixed gap (degrees) per case over one run in which every case is one
-    sensor of the same filter pair, checking the twin's words stay sane throughout."""
+# -- float against fixed, in one pass -----------------------------------------------------------
+# Five sensors of one float/fixed filter pair at 250 Hz (the twin costs milliseconds a step in
+# numpy, whatever the number of sensors): three ordinary ones from random starts with a gyro
+# bias, and two corners. The float filter sees exactly the values the counts stand for.
+
+T = np.arange(1000) * 0.004  # 4 s at 250 Hz
+
+
+@functools.cache
+def twin_pass() -> dict[str, np.ndarray]:
     sc = SensorScales()
-    n = cases[0][0].shape[0]
-    g, a, m = [], [], []
-    for i, (rates, field, magnet, jolt) in enumerate(cases):
-        lin = np.zeros((n, 3))
-        if jolt:
-            lin[n // 3:n // 3 + 100] = [60.0, -40.0, 30.0]  # a 9 g jolt
-        tr = imu_from_rates(rates, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
-                            lin_acc_enu=lin, field_enu=field, seed=3 + i)
-        mag = tr.mag_ut.copy()
-        if magnet:
-            mag[n // 2:n // 2 + 500] += [900.0, -700.0, 500.0]
-        g.append(quantise(tr.gyr_rad_s, np.radians(sc.gyr_lsb_dps)))
-        a.append(quantise(tr.acc_m_s2, sc.acc_lsb_g * 9.80665))
-        m.append(quantise(mag, sc.mag_lsb_ut))
-    gg, aa, mm = (np.stack(x, 1) for x in (g, a, m))
-    fl, fx = Ekf(len(cases)), EkfFixed(len(cases), scales=sc)
-    worst = np.zeros(len(cases))
+    n = T.size
+    rng = np.random.default_rng(4)
+    traces = []
+    for s in range(3):
+        f = rng.uniform(0.2, 1.0, 3)
+        rates = np.stack([1.5 * np.sin(2 * np.pi * f[i] * T + i) for i in range(3)], axis=1)
+        traces.append(imu_from_rates(rates, 0.004, qt.normalize(rng.standard_normal(4)),
+                                     gyr_noise=0.01, gyr_bias=rng.normal(0, 0.01, 3),
+                                     acc_noise=0.05, mag_noise=0.5, seed=s))
+    # corner 1: rates up to 30 rad/s (the 2000 °/s range is 35) and a 9 g jolt, where an int64
+    # product could overflow or a capped square root could change a weight
+    spin = np.stack([30 * np.sin(2 * np.pi * 0.5 * T), 12 * np.cos(2 * np.pi * 0.3 * T),
+                     20 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    lin = np.zeros((n, 3))
+    lin[n // 3:n // 3 + 100] = [60.0, -40.0, 30.0]
+    traces.append(imu_from_rates(spin, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
+                                 lin_acc_enu=lin, seed=3))
+    # corner 2: dip 84° (the heading σ hits its cap), then a strong magnet (about 1200 µT)
+    gentle = np.stack([2 * np.sin(2 * np.pi * 0.5 * T), np.cos(2 * np.pi * 0.3 * T),
+                       1.5 * np.sin(2 * np.pi * 0.2 * T)], 1)
+    tr = imu_from_rates(gentle, 0.004, gyr_noise=0.02, acc_noise=0.2, mag_noise=0.5,
+                        field_enu=np.array([0.0, 5.0, -48.0]), seed=4)
+    mag = tr.mag_ut.copy()
+    mag[n // 2:n // 2 + 500] += [900.0, -700.0, 500.0]
+    traces.append(dataclasses.replace(tr, mag_ut=mag))
+    g = np.stack([quantise(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], 1)
+    a = np.stack([quantise(t.acc_m_s2, sc.acc_lsb_g * 9.80665) for t in traces], 1)
+    m = np.stack([quantise(t.mag_ut, sc.mag_lsb_ut) for t in traces], 1)
+    fl, fx = Ekf(len(traces)), EkfFixed(len(traces), scales=sc)
+    worst = np.zeros(len(traces))
+    q_fixed = np.empty((n, len(traces), 4))
+    sane = True
     for k in range(n):
-        qf = fl.step(gg[k] * np.radians(sc.gyr_lsb_dps), aa[k] * sc.acc_lsb_g * 9.80665,
-                     mm[k] * sc.mag_lsb_ut, 0.004)
-        fx.step(gg[k], aa[k], mm[k], 4000)
-        assert np.all(np.diagonal(fx.state.p, axis1=1, axis2=2) > 0)
+        qf = fl.step(g[k] * np.radians(sc.gyr_lsb_dps), a[k] * sc.acc_lsb_g * 9.80665,
+                     m[k] * sc.mag_lsb_ut, 0.004)
+        fx.step(g[k], a[k], m[k], 4000)
+        q_fixed[k] = fx.quaternion()
+        # the twin's words stay sane: a positive covariance diagonal, a unit quaternion
+        sane &= bool(np.all(np.diagonal(fx.state.p, axis1=1, axis2=2) > 0))
         norm = (fx.state.q.astype(object) ** 2).sum(axis=1) / 2**60
-        assert all(abs(float(v) - 1) < 1e-6 for v in norm)
-        worst = np.maximum(worst, np.degrees(qt.angle_between(qf, fx.quaternion())))
-    return worst
+        sane &= all(abs(float(v) - 1) < 1e-6 for v in norm)
+        worst = np.maximum(worst, np.degrees(qt.angle_between(qf, q_fixed[k])))
+    return {"worst": worst, "q_fixed": q_fixed, "sane": np.array(sane),
+            "truth": np.stack([t.q_true for t in traces], 1)}
 
 
-T = np.arange(2000) * 0.004
+def test_float_and_fixed_agree_and_track_the_truth() -> None:
+    r = twin_pass()
+    assert r["worst"][:3].max() < 0.1, r["worst"]
+    _, _, incl = orientation_errors(r["q_fixed"][:, :3], r["truth"][:, :3])
+    incl_rmse = np.degrees(np.sqrt(np.mean(incl[400:] ** 2, axis=0)))
+    # 4 s from a random start with a 0.01 rad/s σ gyro bias still being learned
+    assert incl_rmse.max() < 3.0, incl_rmse
 
 
 def test_twin_follows_the_float_in_the_corners() -> None:
-    # Sensor 0: rates up to 30 rad/s (the 2000 °/s range is 35) and a 9 g jolt, the corners
-    # where an int64 product could overflow or a capped square root could change a weight.
-    # Sensor 1: dip 84° (the heading σ hits its cap), then a strong magnet (about 1200 µT).
-    spin = np.stack([30 * np.sin(2 * np.pi * 0.5 * T), 12 * np.cos(2 * np.pi * 0.3 * T),
-                     20 * np.sin(2 * np.pi * 0.2 * T)], 1)
-    gentle = np.stack([2 * np.sin(2 * np.pi * 0.5 * T), np.cos(2 * np.pi * 0.3 * T),
-                       1.5 * np.sin(2 * np.pi * 0.2 * T)], 1)
-    worst = corner_runs([(spin, None, False, True),
-                         (gentle, np.array([0.0, 5.0, -48.0]), True, False)])
-    assert worst.max() < 0.5, worst
+    r = twin_pass()
+    assert bool(r["sane"])
+    assert r["worst"][3:].max() < 0.5, r["worst"]

@@ -18,7 +18,7 @@ from suitlink.fusion.synthetic import imu_from_rates, rates_from_orientations
 DT = 0.01
 
 
-def path(pitch_deg: float, seconds: float = 20.0, rate: float = 0.5) -> np.ndarray:
+def path(pitch_deg: float, seconds: float = 12.0, rate: float = 0.5) -> np.ndarray:
     """Pitch up to ``pitch_deg`` in 5 s, then turn about earth-up at 0.5 rad/s while held there."""
     t = np.arange(int(seconds / DT)) * DT
     pitch = np.radians(pitch_deg) * np.clip(t / 5.0, 0, 1)

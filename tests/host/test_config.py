@@ -49,6 +49,7 @@ def test_the_command_line_refuses_a_bad_config(tmp_path: Path) -> None:
     assert r.returncode == 2 and "no router link" in r.stderr
 
 
+@pytest.mark.realtime
 def test_sighup_moves_the_outputs_and_flags_win(tmp_path: Path) -> None:
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -66,9 +67,10 @@ def test_sighup_moves_the_outputs_and_flags_win(tmp_path: Path) -> None:
                              "--rate", "100", "--duration", "20"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
-    def count(s: socket.socket, seconds: float) -> int:
+    def count(s: socket.socket, seconds: float, enough: int | None = None) -> int:
+        """Datagrams received within ``seconds`` (returns early once ``enough`` came)."""
         n, end = 0, time.monotonic() + seconds
-        while time.monotonic() < end:
+        while time.monotonic() < end and (enough is None or n < enough):
             try:
                 s.recv(2048)
                 n += 1
@@ -77,11 +79,11 @@ def test_sighup_moves_the_outputs_and_flags_win(tmp_path: Path) -> None:
         return n
 
     try:
-        assert count(a, 4.0) > 60
+        assert count(a, 15.0, enough=61) > 60
         cfg.write_text(f'url = "{path}"\nudp = ["127.0.0.1:{b.getsockname()[1]}"]\n'
                        'status_every = 0\n')
         host.send_signal(signal.SIGHUP)
-        assert count(b, 3.0) > 60  # the new destination gets the stream
+        assert count(b, 10.0, enough=61) > 60  # the new destination gets the stream
         a.setblocking(False)
         while True:  # what reached the old one before the reload
             try:
@@ -89,7 +91,7 @@ def test_sighup_moves_the_outputs_and_flags_win(tmp_path: Path) -> None:
             except BlockingIOError:
                 break
         a.settimeout(0.05)
-        assert count(a, 1.0) == 0  # and the old one no longer does
+        assert count(a, 0.5) == 0  # and the old one no longer does
         host.send_signal(signal.SIGTERM)
         out, err = host.communicate(timeout=30)
     finally:

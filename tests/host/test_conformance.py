@@ -1,5 +1,10 @@
 """The conformance suite passes against the emulator, and fails the right check by name against
-each deliberate misbehaviour — every check shown able to fail."""
+each deliberate misbehaviour — every check shown able to fail.
+
+The suite runs against the emulated router on a mem:// cable in simulated time (the probe's
+clock and the router's are one simulated clock, advanced by each read's timeout), so its
+verdicts cannot depend on the machine's load; one test runs the real command against a real
+``suitlink emulate --pty`` process."""
 
 from __future__ import annotations
 
@@ -9,23 +14,45 @@ import sys
 
 import pytest
 
+from suitlink.emulator.motion import build_script
+from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.sim import SimulatedCable
 from suitlink.host.conformance import Report, run_conformance
-from suitlink.transport import open_link
+from suitlink.transport import LinkBase, MemLink
 
 
-def against(misbehave: str = "", *extra: str) -> Report:
-    args = (["--misbehave", misbehave] if misbehave else []) + list(extra)
-    emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty", *args],
-                           stdout=subprocess.PIPE, text=True)
-    assert emu.stdout is not None
-    path = emu.stdout.readline().split(": ", 1)[1].strip()
-    try:
-        with open_link(path) as link:
-            report = run_conformance(link, stream_s=2.0)
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        emu.communicate(timeout=30)
-    return report
+class SimulatedLink(LinkBase):
+    """The host end of a SimulatedCable whose reads let simulated time pass: a read with a
+    timeout advances the clock by it (at least a millisecond) and the router with it."""
+
+    def __init__(self, cable: SimulatedCable, clock: list[float]) -> None:
+        self._cable, self._clock = cable, clock
+        self._host: MemLink = cable.factory("mem://conformance")
+        self.name = "simulated router"
+
+    def _read(self, max_bytes: int, timeout_s: float | None) -> bytes:
+        data = self._host.read(max_bytes)
+        if data:
+            return data
+        self._clock[0] += max(timeout_s or 0.0, 0.001)
+        self._cable.advance(self._clock[0])
+        return self._host.read(max_bytes)
+
+    def _write(self, data: bytes) -> None:
+        self._host.write(data)
+        self._cable.advance(self._clock[0])
+
+    def _close(self) -> None:
+        self._host.close()
+
+
+def against(misbehave: str = "", clock_start_us: int = 0) -> Report:
+    router = Router(lambda r: build_script("idle:60", r),
+                    RouterConfig(rate_hz=100, misbehave=misbehave, clock_start_us=clock_start_us))
+    clock = [0.0]
+    link = SimulatedLink(SimulatedCable(router), clock)
+    with link:
+        return run_conformance(link, clock=lambda: clock[0], stream_s=2.0)
 
 
 def test_the_emulator_conforms() -> None:
@@ -35,7 +62,7 @@ def test_the_emulator_conforms() -> None:
 
 def test_the_clock_wrap_is_seen_and_passes() -> None:
     # the device clock starts 1.5 s before 2^32 µs: the stream wraps during the check
-    report = against("", "--clock-start", str((1 << 32) - 1_500_000))
+    report = against("", clock_start_us=(1 << 32) - 1_500_000)
     assert report.failed() == []
     ts = next(c for c in report.checks if c.name == "timestamps")
     assert "the clock wrapped and the intervals held" in ts.evidence
@@ -53,6 +80,7 @@ def test_each_misbehaviour_fails_its_check(misbehave: str, check: str) -> None:
     assert check in failed, failed
 
 
+@pytest.mark.realtime
 def test_the_command_exits_by_the_verdict(tmp_path) -> None:  # type: ignore[no-untyped-def]
     emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty", "--misbehave",
                             "wrong_nack"], stdout=subprocess.PIPE, text=True)

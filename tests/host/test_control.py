@@ -226,6 +226,7 @@ def test_t_pose_calibration() -> None:
         pipe.request_calibration("ipose")
 
 
+@pytest.mark.realtime
 def test_suitlink_ctl_talks_to_a_running_daemon() -> None:
     import signal
     import subprocess

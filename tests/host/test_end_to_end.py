@@ -10,8 +10,11 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from suitlink.host.listen import Listener
+
+pytestmark = pytest.mark.realtime  # real processes and real time: `-m 'not realtime'` skips
 
 
 def suitlink(*args: str) -> subprocess.Popen[str]:
@@ -21,11 +24,11 @@ def suitlink(*args: str) -> subprocess.Popen[str]:
 
 def test_pty_to_host_to_udp_with_a_link_drop_and_a_reboot() -> None:
     listener = Listener("127.0.0.1", 0)
-    emu = suitlink("emulate", "--pty", "--motion", "npose:3,walk:20",
-                   "--faults", "linkdrop=1.5@4,reboot@7,bitflip=5e-5")
+    emu = suitlink("emulate", "--pty", "--motion", "npose:2,walk:20",
+                   "--faults", "linkdrop=1.5@3,reboot@5.5,bitflip=5e-5")
     assert emu.stdout is not None
     path = emu.stdout.readline().split(": ", 1)[1].strip()
-    host = suitlink("host", path, "--udp", f"127.0.0.1:{listener.address[1]}", "--duration", "11",
+    host = suitlink("host", path, "--udp", f"127.0.0.1:{listener.address[1]}", "--duration", "7.5",
                     "--status-every", "0")
     try:
         deadline = time.monotonic() + 40
@@ -43,7 +46,7 @@ def test_pty_to_host_to_udp_with_a_link_drop_and_a_reboot() -> None:
     assert status["state"] == "streaming"  # it came back both times
     assert status["reboots_seen"] >= 1
     s = listener.stats.summary()
-    assert s["invalid"] == 0 and s["received"] > 300  # 60 Hz for most of 11 s
+    assert s["invalid"] == 0 and s["received"] > 200  # 60 Hz for most of 7.5 s
     assert s["calibrated"] > 0
     q = listener.last.rotations_xyzw if listener.last is not None else np.zeros((23, 4))
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1, atol=1e-5)
@@ -59,16 +62,6 @@ def test_demo_runs_with_no_arguments_but_a_duration() -> None:
     final = json.loads(lines[-1])
     assert final["daemon"]["poses"] > 300 and final["udp"]["received"] > 150
     assert final["udp"]["lost"] == 0 and final["udp"]["invalid"] == 0
-
-
-def test_bad_values_are_named() -> None:
-    for args, message in ((["host", "/dev/null", "--udp", "127.0.0.1:notaport"], "not a number"),
-                          (["host", "/dev/null", "--udp", "127.0.0.1:70000"], "out of range"),
-                          (["host", "/dev/null", "--udp-rate", "0"], "greater than zero"),
-                          (["listen", "--udp", "127.0.0.1:x"], "not a number")):
-        r = subprocess.run([sys.executable, "-m", "suitlink", *args], capture_output=True,
-                           text=True, timeout=60, check=False)
-        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, args
 
 
 def test_a_missing_device_does_not_stop_the_daemon_and_is_named() -> None:

@@ -190,6 +190,18 @@ def test_seq_lost_survives_a_reconnect() -> None:
     st = daemon.status()
     assert st["connects"] == 2 and st["decoder"]["seq_lost"] == 252
     assert st["decoder_this_link"]["seq_lost"] == 0
+    # the same when the session gives the link up itself (silence), not the cable
+    jump_at = router.k + 50
+    router.seq_script = lambda k: k + 252 + (100 if k >= jump_at else 0)
+    run(daemon, router, clock, 2.0, each=udp.drain)
+    before = daemon.status()["decoder"]["seq_lost"]
+    assert before == 352
+    router.silent = True
+    run(daemon, router, clock, 2.5, each=udp.drain)
+    router.silent = False
+    run(daemon, router, clock, 2.0, each=udp.drain)
+    st = daemon.status()
+    assert st["connects"] >= 3 and st["decoder"]["seq_lost"] >= before, st["decoder"]
     daemon.close()
     udp.close()
 
@@ -277,5 +289,33 @@ def test_a_failing_listener_is_detached_and_the_rest_go_on() -> None:
     st = daemon.status()
     assert len(seen) == 50 and st["detached"][0]["reason"] == "RuntimeError: consumer broke"
     assert udp.drain() > 250 and st["poses"] > 250
+    daemon.close()
+    udp.close()
+
+
+def test_a_daemon_that_falls_behind_says_so() -> None:
+    # a loop that turns every 0.15 s at 17 × 1000 Hz: backlogs, a slow output, stalls
+    from suitlink.host.status import status_line
+
+    # (orientation frames: the router's own filter, so the test pays for no EKF)
+    unit = OrientationFrame.from_slots(np.tile([1 << 30, 0, 0, 0], (17, 1)).astype(np.int64))
+    router = HostileRouter(info=default_device_info(1000), make_frame=lambda k: unit)
+    daemon, udp, clock = rig(router, OutputMode.ORIENTATION, rate_hz=1000)
+    run(daemon, router, clock, 1.0, each=udp.drain)  # connect and stream in step
+    daemon.check_health(clock[0])
+    run(daemon, router, clock, 1.5, dt=0.15, each=udp.drain)
+    health = daemon.check_health(clock[0])
+    st = daemon.status()
+    line = status_line(clock[0], st)
+    assert health["behind"] and "falling behind" in line and "loop stalled for 0.15 s" in line
+    assert "suitlink_behind 1" in daemon.metrics()
+    # and a loop that keeps up says nothing
+    run(daemon, router, clock, 1.0, dt=0.002, each=udp.drain)
+    daemon.check_health(clock[0])
+    run(daemon, router, clock, 1.0, dt=0.002, each=udp.drain)
+    health = daemon.check_health(clock[0])
+    assert health["warnings"] == [], health
+    assert "suitlink_behind 0" in daemon.metrics() and " | " not in status_line(clock[0],
+                                                                             daemon.status())
     daemon.close()
     udp.close()

@@ -12,6 +12,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from pythonosc.osc_bundle import OscBundle
 
 from suitlink.emulator.motion import build_script
@@ -99,6 +100,7 @@ def test_mxtp_datagrams_follow_the_layout() -> None:
     rx.close()
 
 
+@pytest.mark.realtime
 def test_end_to_end_vmc_and_mxtp_over_a_pty() -> None:
     lv, lm = Listener("127.0.0.1", 0, "vmc"), Listener("127.0.0.1", 0, "mxtp")
     emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty", "--motion",

@@ -9,6 +9,8 @@ import serial
 
 from suitlink.transport import LinkClosed, LinkError, PtyEndpoint, TcpEndpoint, mem_pair, open_link
 
+pytestmark = pytest.mark.realtime  # real processes and real time: `-m 'not realtime'` skips
+
 
 def test_mem_pair_moves_bytes_and_hooks_see_them() -> None:
     a, b = mem_pair("t")
@@ -83,5 +85,26 @@ def test_open_link_by_url() -> None:
         open_link("ftp://x")
     with pytest.raises(LinkError, match="cannot open /dev/definitely-not-here"):
         open_link("/dev/definitely-not-here")
-    with pytest.raises(LinkError, match="mem_pair"):
+    with pytest.raises(LinkError, match="nothing listens on that name"):
         open_link("mem://x")
+
+
+def test_mem_urls_reach_a_named_listener_and_unknown_ones_are_named() -> None:
+    from suitlink.transport import LinkError, mem_registry, open_link
+
+    devices = []
+    mem_registry.listen("suit-a", devices.append)
+    try:
+        host = open_link("mem://suit-a")
+        host.write(b"hello")
+        assert devices[0].read() == b"hello"
+        devices[0].write(b"back")
+        assert host.read() == b"back"
+        again = open_link("mem://suit-a")  # a new connection is a new pair
+        assert len(devices) == 2 and again is not host
+        with pytest.raises(LinkError, match=r"nothing listens on that name.*suit-a"):
+            open_link("mem://suit-b")
+        with pytest.raises(LinkError, match="unknown link scheme 'ftp'"):
+            open_link("ftp://x")
+    finally:
+        mem_registry.unlisten("suit-a")
