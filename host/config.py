@@ -48,7 +48,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "bvh_fps": ((int, float), "BVH frames per second"),
     "capture": (str, "raw capture file"),
     "euler_csv": (str, "Euler CSV file"),
-    "control": (str, "control socket HOST:PORT"),
+    "control": (str, "control socket HOST:PORT or unix:PATH"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),

@@ -201,14 +201,6 @@ class Daemon:
         finally:
             self.close()
 
-    def replay(self) -> None:
-        """Read a :class:`CaptureReader` to its end, at the host times the capture recorded."""
-        reader = self.reader
-        if not isinstance(reader, CaptureReader):
-            raise TypeError("replay needs a CaptureReader")
-        while (t := reader.next_time()) is not None:
-            self.step(t)
-
     def step(self, now: float, read_timeout_s: float = 0.005) -> None:
         """One turn: control requests, one read from the reader, its events handled."""
         self.health.step(now)

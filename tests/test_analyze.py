@@ -18,6 +18,8 @@ from suitlink.host.analysis import AnalyzeError, compare, load_recording
 from suitlink.host.daemon import Daemon, DaemonConfig
 from support.hosting import run_simulated
 
+pytestmark = pytest.mark.xdist_group("analyze")  # shared fixtures: computed once, on one worker
+
 SMALL = """HIERARCHY
 ROOT Hips
 {{

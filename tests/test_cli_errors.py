@@ -16,6 +16,8 @@ import pytest
 
 from suitlink.cli import main
 
+pytestmark = pytest.mark.xdist_group("cli_errors")  # shared fixtures: computed once, on one worker
+
 SMALL_BVH = """HIERARCHY
 ROOT Hips
 {

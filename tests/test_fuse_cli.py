@@ -16,6 +16,8 @@ from suitlink.fusion.metrics import rmse_deg
 from suitlink.fusion.quaternion import from_axis_angle
 from suitlink.fusion.synthetic import imu_from_rates
 
+pytestmark = pytest.mark.xdist_group("fuse_cli")  # shared fixtures: computed once, on one worker
+
 
 def run(*args: str | Path) -> subprocess.CompletedProcess[str]:
     """The command in this process, its exit code and output as a subprocess would give."""

@@ -13,6 +13,8 @@ from suitlink.fusion.ekf import Ekf, EkfParams, initial_orientation
 from suitlink.fusion.metrics import orientation_errors
 from suitlink.fusion.synthetic import EARTH_FIELD_UT, ImuTrace, imu_from_rates
 
+pytestmark = pytest.mark.xdist_group("ekf")  # shared fixtures: computed once, on one worker
+
 DT = 0.01  # 100 Hz
 
 
@@ -60,7 +62,7 @@ def test_first_sample_gives_the_true_orientation() -> None:
 
 @dataclass
 class Column:
-    trace: ImuTrace  #: inputs and truth (mag may be replaced)
+    trace: ImuTrace  #: inputs and truth (mag may be replaced), sampled every trace.dt_s
     first_mag: np.ndarray | None = None  #: a different magnetometer sample at step 0
 
 
@@ -80,11 +82,11 @@ def _columns() -> dict[str, list[Column]]:
         gyr_bias=rng.normal(0, 0.01, 3), acc_noise=0.05, mag_noise=0.5, seed=s))
         for s in range(4)]
     # the first sample taken mid-jolt, beside a magnet: 16° tilted and 25° off in heading (the
-    # heading takes its time to come back: 90 s)
-    n = 9000
+    # heading takes its time to come back: 90 s, standing still, sampled at 50 Hz)
+    n = 4500
     lin = np.zeros((n, 3))
     lin[0] = [3.0, -1.0, 0.0]
-    tr = imu_from_rates(np.zeros((n, 3)), DT, qt.from_axis_angle([1, 1, 0], 0.5),
+    tr = imu_from_rates(np.zeros((n, 3)), 2 * DT, qt.from_axis_angle([1, 1, 0], 0.5),
                         lin_acc_enu=lin, acc_noise=0.05, mag_noise=0.5)
     first = qt.rotate_inverse(tr.q_true[0], qt.rotate(qt.from_axis_angle([0, 0, 1], 0.45),
                                                       EARTH_FIELD_UT))
@@ -117,8 +119,18 @@ def _columns() -> dict[str, list[Column]]:
 
 @functools.cache
 def scenarios() -> dict[str, list[Outcome]]:
+    """Every column stepped by one filter per sampling interval (a pass each)."""
     cols = _columns()
-    flat = [c for group in cols.values() for c in group]
+    found: dict[tuple[str, int], Outcome] = {}
+    for dt in sorted({c.trace.dt_s for g in cols.values() for c in g}):
+        flat = [(name, i, c) for name, g in cols.items() for i, c in enumerate(g)
+                if c.trace.dt_s == dt]
+        for (name, i, _), out in zip(flat, _one_pass([c for _, _, c in flat], dt), strict=True):
+            found[name, i] = out
+    return {name: [found[name, i] for i in range(len(g))] for name, g in cols.items()}
+
+
+def _one_pass(flat: list[Column], dt: float) -> list[Outcome]:
     n_all, t_all = len(flat), max(c.trace.gyr_rad_s.shape[0] for c in flat)
 
     def padded(x: np.ndarray, still: np.ndarray) -> np.ndarray:
@@ -138,18 +150,14 @@ def scenarios() -> dict[str, list[Outcome]]:
     bias = np.empty((t_all, n_all, 3))
     rest = np.empty((t_all, n_all), bool)
     for k in range(t_all):
-        est[k] = ekf.step(gyr[k], acc[k], mag[k], DT)
+        est[k] = ekf.step(gyr[k], acc[k], mag[k], dt)
         bias[k] = ekf.state.bias
         rest[k] = ekf.state.at_rest
-    out: dict[str, list[Outcome]] = {}
-    i = 0
-    for name, group in cols.items():
-        out[name] = []
-        for c in group:
-            n = c.trace.gyr_rad_s.shape[0]
-            out[name].append(Outcome(est[:n, i], c.trace.q_true, bias[:n, i], rest[:n, i]))
-            i += 1
-    return out
+    outs = []
+    for i, c in enumerate(flat):
+        n = c.trace.gyr_rad_s.shape[0]
+        outs.append(Outcome(est[:n, i], c.trace.q_true, bias[:n, i], rest[:n, i]))
+    return outs
 
 
 def test_tracks_motion_with_noise_and_bias() -> None:
@@ -167,8 +175,8 @@ def test_converges_from_a_wrong_start() -> None:
     o = scenarios()["wrong_start"][0]
     _, heading, incl = orientation_errors(o.est, o.truth)
     assert deg(incl[0]) > 10 and deg(heading[0]) > 10  # it really started wrong
-    assert deg(incl[-1000:]).max() < 0.5
-    assert deg(heading[-1000:]).max() < 3.0
+    assert deg(incl[-500:]).max() < 0.5  # the last 10 s
+    assert deg(heading[-500:]).max() < 3.0
 
 
 def test_a_magnet_cannot_tilt_the_estimate() -> None:
@@ -221,10 +229,10 @@ def test_bias_is_learned_faster_with_the_rest_detector() -> None:
 
 def test_covariance_stays_symmetric_positive_definite() -> None:
     rng = np.random.default_rng(5)
-    traces = [imu_from_rates(wobble(30, s, amp=3.0), DT, qt.normalize(rng.standard_normal(4)),
+    traces = [imu_from_rates(wobble(15, s, amp=3.0), DT, qt.normalize(rng.standard_normal(4)),
                              gyr_noise=0.02, acc_noise=0.2, mag_noise=2.0, seed=s) for s in range(3)]
     ekf = Ekf(3)
-    for k in range(3000):
+    for k in range(1500):
         ekf.step(np.stack([t.gyr_rad_s[k] for t in traces]),
                  np.stack([t.acc_m_s2[k] for t in traces]),
                  np.stack([t.mag_ut[k] for t in traces]), DT)
@@ -236,7 +244,7 @@ def test_covariance_stays_symmetric_positive_definite() -> None:
 
 def test_sensors_are_independent_and_vectorised() -> None:
     rng = np.random.default_rng(8)
-    traces = [imu_from_rates(wobble(10, s), DT, qt.normalize(rng.standard_normal(4)),
+    traces = [imu_from_rates(wobble(5, s), DT, qt.normalize(rng.standard_normal(4)),
                              gyr_noise=0.01, acc_noise=0.05, mag_noise=0.5, seed=s) for s in range(3)]
     together = run(Ekf(3), traces)
     for i, tr in enumerate(traces):

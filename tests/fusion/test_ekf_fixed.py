@@ -16,6 +16,8 @@ from suitlink.fusion.offline import fuse, quantise
 from suitlink.fusion.synthetic import imu_from_rates
 from suitlink.fusion.vectors import build_vectors, check_vector, load_vectors
 
+pytestmark = pytest.mark.xdist_group("ekf_fixed")  # shared fixtures: computed once, on one worker
+
 SHIPPED = load_vectors()
 SCENARIOS = SHIPPED["scenarios"]
 

@@ -15,6 +15,8 @@ from suitlink.fusion.offline import fuse
 from suitlink.fusion.quaternion import from_axis_angle
 from suitlink.fusion.synthetic import imu_from_rates, rates_from_orientations
 
+pytestmark = pytest.mark.xdist_group("euler6")  # shared fixtures: computed once, on one worker
+
 DT = 0.01
 
 

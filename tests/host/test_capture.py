@@ -19,6 +19,8 @@ from suitlink.host.pipeline import Pose
 from suitlink.host.replay import replay
 from support.hosting import run_simulated
 
+pytestmark = pytest.mark.xdist_group("capture")  # shared fixtures: computed once, on one worker
+
 
 def live_run(tmp_path: Path, faults: str = "", seconds: float = 5.0) -> tuple[list[Pose], Path]:
     from suitlink.emulator.faults import FaultPlan
@@ -37,6 +39,12 @@ def live_run(tmp_path: Path, faults: str = "", seconds: float = 5.0) -> tuple[li
     return poses, cap
 
 
+@pytest.fixture(scope="module")
+def take(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Pose], Path]:
+    """One 3 s live take shared by the tests that only read it: its poses and its capture."""
+    return live_run(tmp_path_factory.mktemp("take"), seconds=3.0)
+
+
 @pytest.mark.parametrize("faults", ["", "bitflip=2e-4,reboot@3"])
 def test_replay_gives_the_live_poses_exactly(tmp_path: Path, faults: str) -> None:
     live, cap = live_run(tmp_path, faults)
@@ -48,8 +56,10 @@ def test_replay_gives_the_live_poses_exactly(tmp_path: Path, faults: str) -> Non
         np.testing.assert_array_equal(a.q_global, b.q_global)
 
 
-def test_a_cut_capture_is_read_to_its_last_whole_record(tmp_path: Path) -> None:
-    _, cap = live_run(tmp_path, seconds=2.0)
+def test_a_cut_capture_is_read_to_its_last_whole_record(
+        tmp_path: Path, take: tuple[list[Pose], Path]) -> None:
+    cap = tmp_path / "cut.slcap"
+    cap.write_bytes(take[1].read_bytes())
     whole = read_capture(cap)
     cap.write_bytes(cap.read_bytes()[:-7])
     cut = read_capture(cap)
@@ -60,9 +70,9 @@ def test_a_cut_capture_is_read_to_its_last_whole_record(tmp_path: Path) -> None:
         read_capture(bad)
 
 
-def test_euler_csv_has_the_papers_angles_per_segment(tmp_path: Path) -> None:
-    live, _ = live_run(tmp_path, seconds=3.0)
-    with (tmp_path / "euler.csv").open() as f:
+def test_euler_csv_has_the_papers_angles_per_segment(take: tuple[list[Pose], Path]) -> None:
+    live, cap = take
+    with (cap.parent / "euler.csv").open() as f:
         rows = list(csv.reader(f))
     header = rows[0]
     assert header[:3] == ["time_s", "seq", "calibrated"] and len(header) == 3 + 3 * 23
@@ -75,17 +85,18 @@ def test_euler_csv_has_the_papers_angles_per_segment(tmp_path: Path) -> None:
     assert SEGMENTS[-1] in header[-1]
 
 
-def test_suitlink_replay_writes_the_same_bvh(tmp_path: Path) -> None:
+def test_suitlink_replay_writes_the_same_bvh(tmp_path: Path,
+                                            take: tuple[list[Pose], Path]) -> None:
     import subprocess
     import sys
 
-    live_run(tmp_path, seconds=4.0)
-    r = subprocess.run([sys.executable, "-m", "suitlink", "replay", str(tmp_path / "take.slcap"),
+    _, cap = take
+    r = subprocess.run([sys.executable, "-m", "suitlink", "replay", str(cap),
                         "--record", str(tmp_path / "again.bvh"), "--euler-csv",
                         str(tmp_path / "again.csv")], capture_output=True, text=True, timeout=120,
                        check=False)
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "again.csv").read_text() == (tmp_path / "euler.csv").read_text()
-    r = subprocess.run([sys.executable, "-m", "suitlink", "replay", str(tmp_path / "euler.csv")],
+    assert (tmp_path / "again.csv").read_text() == (cap.parent / "euler.csv").read_text()
+    r = subprocess.run([sys.executable, "-m", "suitlink", "replay", str(cap.parent / "euler.csv")],
                        capture_output=True, text=True, timeout=60, check=False)
     assert r.returncode == 2 and "not a suitlink capture" in r.stderr

@@ -17,6 +17,8 @@ from suitlink.protocol.payload import encode_payload
 from suitlink.protocol.spec import field_table, message_table
 from support.strategies import message_strategy
 
+pytestmark = pytest.mark.xdist_group("spec")  # shared fixtures: computed once, on one worker
+
 DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
 

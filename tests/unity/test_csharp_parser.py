@@ -17,10 +17,11 @@ ROOT = Path(__file__).resolve().parents[2]
 PARSER = ROOT / "unity" / "SuitlinkReceiver" / "Runtime" / "NativeDatagram.cs"
 HARNESS = Path(__file__).with_name("DatagramCheck.cs")
 
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.skipif(
     shutil.which("mcs") is None or shutil.which("mono") is None,
     reason="Mono's C# compiler (mcs) and runtime (mono) are not installed "
-           "(Debian: apt-get install mono-mcs); .ci/run installs them when it can")
+           "(Debian: apt-get install mono-mcs); .ci/run installs them when it can"),
+    pytest.mark.xdist_group("unity")]  # the compiled checker is built once, on one worker
 
 
 @pytest.fixture(scope="module")
