@@ -17,13 +17,13 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from rig import emulator_on_pty, udp_sink
 
 from suitlink.host.daemon import Daemon, DaemonConfig
 
@@ -36,14 +36,8 @@ def busy(n: int) -> list[subprocess.Popen[bytes]]:
 
 
 def run(rate: int, seconds: float, load: bool) -> dict[str, object]:
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setblocking(False)
-    emu = subprocess.Popen([sys.executable, "-m", "suitlink", "emulate", "--pty", "--rate",
-                            str(rate), "--motion", "npose:2,walk:60"], stdout=subprocess.PIPE,
-                           text=True)
-    assert emu.stdout is not None
-    path = emu.stdout.readline().split(": ", 1)[1].strip()
+    sink = udp_sink()
+    emu, path = emulator_on_pty(rate, "npose:2,walk:60")
     daemon = Daemon(DaemonConfig(path, rate_hz=rate, udp=(sink.getsockname(),),
                                  udp_rate_hz=UDP_RATE))
     hogs = busy(os.cpu_count() or 2) if load else []

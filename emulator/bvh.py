@@ -161,5 +161,5 @@ def bvh_motion(bvh: Bvh, jmap: JointMap, rate_hz: float | None = None) -> Motion
         raise BvhError(f"{bvh.source}: the joint map gives no joint for {', '.join(missing)}")
     root = bvh.root_position() * jmap.scale_m
     root_enu = rotate(c, root)
-    clip = MotionClip(bvh.rate_hz, q, root_enu, bvh.source)
+    clip = MotionClip(bvh.rate_hz, q, root_enu, bvh.source, loops=False)
     return clip if rate_hz is None else clip.resample(rate_hz)

@@ -5,8 +5,10 @@ quaternion, segment → ENU, the segment frames of :mod:`suitlink.fusion.skeleto
 position (ENU metres). Procedural moves are built from joint angles on the N-pose, start and end
 in the N-pose (their amplitudes ramp in and out), keep the lower foot on the ground, and carry
 the heading and position on from one move to the next, so a script such as
-``"npose:3,walk:20,turn:4"`` is one continuous motion. A clip that runs out loops, continuing
-from where it ended (a walk keeps walking forward, not back to its start).
+``"npose:3,walk:20,turn:4"`` is one continuous motion. A procedural clip that runs out loops,
+continuing from where it ended (a walk keeps walking forward, not back to its start). A
+recorded clip (``loops=False``: a BVH take, whose last frame is not its first) ends instead: its
+last frame is held still, so the sensors never see a jump they could not have measured.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class MotionClip:
     q: Array  #: (T, 23, 4) segment → ENU
     root_m: Array  #: (T, 3) pelvis origin, ENU metres
     name: str = "motion"
+    loops: bool = True  #: False: after the last frame the subject stands still in it
 
     @property
     def frames(self) -> int:
@@ -59,7 +62,7 @@ class MotionClip:
         for k in range(t_new.size):  # per output frame, vectorised over segments
             q[k] = slerp(self.q[i0[k]], self.q[i1[k]], float(w[k]))
         root = self.root_m[i0] * (1 - w)[:, None] + self.root_m[i1] * w[:, None]
-        return MotionClip(rate_hz, q, root, self.name)
+        return MotionClip(rate_hz, q, root, self.name, self.loops)
 
     def with_hold(self, seconds: float) -> MotionClip:
         """The clip after its first frame held still for ``seconds`` (a subject standing
@@ -67,7 +70,7 @@ class MotionClip:
         n = round(seconds * self.rate_hz)
         q = np.concatenate([np.repeat(self.q[:1], n, axis=0), self.q])
         root = np.concatenate([np.repeat(self.root_m[:1], n, axis=0), self.root_m])
-        return MotionClip(self.rate_hz, q, root, self.name)
+        return MotionClip(self.rate_hz, q, root, self.name, self.loops)
 
     def loop_offset(self) -> tuple[Array, Array]:
         """(yaw quaternion, displacement) from the first frame to the last: what each loop adds."""
@@ -80,6 +83,9 @@ class MotionClip:
 
     def frame(self, k: int) -> tuple[Array, Array]:
         """Frame ``k`` of the endless motion: (23, 4) orientations and (3,) root."""
+        if not self.loops:
+            i = min(k, self.frames - 1)
+            return self.q[i], self.root_m[i]
         loops, i = divmod(k, self.frames)
         if loops == 0:
             return self.q[i], self.root_m[i]

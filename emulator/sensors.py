@@ -144,10 +144,18 @@ class Suit:
         self.q_sensor = normalize(mul(q_seg, self.mount))  # (T, 17, 4) sensor → ENU
         fk = forward_kinematics(clip.q, self.model, clip.root_m)  # (T, 23, 3)
         pos = fk[:, seg_idx] + rotate(q_seg, self.mount_pos_m)  # (T, 17, 3)
-        # body rate: the rotation from frame k to k+1 seen in the sensor frame at k
+        # Body rate, by the convention of docs/emulator.md: sample k is the mean rate over the
+        # interval that ends at frame k (the rotation from frame k−1 to k, in the sensor frame),
+        # so a filter that integrates sample k over dt reaches frame k. Sample 0 has no interval
+        # behind it and repeats sample 1.
         d = mul(conj(self.q_sensor[:-1]), self.q_sensor[1:])
         w = to_rotvec(d) / self.dt_s
-        self.rate = np.concatenate([w, w[-1:]], axis=0)
+        self.rate = np.concatenate([w[:1], w], axis=0)
+        # Into the next loop, frame 0 follows the last frame turned by the loop's heading: the
+        # rotation between them is the rate of that first interval.
+        yaw, _ = clip.loop_offset()
+        wrap = mul(conj(self.q_sensor[-1]), normalize(mul(yaw, self.q_sensor[0])))
+        self.rate_wrap = to_rotvec(wrap) / self.dt_s
         # Linear acceleration by central differences of positions smoothed first: recorded
         # motion (BVH) carries millimetres of marker jitter, which a second difference at
         # 100 Hz would turn into tens of m/s² no body produces. A zero-phase Gaussian of
@@ -162,14 +170,20 @@ class Suit:
     def sample(self, k: int) -> SuitSample:
         """Frame ``k`` of the endless motion, as counts with every error applied."""
         clip, e, rng = self.clip, self.errors, self._rng
-        i = k % clip.frames
+        held = not clip.loops and k >= clip.frames  # a recorded take that ended: standing still
+        i = clip.frames - 1 if held else k % clip.frames
         q_seg23, _ = clip.frame(k)
         yaw = mul(q_seg23[0], conj(clip.q[i, 0]))  # the loop's heading offset (identity at first)
         q_s = normalize(mul(yaw, self.q_sensor[i]))
+        if held:
+            rate, force = np.zeros((N_SENSORS, 3)), rotate_inverse(q_s, [0.0, 0.0, GRAVITY_M_S2])
+        else:
+            rate = self.rate_wrap if i == 0 and k > 0 else self.rate[i]
+            force = self.force[i]
         self._walk += e.gyr_bias_walk * np.sqrt(self.dt_s) * rng.standard_normal((N_SENSORS, 3))
-        gyr = self.rate[i] + self.gyr_bias + self._walk + \
+        gyr = rate + self.gyr_bias + self._walk + \
             e.gyr_noise_density * self._root_rate * rng.standard_normal((N_SENSORS, 3))
-        acc = self.force[i] + self.acc_bias + \
+        acc = force + self.acc_bias + \
             e.acc_noise_density * self._root_rate * rng.standard_normal((N_SENSORS, 3))
         field = self._field_enu + self.disturbance_ut
         mag = rotate_inverse(q_s, field) + self.hard_iron + \

@@ -16,11 +16,14 @@ def test_ideal_sensors_read_the_truth() -> None:
     _, gyr_lsb, mag_lsb = suit.ranges.lsb
     k = 300
     s = suit.sample(k)
-    # gyroscope: integrating the reading carries the true orientation to the next frame
+    # gyroscope: sample k is the rate over the interval that ends at frame k, so integrating it
+    # from frame k−1 gives frame k (and not frame k+1: the reading is not one sample early)
     w = s.counts[:, 3:6] * gyr_lsb
-    nxt = qt.mul(s.q_sensor, qt.from_rotvec(w / 200.0))
-    err = np.degrees(qt.angle_between(nxt, suit.sample(k + 1).q_sensor))
-    assert err.max() < 0.01
+    prev = suit.sample(k - 1).q_sensor
+    reached = qt.mul(prev, qt.from_rotvec(w / 200.0))
+    assert np.degrees(qt.angle_between(reached, s.q_sensor)).max() < 0.01
+    ahead = qt.mul(s.q_sensor, qt.from_rotvec(w / 200.0))
+    assert np.degrees(qt.angle_between(ahead, s.q_sensor)).max() > 0.1  # the motion is real
     # magnetometer: the site's field seen from the sensor
     mag = s.counts[:, 6:9] * mag_lsb
     np.testing.assert_allclose(mag, qt.rotate_inverse(s.q_sensor, Site().field_enu()), atol=mag_lsb)
@@ -73,3 +76,43 @@ def test_marker_jitter_does_not_become_acceleration() -> None:
     norms = np.linalg.norm(suit.force, axis=-1)
     # unsmoothed, the second difference of 1 mm jitter at 100 Hz has σ ≈ 24 m/s²
     assert np.std(norms - GRAVITY_M_S2) < 1.0 and np.abs(norms - GRAVITY_M_S2).max() < 3.0
+
+
+def _integrated_error(suit: Suit, ks: range) -> float:
+    """Largest angle (degrees) between frame k and frame k−1 carried by gyro sample k."""
+    _, gyr_lsb, _ = suit.ranges.lsb
+    worst = 0.0
+    prev = suit.sample(ks.start - 1).q_sensor
+    for k in ks:
+        s = suit.sample(k)
+        reached = qt.mul(prev, qt.from_rotvec(s.counts[:, 3:6] * gyr_lsb * suit.dt_s))
+        worst = max(worst, float(np.degrees(qt.angle_between(reached, s.q_sensor)).max()))
+        prev = s.q_sensor
+    return worst
+
+
+def test_a_procedural_loop_is_seen_by_the_gyroscope() -> None:
+    # across the end of a looping clip the gyro reads the real step into the next loop
+    clip = move("walk", 3.0, 100.0)
+    suit = Suit(clip, seed=1, errors=SensorErrors.ideal())
+    n = clip.frames
+    assert _integrated_error(suit, range(n - 5, n + 5)) < 0.05
+
+
+def test_a_recorded_take_ends_and_the_subject_stands_still() -> None:
+    from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
+    from support.data import cmu_bvh
+
+    path = cmu_bvh()
+    clip = bvh_motion(parse_bvh(path.read_text(), str(path)), JointMap.cmu(), 100.0)
+    assert not clip.loops
+    suit = Suit(clip, seed=1, errors=SensorErrors.ideal())
+    n = clip.frames
+    last = suit.sample(n - 1)
+    for k in (n, n + 1, n + 250):  # after the end: the last frame, held, and nothing turns
+        s = suit.sample(k)
+        np.testing.assert_allclose(s.q_segment, last.q_segment)
+        assert np.abs(s.counts[:, 3:6]).max() <= 1
+        acc = s.counts[:, 0:3] * suit.ranges.lsb[0]
+        np.testing.assert_allclose(np.linalg.norm(acc, axis=1), GRAVITY_M_S2, atol=0.02)
+    assert _integrated_error(suit, range(n - 20, n + 20)) < 0.05
