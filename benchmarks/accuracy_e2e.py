@@ -34,6 +34,7 @@ from suitlink.emulator.sim import SimulatedCable
 from suitlink.fusion.quaternion import angle_between
 from suitlink.fusion.skeleton import SEGMENTS, SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.protocol.catalogue import SensorStatusBits
 
 BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
 RATE = 100
@@ -63,6 +64,7 @@ def main() -> None:
                     clock=lambda: clock[0], link_factory=cable.factory)
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
+    sat: dict[int, np.ndarray] = {}  # per scored pose: which sensors' samples saturated
     calibrated_at = None
     t = 0.0
     first_us = None
@@ -90,10 +92,12 @@ def main() -> None:
             continue
         if calibrated_at is not None:
             est[i] = pose.q_global
+            sat[i] = (pose.status & SensorStatusBits.SATURATED) != 0
     idx = sorted(est)
     q_est = np.array([est[i] for i in idx])
     q_true = np.array([router.truth["q_segment"][i] for i in idx])
     err = np.degrees(angle_between(q_est, q_true))  # (T, 23)
+    saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)
     rmse = np.sqrt(np.mean(err ** 2, axis=0))
     mx = err.max(axis=0)
@@ -103,6 +107,32 @@ def main() -> None:
         print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}")
     mean_rmse = float(np.sqrt(np.mean(err[:, sensed] ** 2)))
     print(f"{'all sensed':16s}{mean_rmse:>9.2f}{float(mx[sensed].max()):>9.2f}")
+    # Segments whose gyro saturated (the true rate beyond its range) are reported apart, with
+    # the time from the end of their last saturated sample until the error is within 5° (first)
+    # and stays there to the end of the take.
+    hit = [k for k in range(len(sensed)) if saturated[:, k].any()]
+    in_range = [sensed[k] for k in range(len(sensed)) if k not in hit]
+    in_range_rmse = float(np.sqrt(np.mean(err[:, in_range] ** 2))) if in_range else float("nan")
+    print(f"{'within range':16s}{in_range_rmse:>9.2f}"
+          f"{float(mx[in_range].max()) if in_range else float('nan'):>9.2f}"
+          f"   ({len(in_range)} segments whose gyro never saturated)")
+    reacquire: dict[str, dict[str, float | None]] = {}
+    for k in hit:
+        seg = sensed[k]
+        last = int(np.flatnonzero(saturated[:, k])[-1])
+        after = err[last + 1:, seg]
+        first = np.flatnonzero(after < 5.0)
+        outside = np.flatnonzero(after >= 5.0)
+        stays = 0 if outside.size == 0 else int(outside[-1]) + 1
+        at_2s = float(after[min(2 * RATE, after.size - 1)]) if after.size else None
+        reacquire[SEGMENTS[seg]] = {
+            "saturated_samples": int(saturated[:, k].sum()), "error_2s_after_deg": at_2s,
+            "first_within_5deg_s": float(first[0]) / RATE if first.size else None,
+            "stays_within_5deg_s": stays / RATE if stays < after.size else None}
+        r = reacquire[SEGMENTS[seg]]
+        print(f"  {SEGMENTS[seg]}: {r['saturated_samples']} saturated samples; after the last, "
+              f"within 5° after {r['first_within_5deg_s']} s, for good after "
+              f"{r['stays_within_5deg_s']} s; {at_2s:.1f}° 2 s after (or at the end of the take)")
     print("\nseed system (forwarding only, not fusion): RMSE 0.3885°, max 1.0089°")
     verdict = "met" if mean_rmse <= 1.0 else f"MISSED by {mean_rmse - 1.0:.2f}°"
     print(f"target: ≤ 1° RMSE on sensed segments after calibration — {mean_rmse:.2f}°: {verdict}")
@@ -110,6 +140,7 @@ def main() -> None:
         args.json.write_text(json.dumps({
             "motion": name, "rmse_deg": {SEGMENTS[s]: float(rmse[s]) for s in sensed},
             "max_deg": {SEGMENTS[s]: float(mx[s]) for s in sensed}, "mean_rmse_deg": mean_rmse,
+            "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
         }, indent=1))
 
 

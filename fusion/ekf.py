@@ -68,6 +68,8 @@ class EkfParams:
     init_bias_rad_s: float = np.radians(1.0)
     max_angle_var: float = 0.06  #: clamp of the angle variances, rad² (σ ≈ 14°)
     max_bias_var: float = 3.1e-4  #: clamp of the bias variances, (rad/s)² (σ ≈ 1°/s)
+    reacquire_acc_tol: float = 0.15  #: after a saturation: re-acquire once | |a|/g − 1 | < this
+    reacquire_rate_rad_s: float = 3.0  #: ... and |ω| below this
 
 
 @dataclass
@@ -86,6 +88,7 @@ class EkfState:
     acc_lp_earth: Array  #: (N, 3) low-passed specific force in the earth frame, m/s²
     mag_disturbed: npt.NDArray[np.bool_]  #: (N,) last step's verdict
     at_rest: npt.NDArray[np.bool_]  #: (N,)
+    reacquire: npt.NDArray[np.bool_]  #: (N,) saturated since the last re-acquisition
 
     @classmethod
     def empty(cls, n: int) -> EkfState:
@@ -102,6 +105,7 @@ class EkfState:
             acc_lp_earth=np.zeros((n, 3)),
             mag_disturbed=np.zeros(n, bool),
             at_rest=np.zeros(n, bool),
+            reacquire=np.zeros(n, bool),
         )
 
     def copy(self) -> EkfState:
@@ -236,11 +240,21 @@ class Ekf:
         s.initialised[idx] = True
 
     def step(self, gyr_rad_s: npt.ArrayLike, acc_m_s2: npt.ArrayLike,
-             mag: npt.ArrayLike | None, dt_s: float) -> Array:
+             mag: npt.ArrayLike | None, dt_s: float,
+             saturated: npt.ArrayLike | None = None) -> Array:
         """Advance every sensor by one sample; returns the (N, 4) orientations.
 
         ``gyr_rad_s`` and ``acc_m_s2`` are (N, 3); ``mag`` (N, 3) in any unit (µT) or None for
         a 6-axis update. Rows with NaN are skipped for that sensor kind.
+
+        ``saturated`` (N,) marks samples whose reading hit the sensor's full scale (the
+        device's status bit): the clipped rate is integrated as the best guess there is, but
+        the orientation's variance goes to its cap, so the accelerometer and magnetometer pull
+        hard; and once the saturation is over, at the first sample that is quiet enough
+        (:attr:`EkfParams.reacquire_acc_tol`, :attr:`EkfParams.reacquire_rate_rad_s`) the
+        orientation is taken again from the accelerometer and magnetometer, as at the first
+        sample (the gyro bias learned so far is kept). Without it, a filter whose gyro clipped
+        may stay tens of degrees off for a long time.
         """
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -259,6 +273,21 @@ class Ekf:
             fresh = np.flatnonzero(~s.initialised & acc_ok)
             if fresh.size:
                 self._init(fresh, acc0, m)
+        sat = None
+        if saturated is not None:
+            sat = np.asarray(saturated, bool).reshape(n)
+            if s.reacquire.any():
+                quiet = s.reacquire & ~sat & acc_ok & \
+                    (np.abs(a_norm * (1 / GRAVITY_M_S2) - 1.0) < p.reacquire_acc_tol) & \
+                    (_norm3(np.nan_to_num(gyr) - s.bias) < p.reacquire_rate_rad_s)
+                if quiet.any():
+                    keep = s.bias.copy()
+                    self._init(np.flatnonzero(quiet), acc0, m)
+                    s.bias[:] = keep
+                    s.reacquire &= ~quiet
+            s.reacquire |= sat
+            if not sat.any():
+                sat = None
         live = s.initialised
         if np.isfinite(gyr).all():
             gyr_ok, gyr_c = live, gyr
@@ -277,6 +306,9 @@ class Ekf:
             self._phi_dt = dt_s
         pp = phi @ s.p @ self._phi_t
         pp.reshape(n, 36)[:, _DIAG6] += self._process_noise * dt_s
+        if sat is not None:  # the clipped rate says little: the attitude is as unknown as allowed
+            for j in range(3):
+                pp[:, j, j] = np.where(sat, p.max_angle_var, pp[:, j, j])
         s.p = pp
         rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 

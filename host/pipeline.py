@@ -189,7 +189,7 @@ class Pipeline:
             return None
         st.frames += 1
         if isinstance(frame_msg, RawFrame):
-            q = self._fuse(samples, present, device_time_us, info)
+            q = self._fuse(samples, present, status, device_time_us, info)
             from_device = False
             any_bad = not np.isfinite(q).all()
             bad = np.asarray(~np.isfinite(q).all(axis=1)) if any_bad else _NONE
@@ -270,7 +270,7 @@ class Pipeline:
         self._calibrate_at_us = None
 
     def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
-              t_us: int, info: DeviceInfo) -> Array:
+              status: npt.NDArray[np.uint8], t_us: int, info: DeviceInfo) -> Array:
         period = 1e6 / info.rate_hz
         if self._last_us is None:
             dt_us = period
@@ -289,5 +289,7 @@ class Pipeline:
             acc[absent] = np.nan
             gyr[absent] = np.nan
             mag[absent] = np.nan
-        return self.ekf.step(gyr, acc, mag, dt_us * 1e-6).copy()
+        # a sample whose reading hit full scale is not trusted, and the filter re-acquires after
+        saturated = (status & SensorStatusBits.SATURATED).astype(bool) & present
+        return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

@@ -291,3 +291,29 @@ def test_six_axis_mode_keeps_inclination() -> None:
 def test_bad_dt_is_refused(dt: float) -> None:
     with pytest.raises(ValueError, match="dt_s"):
         Ekf(1).step(np.zeros(3), [0, 0, 9.81], None, dt)
+
+
+def test_a_saturated_gyro_is_not_trusted_and_the_filter_reacquires() -> None:
+    # A 0.3 s flick at 60 rad/s about a horizontal axis, beyond the ±2000 °/s (34.9 rad/s) range:
+    # the reading clips, and integrating it leaves the estimate far off. Two sensors of one
+    # filter read the same clipped samples; only sensor 0 is told they saturated.
+    rng_ = np.radians(2000.0)
+    t = np.arange(800) * DT
+    rates = np.zeros((800, 3))
+    rates[200:230] = [60.0, 20.0, 0.0]
+    rates[230:] = 0.3 * np.stack([np.sin(t[230:]), np.cos(0.7 * t[230:]), 0 * t[230:]], 1)
+    tr = imu_from_rates(rates, DT, gyr_noise=0.005, acc_noise=0.05, mag_noise=0.3)
+    gyr = np.clip(tr.gyr_rad_s, -rng_, rng_)
+    sat = np.abs(tr.gyr_rad_s).max(axis=1) > rng_
+    assert sat[200:230].all() and not sat[230:].any()
+    ekf = Ekf(2)
+    est = np.empty((800, 2, 4))
+    for k in range(800):
+        est[k] = ekf.step(np.stack([gyr[k]] * 2), np.stack([tr.acc_m_s2[k]] * 2),
+                          np.stack([tr.mag_ut[k]] * 2), DT, saturated=[sat[k], False])
+    told = deg(orientation_errors(est[:, 0], tr.q_true)[0])
+    blind = deg(orientation_errors(est[:, 1], tr.q_true)[0])
+    after = slice(230 + 200, None)  # from 2 s after the saturation ended
+    assert blind[430:450].min() > 20.0  # trusting the clipped rate: still far off by then
+    assert told[after].max() < 5.0  # re-acquired within 2 s
+    assert told[:200].max() < 3.0 and not ekf.state.reacquire.any()
