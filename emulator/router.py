@@ -122,7 +122,7 @@ class Router:
         self._fusion: EkfFixed | None = None
         self.truth: dict[str, list[object]] = {k: [] for k in
                                                ("time_us", "seq", "q_sensor", "q_segment",
-                                                "present")}
+                                                "root_m", "present", "saturated")}
 
     # -- clocks ---------------------------------------------------------------------------------
 
@@ -316,7 +316,9 @@ class Router:
             tr["seq"].append(seq)
             tr["q_sensor"].append(sample.q_sensor)
             tr["q_segment"].append(sample.q_segment)
+            tr["root_m"].append(sample.root_m)
             tr["present"].append(present)
+            tr["saturated"].append(sample.saturated)
 
     def _fuse(self, counts: npt.NDArray[np.int16], present: npt.NDArray[np.bool_]) -> \
             npt.NDArray[np.int64]:
@@ -337,7 +339,9 @@ class Router:
             seq=np.array(tr["seq"], np.int64).reshape(n),
             q_sensor=np.array(tr["q_sensor"]).reshape(n, N, 4),
             q_segment=np.array(tr["q_segment"]).reshape(n, len(SEGMENTS), 4),
+            root_m=np.array(tr["root_m"]).reshape(n, 3),
             present=np.array(tr["present"], bool).reshape(n, N),
+            saturated=np.array(tr["saturated"], bool).reshape(n, N),
             mount=self.suit.mount,
             rate_hz=np.array(self.session.info.rate_hz),
             segments=np.array(SEGMENTS),

@@ -87,6 +87,7 @@ class SuitSample:
     saturated: npt.NDArray[np.bool_]  #: (17,)
     q_sensor: Array  #: (17, 4) true sensor orientation, sensor → ENU
     q_segment: Array  #: (23, 4) true segment orientations
+    root_m: Array  #: (3,) true pelvis position, ENU metres
 
 
 class Suit:
@@ -172,7 +173,7 @@ class Suit:
         clip, e, rng = self.clip, self.errors, self._rng
         held = not clip.loops and k >= clip.frames  # a recorded take that ended: standing still
         i = clip.frames - 1 if held else k % clip.frames
-        q_seg23, _ = clip.frame(k)
+        q_seg23, root_m = clip.frame(k)
         yaw = mul(q_seg23[0], conj(clip.q[i, 0]))  # the loop's heading offset (identity at first)
         q_s = normalize(mul(yaw, self.q_sensor[i]))
         if held:
@@ -193,7 +194,7 @@ class Suit:
         raw = np.round(phys.reshape(N_SENSORS, 9) / self._lsb9)
         saturated = np.any(np.abs(raw) > 32767, axis=1)
         counts = np.clip(raw, -32768, 32767).astype(np.int16)
-        return SuitSample(counts, saturated, q_s, q_seg23)
+        return SuitSample(counts, saturated, q_s, q_seg23, root_m)
 
 
 def _smooth(x: Array, sigma_frames: float) -> Array:

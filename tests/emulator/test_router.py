@@ -268,7 +268,12 @@ def test_truth_is_recorded_for_every_sample(tmp_path) -> None:  # type: ignore[n
     n = rig.router.save_truth(tmp_path / "truth.npz")
     with np.load(tmp_path / "truth.npz") as z:
         assert z["q_sensor"].shape == (n, 17, 4) and z["q_segment"].shape == (n, 23, 4)
+        assert z["root_m"].shape == (n, 3) and z["saturated"].shape == (n, 17)
         seqs = set(z["seq"].tolist())
+        # the root is the clip's: ground truth the host's root translation can be scored on
+        clip = rig.router.suit.clip
+        k = np.arange(n)
+        np.testing.assert_allclose(z["root_m"], [clip.frame(int(i))[1] for i in k])
     got = {f.frame.seq for f in rig.frames(RawFrame)}
     assert got <= seqs and len(got) == n
 
