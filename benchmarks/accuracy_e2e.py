@@ -11,8 +11,12 @@ still in its first pose, as a subject stands before a take. Then every pose the 
 is scored against the truth of the same sample: per sensed segment, RMSE and max of the rotation
 angle between estimate and truth (absolute, heading included), and the mean over segments.
 
-Beside it, the seed system's published figures, which measured forwarding only (the error
-between the BVH it sent and the bones Unity showed): max 1.0089°, RMSE 0.3885°.
+Beside it, in the same run: VQF (the ``vqf`` package, default parameters, one instance per
+sensor) on exactly the samples the daemon received (tapped off the cable), calibrated the same
+way at the same instant (``SensorToSegment.from_pose`` against the true pose), its segments
+derived by the same skeleton code; and the seed system's published figures, which measured
+forwarding only (the error between the BVH it sent and the bones Unity showed): max 1.0089°,
+RMSE 0.3885°.
 TARGET: ≤ 1° RMSE on the sensed segments after calibration.
 
     python benchmarks/accuracy_e2e.py [--json FILE]
@@ -24,16 +28,20 @@ import argparse
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
 from suitlink.emulator.motion import MotionClip, build_script
-from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
+from suitlink.fusion.calibration import SensorToSegment
+from suitlink.fusion.ekf import GRAVITY_M_S2
 from suitlink.fusion.quaternion import angle_between
-from suitlink.fusion.skeleton import SEGMENTS, SENSOR_SEGMENTS
+from suitlink.fusion.skeleton import SEGMENTS, SENSOR_SEGMENTS, segments_from_sensors
 from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
 
 BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
@@ -50,6 +58,51 @@ def motion() -> tuple[Callable[[float], MotionClip], str]:
     return (lambda r: build_script("npose:2,walk:15", r)), "procedural walk (../shared absent)"
 
 
+class Tap:
+    """The host end of the cable, keeping a copy of every RAW_FRAME that passes."""
+
+    def __init__(self, link: Any) -> None:
+        self.link, self.name = link, link.name
+        self.decoder = Decoder()
+        self.frames: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}  # seq → (µs, counts, ok)
+
+    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
+        data = self.link.read(max_bytes, timeout_s)
+        for fr in self.decoder.feed(data):
+            if isinstance(fr.message, RawFrame):
+                samples, _, present = fr.message.to_slots(17)
+                self.frames[fr.seq] = (fr.time_us, samples.astype(np.float64), present)
+        return data
+
+    def write(self, data: bytes) -> None:
+        self.link.write(data)
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def vqf_segments(tap: Tap, seqs: list[int], cal_seq: int, q_true_cal: np.ndarray) -> np.ndarray:
+    """VQF per sensor over the tapped samples (in arrival order), calibrated at ``cal_seq``
+    against the true pose; returns the 23 segments' orientations for each of ``seqs``."""
+    from vqf import VQF
+
+    order = list(tap.frames)  # arrival order: the order the daemon fused them in
+    counts = np.array([tap.frames[q][1] for q in order])  # (T, 17, 9)
+    info = default_device_info(RATE)
+    acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
+    gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
+    mag = counts[..., 6:9] * info.mag_lsb_ut
+    q = np.empty((len(order), 17, 4))
+    for s in range(17):
+        out = VQF(1.0 / RATE).updateBatch(np.ascontiguousarray(gyr[:, s]),
+                                          np.ascontiguousarray(acc[:, s]),
+                                          np.ascontiguousarray(mag[:, s]))
+        q[:, s] = out["quat9D"]
+    at = {seq: i for i, seq in enumerate(order)}
+    s2s = SensorToSegment.from_pose(q[at[cal_seq]], 0.0, "npose", q_true_cal)
+    return np.array([segments_from_sensors(s2s.apply(q[at[seq]])) for seq in seqs])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", type=Path)
@@ -60,11 +113,18 @@ def main() -> None:
     duration = router.suit.clip.duration_s
     cable = SimulatedCable(router)
     clock = [0.0]
+    taps: list[Tap] = []
+
+    def tapped(url: str, **kw: object) -> Tap:
+        taps.append(Tap(cable.factory(url, **kw)))
+        return taps[-1]
+
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, auto_calibrate_s=1e9),
-                    clock=lambda: clock[0], link_factory=cable.factory)
+                    clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
     sat: dict[int, np.ndarray] = {}  # per scored pose: which sensors' samples saturated
+    est_seq: dict[int, int] = {}
     calibrated_at = None
     t = 0.0
     first_us = None
@@ -89,33 +149,44 @@ def main() -> None:
         if calibrated_at is None and pose.device_time_us - first_us >= CAL_S * 1e6:
             daemon.pipeline.calibrate_to(q_true[list(SENSOR_SEGMENTS)])
             calibrated_at = pose.seq
+            cal_truth = q_true[list(SENSOR_SEGMENTS)]
             continue
         if calibrated_at is not None:
             est[i] = pose.q_global
+            est_seq[i] = pose.seq
             sat[i] = (pose.status & SensorStatusBits.SATURATED) != 0
     idx = sorted(est)
     q_est = np.array([est[i] for i in idx])
     q_true = np.array([router.truth["q_segment"][i] for i in idx])
     err = np.degrees(angle_between(q_est, q_true))  # (T, 23)
+    assert len(taps) == 1 and calibrated_at is not None, "one connection, calibrated"
+    q_vqf = vqf_segments(taps[0], [est_seq[i] for i in idx], calibrated_at, cal_truth)
+    err_vqf = np.degrees(angle_between(q_vqf, q_true))
+    rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)
     rmse = np.sqrt(np.mean(err ** 2, axis=0))
     mx = err.max(axis=0)
     print(f"motion: {name}; {len(idx)} scored poses at {RATE} Hz after calibration at {CAL_S} s\n")
-    print(f"{'segment':16s}{'RMSE °':>9s}{'max °':>9s}")
+    print(f"{'segment':16s}{'RMSE °':>9s}{'max °':>9s}{'VQF RMSE °':>12s}{'VQF max °':>11s}")
     for s in sensed:
-        print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}")
+        print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}{rmse_vqf[s]:>12.2f}"
+              f"{err_vqf[:, s].max():>11.2f}")
     mean_rmse = float(np.sqrt(np.mean(err[:, sensed] ** 2)))
-    print(f"{'all sensed':16s}{mean_rmse:>9.2f}{float(mx[sensed].max()):>9.2f}")
+    vqf_all = float(np.sqrt(np.mean(err_vqf[:, sensed] ** 2)))
+    print(f"{'all sensed':16s}{mean_rmse:>9.2f}{float(mx[sensed].max()):>9.2f}{vqf_all:>12.2f}"
+          f"{float(err_vqf[:, sensed].max()):>11.2f}")
     # Segments whose gyro saturated (the true rate beyond its range) are reported apart, with
     # the time from the end of their last saturated sample until the error is within 5° (first)
     # and stays there to the end of the take.
     hit = [k for k in range(len(sensed)) if saturated[:, k].any()]
     in_range = [sensed[k] for k in range(len(sensed)) if k not in hit]
     in_range_rmse = float(np.sqrt(np.mean(err[:, in_range] ** 2))) if in_range else float("nan")
+    vqf_in_range = float(np.sqrt(np.mean(err_vqf[:, in_range] ** 2))) if in_range else \
+        float("nan")
     print(f"{'within range':16s}{in_range_rmse:>9.2f}"
           f"{float(mx[in_range].max()) if in_range else float('nan'):>9.2f}"
-          f"   ({len(in_range)} segments whose gyro never saturated)")
+          f"{vqf_in_range:>12.2f}   ({len(in_range)} segments whose gyro never saturated)")
     reacquire: dict[str, dict[str, float | None]] = {}
     for k in hit:
         seg = sensed[k]
@@ -141,6 +212,8 @@ def main() -> None:
             "motion": name, "rmse_deg": {SEGMENTS[s]: float(rmse[s]) for s in sensed},
             "max_deg": {SEGMENTS[s]: float(mx[s]) for s in sensed}, "mean_rmse_deg": mean_rmse,
             "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
+            "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
+                    "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},
         }, indent=1))
 
 
