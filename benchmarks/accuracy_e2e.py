@@ -17,7 +17,9 @@ way at the same instant (``SensorToSegment.from_pose`` against the true pose), i
 derived by the same skeleton code; and the seed system's published figures, which measured
 forwarding only (the error between the BVH it sent and the bones Unity showed): max 1.0089°,
 RMSE 0.3885°.
-TARGET: ≤ 1° RMSE on the sensed segments after calibration.
+TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on every motion, and at
+or below VQF on the same data; segments that saturated are reported apart, with the time to
+re-acquire within 5° after the saturation ends.
 
     python benchmarks/accuracy_e2e.py [--json FILE]
 """
@@ -50,12 +52,21 @@ HOLD_S = 3.0  # the subject stands still in the first BVH pose before the take
 CAL_S = 2.5  # calibration instant, inside the still period
 
 
-def motion() -> tuple[Callable[[float], MotionClip], str]:
+SCRIPT = "npose:3,walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
+
+
+def motions() -> list[tuple[Callable[[float], MotionClip], str]]:
+    """The CMU take (when ../shared is there) and the procedural script."""
+    out: list[tuple[Callable[[float], MotionClip], str]] = []
     if BVH.exists():
         base = bvh_motion(parse_bvh(BVH.read_text(), str(BVH)), JointMap.cmu())
-        return ((lambda r: base.resample(r).with_hold(HOLD_S)),
-                f"BVH {BVH.name} ({base.duration_s:.1f} s, after {HOLD_S:.0f} s standing still)")
-    return (lambda r: build_script("npose:2,walk:15", r)), "procedural walk (../shared absent)"
+        out.append(((lambda r: base.resample(r).with_hold(HOLD_S)),
+                    f"BVH {BVH.name} ({base.duration_s:.1f} s, after {HOLD_S:.0f} s standing "
+                    "still)"))
+    else:
+        print(f"(no {BVH}: the CMU take is skipped; check out ../shared beside the repository)")
+    out.append(((lambda r: build_script(SCRIPT, r)), f"procedural {SCRIPT}"))
+    return out
 
 
 class Tap:
@@ -108,8 +119,14 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    source, name = motion()
-    router = Router(source, RouterConfig(rate_hz=RATE, seed=args.seed, record_truth=True))
+    results = [run(source, name, args.seed) for source, name in motions()]
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+
+
+def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str, Any]:
+    """One motion through the emulated suit and the daemon; prints its table, returns it."""
+    router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
     duration = router.suit.clip.duration_s
     cable = SimulatedCable(router)
     clock = [0.0]
@@ -205,16 +222,20 @@ def main() -> None:
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
               f"{r['stays_within_5deg_s']} s; {at_2s:.1f}° 2 s after (or at the end of the take)")
     print("\nseed system (forwarding only, not fusion): RMSE 0.3885°, max 1.0089°")
-    verdict = "met" if mean_rmse <= 1.0 else f"MISSED by {mean_rmse - 1.0:.2f}°"
-    print(f"target: ≤ 1° RMSE on sensed segments after calibration — {mean_rmse:.2f}°: {verdict}")
-    if args.json:
-        args.json.write_text(json.dumps({
+    verdict = "met" if in_range_rmse <= 1.0 else f"MISSED by {in_range_rmse - 1.0:.2f}°"
+    print(f"target: ≤ 1° RMSE over the segments within the gyro's range — {in_range_rmse:.2f}°: "
+          f"{verdict}")
+    verdict = "met" if in_range_rmse <= vqf_in_range else "MISSED"
+    print(f"target: at or below VQF on the same data — {in_range_rmse:.2f}° vs "
+          f"{vqf_in_range:.2f}°: {verdict}")
+    print()
+    return {
             "motion": name, "rmse_deg": {SEGMENTS[s]: float(rmse[s]) for s in sensed},
             "max_deg": {SEGMENTS[s]: float(mx[s]) for s in sensed}, "mean_rmse_deg": mean_rmse,
             "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
             "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
                     "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},
-        }, indent=1))
+    }
 
 
 if __name__ == "__main__":
