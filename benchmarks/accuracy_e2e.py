@@ -12,8 +12,9 @@ is scored against the truth of the same sample: per sensed segment, RMSE and max
 angle between estimate and truth (absolute, heading included), and the mean over segments.
 
 Beside it, in the same run: VQF (the ``vqf`` package, default parameters, one instance per
-sensor) on exactly the samples the daemon received (tapped off the cable), calibrated the same
-way at the same instant (``SensorToSegment.from_pose`` against the true pose), its segments
+sensor) and our fixed-point twin (the router's on-device filter) on exactly the samples the
+daemon received (tapped off the cable), calibrated the same way at the same instant
+(``SensorToSegment.from_pose`` against the true pose), their segments
 derived by the same skeleton code; and the seed system's published figures, which measured
 forwarding only (the error between the BVH it sent and the bones Unity showed): max 1.0089°,
 RMSE 0.3885°.
@@ -40,6 +41,7 @@ from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
 from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2
+from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
 from suitlink.fusion.quaternion import angle_between
 from suitlink.fusion.skeleton import SEGMENTS, SENSOR_SEGMENTS, segments_from_sensors
 from suitlink.host.daemon import Daemon, DaemonConfig
@@ -92,23 +94,33 @@ class Tap:
         self.link.close()
 
 
-def vqf_segments(tap: Tap, seqs: list[int], cal_seq: int, q_true_cal: np.ndarray) -> np.ndarray:
-    """VQF per sensor over the tapped samples (in arrival order), calibrated at ``cal_seq``
-    against the true pose; returns the 23 segments' orientations for each of ``seqs``."""
-    from vqf import VQF
-
+def other_filter_segments(tap: Tap, seqs: list[int], cal_seq: int, q_true_cal: np.ndarray,
+                          which: str) -> np.ndarray:
+    """VQF per sensor, or our fixed-point twin for all 17, over the tapped samples (in arrival
+    order), calibrated at ``cal_seq`` against the true pose; returns the 23 segments'
+    orientations for each of ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
     counts = np.array([tap.frames[q][1] for q in order])  # (T, 17, 9)
     info = default_device_info(RATE)
-    acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
-    gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
-    mag = counts[..., 6:9] * info.mag_lsb_ut
     q = np.empty((len(order), 17, 4))
-    for s in range(17):
-        out = VQF(1.0 / RATE).updateBatch(np.ascontiguousarray(gyr[:, s]),
-                                          np.ascontiguousarray(acc[:, s]),
-                                          np.ascontiguousarray(mag[:, s]))
-        q[:, s] = out["quat9D"]
+    if which == "vqf":
+        from vqf import VQF
+
+        acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
+        gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
+        mag = counts[..., 6:9] * info.mag_lsb_ut
+        for s in range(17):
+            out = VQF(1.0 / RATE).updateBatch(np.ascontiguousarray(gyr[:, s]),
+                                              np.ascontiguousarray(acc[:, s]),
+                                              np.ascontiguousarray(mag[:, s]))
+            q[:, s] = out["quat9D"]
+    else:  # the integer twin, as the router's firmware runs it
+        twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
+                                                info.mag_lsb_ut))
+        c = counts.astype(np.int64)
+        for k in range(len(order)):
+            twin.step(c[k, :, 3:6], c[k, :, 0:3], c[k, :, 6:9], round(1e6 / RATE))
+            q[k] = twin.quaternion()
     at = {seq: i for i, seq in enumerate(order)}
     s2s = SensorToSegment.from_pose(q[at[cal_seq]], 0.0, "npose", q_true_cal)
     return np.array([segments_from_sensors(s2s.apply(q[at[seq]])) for seq in seqs])
@@ -177,9 +189,12 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
     q_true = np.array([router.truth["q_segment"][i] for i in idx])
     err = np.degrees(angle_between(q_est, q_true))  # (T, 23)
     assert len(taps) == 1 and calibrated_at is not None, "one connection, calibrated"
-    q_vqf = vqf_segments(taps[0], [est_seq[i] for i in idx], calibrated_at, cal_truth)
+    scored = [est_seq[i] for i in idx]
+    q_vqf = other_filter_segments(taps[0], scored, calibrated_at, cal_truth, "vqf")
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
+    q_fix = other_filter_segments(taps[0], scored, calibrated_at, cal_truth, "fixed")
+    err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)
     rmse = np.sqrt(np.mean(err ** 2, axis=0))
@@ -204,6 +219,12 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
     print(f"{'within range':16s}{in_range_rmse:>9.2f}"
           f"{float(mx[in_range].max()) if in_range else float('nan'):>9.2f}"
           f"{vqf_in_range:>12.2f}   ({len(in_range)} segments whose gyro never saturated)")
+    fix_in_range = float(np.sqrt(np.mean(err_fix[:, in_range] ** 2))) if in_range else \
+        float("nan")
+    gap = fix_in_range - in_range_rmse
+    print(f"fixed-point twin (the router's filter) within range: {fix_in_range:.2f}° "
+          f"({gap:+.2f}° from the float; target within 0.1°: "
+          f"{'met' if abs(gap) <= 0.1 else 'MISSED'})")
     reacquire: dict[str, dict[str, float | None]] = {}
     for k in hit:
         seg = sensed[k]
@@ -235,6 +256,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
             "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
             "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
                     "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},
+            "fixed_within_range_rmse_deg": fix_in_range,
     }
 
 
