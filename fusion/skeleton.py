@@ -20,6 +20,7 @@ import numpy.typing as npt
 from .quaternion import conj, mul, normalize, rotate
 
 __all__ = [
+    "BODY_FACING_NORTH",
     "DERIVED",
     "PARENTS",
     "SEGMENTS",
@@ -33,6 +34,7 @@ __all__ = [
     "slerp",
     "unity_local_rotation",
     "unity_position",
+    "unity_root_rotation",
     "unity_rotation",
 ]
 
@@ -202,6 +204,20 @@ def unity_rotation(q_enu: npt.ArrayLike) -> Array:
     (Unity's ``Quaternion(x, y, z, w)`` takes elements 1, 2, 3, 0)."""
     q = np.asarray(q_enu, np.float64)
     return np.stack([q[..., 0], -q[..., 1], -q[..., 3], -q[..., 2]], axis=-1)
+
+
+#: the body frame (x forward, y left, z up) → ENU of a subject facing north: what the avatar's
+#: bind pose is in Unity, facing +z (Unity's forward is north)
+BODY_FACING_NORTH = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
+
+
+def unity_root_rotation(q_root_enu: npt.ArrayLike) -> Array:
+    """The root segment's global rotation (body → ENU, …, 4) as the root bone's rotation in
+    Unity, w first: by the same rule as every other bone, with the world as its parent — a body
+    facing north, which is the avatar's bind pose facing +z. A subject in the N-pose facing
+    north gives the identity."""
+    q = np.asarray(q_root_enu, np.float64)
+    return unity_local_rotation(mul(conj(BODY_FACING_NORTH), q))
 
 
 def unity_local_rotation(q_local: npt.ArrayLike) -> Array:

@@ -39,7 +39,7 @@ from ..fusion.skeleton import (
     segments_from_sensors,
     unity_local_rotation,
     unity_position,
-    unity_rotation,
+    unity_root_rotation,
 )
 from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
@@ -96,10 +96,12 @@ class Pose:
     status: npt.NDArray[np.uint8]  #: (17,) SensorStatusBits
 
     def unity(self) -> tuple[Array, Array]:
-        """(root position, local rotations) in Unity's left-handed Y-up frame, w first: the
-        root's global rotation from ENU, every other one from its parent's segment axes."""
+        """(root position, local rotations) in Unity's left-handed Y-up frame, w first: every
+        rotation relative to its parent, in the parent's segment axes, the root's relative to
+        the world as a body facing north (the avatar's bind pose facing +z), so an N-pose
+        facing north is the identity everywhere."""
         rot = unity_local_rotation(self.q_local)
-        rot[0] = unity_rotation(self.q_local[0])
+        rot[0] = unity_root_rotation(self.q_local[0])
         return unity_position(self.root_m), rot
 
 
