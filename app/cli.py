@@ -186,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="raw (default): the host runs the EKF; orientation: the router does")
     ho.add_argument("--record", type=output_file, metavar="FILE.bvh",
                     help="record the skeleton as BVH (from the first calibrated pose)")
-    ho.add_argument("--bvh-fps", type=_positive_float, help="BVH frames per second (default 24)")
+    ho.add_argument("--bvh-fps", type=_positive_float,
+                    help="BVH frames per second (default: the sensors' sample rate)")
     ho.add_argument("--capture", type=output_file,
                     help="append every byte received to this capture")
     ho.add_argument("--euler-csv", type=output_file, help="write every pose's Euler angles here")
@@ -222,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--mxtp", action="append", metavar="HOST:PORT")
     rp.add_argument("--udp-rate", type=_positive_float, default=60.0)
     rp.add_argument("--record", type=output_file, metavar="FILE.bvh")
-    rp.add_argument("--bvh-fps", type=_positive_float, default=24.0)
+    rp.add_argument("--bvh-fps", type=_positive_float,
+                    help="BVH frames per second (default: the capture's sample rate)")
     rp.add_argument("--euler-csv", type=output_file)
 
     co = sub.add_parser("conformance", help="the protocol's conformance checks against a device",

@@ -54,7 +54,7 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 
 _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
-    "record": None, "bvh_fps": 24.0, "capture": None, "euler_csv": None, "control": None,
+    "record": None, "bvh_fps": None, "capture": None, "euler_csv": None, "control": None,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None,
 }
 
@@ -82,7 +82,8 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         str(s["url"]), rate_hz=int(s["rate"]), output_mode=MODES[s["mode"]],
         udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], VMC_PORT),
         mxtp=_addresses(s["mxtp"], MXTP_PORT), udp_rate_hz=float(s["udp_rate"]),
-        record_bvh=_path(s["record"]), bvh_fps=float(s["bvh_fps"]), capture=_path(s["capture"]),
+        record_bvh=_path(s["record"]),
+        bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), control=_control(s["control"]))
 
 
@@ -246,7 +247,7 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
 
 
 def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: list[str] | None,
-               udp_rate: float, record: Path | None, bvh_fps: float,
+               udp_rate: float, record: Path | None, bvh_fps: float | None,
                euler_csv: Path | None) -> int:
     """A capture through the same reader logic, pipeline and listeners, as fast as it goes."""
     from .formats.capture import CaptureError

@@ -39,8 +39,13 @@ _LEAVES = {"Head": (0.0, 0.0, 0.12), "RightHand": (0.0, 0.0, -0.10),
 
 
 class BvhRecorder:
-    def __init__(self, path: Path, model: BodyModel | None = None, fps: float = 24.0) -> None:
-        if not 0 < fps <= 1000:
+    """``fps`` None (the default) records at the device's sample rate, known from its
+    DEVICE_INFO (:meth:`on_configure`; the header is written then); a number records at that
+    rate whatever the device's."""
+
+    def __init__(self, path: Path, model: BodyModel | None = None,
+                 fps: float | None = None) -> None:
+        if fps is not None and not 0 < fps <= 1000:
             raise ValueError(f"BVH frame rate {fps} is outside (0, 1000]")
         self.path = path
         self.name = f"bvh {path}"
@@ -52,11 +57,22 @@ class BvhRecorder:
             self._f = path.open("w+", encoding="ascii", newline="\n")
         except OSError as e:
             raise ValueError(f"{path}: cannot record there ({e})") from None
+        self._count_at = -1  # where the frame count goes, once the header is written
+        if fps is not None:
+            self._header(fps)
+
+    def _header(self, fps: float) -> None:
+        self.fps = fps
         self._f.write(self._hierarchy())
         self._f.write("MOTION\nFrames: ")
         self._count_at = self._f.tell()
         self._f.write(" " * FRAMES_FIELD + f"\nFrame Time: {1.0 / fps:.8f}\n")
         self._f.flush()
+
+    def on_configure(self, rate_hz: float) -> None:
+        """The device's sample rate: the recording's rate, unless one was given."""
+        if self.fps is None and self._count_at < 0:
+            self._header(float(rate_hz))
 
     def _hierarchy(self) -> str:
         off = self.model.offsets_m * 100.0 @ BODY_TO_BVH.T  # cm, BVH axes
@@ -99,6 +115,9 @@ class BvhRecorder:
 
     def offer(self, pose: Pose) -> bool:
         """Record ``pose`` if a frame is due at its device time; True if a frame was written."""
+        if self.fps is None:  # no rate known yet (no DEVICE_INFO seen): the common 100 Hz
+            self._header(100.0)
+        assert self.fps is not None
         if self._next_us is None:
             self._next_us = float(pose.device_time_us)
         if pose.device_time_us < self._next_us:
@@ -127,7 +146,8 @@ class BvhRecorder:
 
     def close(self) -> None:
         if not self._f.closed:
-            self._write_count()
+            if self._count_at >= 0:
+                self._write_count()
             self._f.close()
 
     repair = staticmethod(repair_bvh)

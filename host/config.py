@@ -45,7 +45,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "mxtp": (list, "MXTP destinations"),
     "udp_rate": ((int, float), "datagrams per second"),
     "record": (str, "BVH file"),
-    "bvh_fps": ((int, float), "BVH frames per second"),
+    "bvh_fps": ((int, float), "BVH frames per second (default: the sample rate)"),
     "capture": (str, "raw capture file"),
     "euler_csv": (str, "Euler CSV file"),
     "control": (str, "control socket HOST:PORT or unix:PATH"),

@@ -76,7 +76,7 @@ class DaemonConfig:
     backoff_max_s: float = 1.0
     auto_calibrate_s: float = 1.5
     record_bvh: Path | None = None
-    bvh_fps: float = 24.0
+    bvh_fps: float | None = None  #: None: the device's sample rate
     capture: Path | None = None
     euler_csv: Path | None = None
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
@@ -239,6 +239,8 @@ class Daemon:
                 self.pipeline.configure(ev.info)
             except DeviceInfoError as e:
                 self.errors.append(f"{now:.2f}s {e}")
+            else:
+                self.dispatcher.configure(ev.info.rate_hz, now)
             if isinstance(self.reader, LinkReader):
                 self.reader.record_config(now, ev.info)
         elif isinstance(ev, DeviceRebooted):

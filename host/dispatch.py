@@ -1,10 +1,11 @@
 """The dispatcher: every pose to every listener, and a failing listener detached, not fatal.
 
 A *listener* is anything with a ``name``, ``on_pose(pose, now_s, wall_us)`` and ``close()``
-(and, optionally, ``on_error(error)``, told why it is being detached). UDP outputs, the BVH
-recorder, the Euler CSV writer, a callback: each is one listener. ``on_pose`` returns True when
-something left the daemon because of this pose (a datagram sent), which is what the latency figure
-measures.
+(and, optionally, ``on_error(error)``, told why it is being detached, and
+``on_configure(rate_hz)``, told the device's sample rate whenever a DEVICE_INFO is taken).
+UDP outputs, the BVH recorder, the Euler CSV writer, a callback: each is one listener.
+``on_pose`` returns True when something left the daemon because of this pose (a datagram sent),
+which is what the latency figure measures.
 
 :meth:`Dispatcher.dispatch` is the one loop that calls them. A listener that raises is counted,
 its error kept in words, told through ``on_error``, closed and detached; the others, and the
@@ -66,6 +67,20 @@ class Dispatcher:
         """Take a listener out and close it (an output replaced on SIGHUP)."""
         self.listeners.remove(listener)
         self._close(listener, 0.0)
+
+    def configure(self, rate_hz: float, now_s: float) -> None:
+        """The device's sample rate, to the listeners that want it."""
+        failed: list[tuple[Listener, Exception]] = []
+        for listener in self.listeners:
+            on_configure = getattr(listener, "on_configure", None)
+            if on_configure is None:
+                continue
+            try:
+                on_configure(rate_hz)
+            except Exception as error:  # as for poses: detach it, go on
+                failed.append((listener, error))
+        for listener, exc in failed:
+            self._detach(listener, exc, now_s)
 
     def dispatch(self, pose: Pose, now_s: float, wall_us: int) -> bool:
         """Offer ``pose`` to every listener; True if any of them sent something."""

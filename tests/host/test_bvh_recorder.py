@@ -21,11 +21,12 @@ from suitlink.host.daemon import Daemon, DaemonConfig
 BODY_TO_BVH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 
-def record(path: Path, seconds: float = 6.0, fps: float = 24.0):  # type: ignore[no-untyped-def]
-    router = Router(lambda r: build_script("npose:2,walk:6,arms:4", r), RouterConfig(rate_hz=100))
+def record(path: Path, seconds: float = 6.0, fps: float | None = 24.0,  # type: ignore[no-untyped-def]
+           rate: int = 100):
+    router = Router(lambda r: build_script("npose:2,walk:6,arms:4", r), RouterConfig(rate_hz=rate))
     cable = SimulatedCable(router)
     clock = [0.0]
-    daemon = Daemon(DaemonConfig("mem://suit", record_bvh=path, bvh_fps=fps),
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=rate, record_bvh=path, bvh_fps=fps),
                     clock=lambda: clock[0], link_factory=cable.factory)
     poses = []
     t = 0.0
@@ -85,3 +86,13 @@ def test_bad_recorder_settings(tmp_path: Path) -> None:
         BvhRecorder(tmp_path / "x.bvh", fps=0)
     with pytest.raises(ValueError, match="cannot record there"):
         BvhRecorder(tmp_path / "no" / "such" / "dir.bvh")
+
+
+def test_by_default_the_take_is_recorded_at_the_sensors_rate(tmp_path: Path) -> None:
+    path = tmp_path / "take.bvh"
+    _, frames = record(path, seconds=4.0, fps=None, rate=120)
+    with path.open() as f:
+        mocap = Bvh(f.read())
+    assert abs(mocap.frame_time - 1 / 120) < 1e-8
+    # every calibrated pose is a frame: from calibration at 1.5 s to 4 s at 120 Hz
+    assert mocap.nframes == frames and 280 <= frames <= 300
