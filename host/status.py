@@ -106,6 +106,8 @@ def status_line(now_s: float, st: dict[str, Any]) -> str:
              f"frames {st['frames']} poses {st['poses']}",
              f"lost {dec['seq_lost']} crc {dec['crc_errors']}",
              f"reconnects {max(st['connects'] - 1, 0)}"]
+    if st.get("reboots_seen"):
+        parts.append(f"router reboots {st['reboots_seen']}")
     lat = st.get("latency") or {}
     if "p99_us" in lat:
         parts.append(f"p99 {lat['p99_us'] / 1000:.2f} ms")
