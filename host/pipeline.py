@@ -31,7 +31,7 @@ from ..fusion.calibration import (
     pose_orientations,
 )
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
-from ..fusion.quaternion import mul
+from ..fusion.quaternion import mul, rotate
 from ..fusion.skeleton import (
     SENSOR_NAMES,
     BodyModel,
@@ -226,6 +226,7 @@ class Pipeline:
                 st.calibration_failures += 1
                 self.calibration_error = str(e)
                 self._calibrate_at_us = None
+                self._pose = "npose"
                 self._first_us = device_time_us
         if not want_pose:
             st.poses_skipped += 1
@@ -247,14 +248,30 @@ class Pipeline:
 
     def calibrate(self, q_sensors: Array | None = None) -> None:
         """Calibration now, in the requested pose (N-pose unless a T-pose was asked for),
-        facing north (Unity's forward), from these orientations."""
+        facing north (Unity's forward), from these orientations. A T-pose is checked against
+        the calibration before it, when there is one: with the upper arms still hanging, it is
+        refused (:class:`CalibrationError` naming their angles), the calibration kept."""
         q = self._q_sensors if q_sensors is None else q_sensors
+        if self._pose == "tpose" and self.s2s is not None:
+            self._check_arms_raised(q)
         body = pose_orientations(N, self._pose, _RIGHT_ARM, _LEFT_ARM)
         self.s2s = SensorToSegment.from_pose(q, np.pi / 2, self._pose, body)
         self._pose = "npose"
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
         self.calibration_error = None
+
+    def _check_arms_raised(self, q: Array) -> None:
+        assert self.s2s is not None
+        segs = mul(self.reset_q, self.s2s.apply(q))
+        # the upper arm's bone points down its segment's −z in the N-pose
+        bone = rotate(segs[[_RIGHT_ARM[0], _LEFT_ARM[0]]], [0.0, 0.0, -1.0])
+        from_down = np.degrees(np.arccos(np.clip(-bone[:, 2], -1.0, 1.0)))
+        if (from_down < 45.0).all():
+            raise CalibrationError(
+                f"T-pose refused: the upper arms hang {from_down[0]:.0f}° and "
+                f"{from_down[1]:.0f}° from vertical (a T-pose has them at about 90°): raise both "
+                "arms sideways to shoulder height and hold still")
 
     def heading_reset(self) -> None:
         """Turn the whole body to face north (Unity's forward) again; tilt is untouched."""

@@ -116,6 +116,8 @@ def status_line(now_s: float, st: dict[str, Any]) -> str:
     words = []
     if st.get("link_error") and st["state"] == "disconnected":
         words.append(f"link: {st['link_error']}")
+    if st.get("calibration_error"):
+        words.append(f"calibration: {st['calibration_error']}")
     if st.get("device_info_refused"):
         words.append(f"device refused: {st['device_info_refused']}")
     invalid = st.get("invalid_samples_total", 0)

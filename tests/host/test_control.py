@@ -226,6 +226,40 @@ def test_t_pose_calibration() -> None:
         pipe.request_calibration("ipose")
 
 
+def test_a_t_pose_taken_in_an_n_pose_is_refused_with_the_reason() -> None:
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import Suit
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.host.status import status_line
+    from suitlink.protocol import OrientationFrame
+
+    suit = Suit(build_script("npose:4,tpose:6", 100.0), seed=5)
+    pipe = Pipeline(auto_calibrate_s=1.5)  # the usual N-pose at the start
+    pipe.configure(default_device_info(100))
+
+    def push(k: int):  # type: ignore[no-untyped-def]
+        q = np.round(suit.q_sensor[k] * (1 << 30)).astype(np.int64)
+        return pipe.push(OrientationFrame.from_slots(q), k, k * 10_000, None, 0.0)
+
+    for k in range(300):
+        push(k)
+    first = pipe.s2s
+    assert first is not None
+    pipe.request_calibration("tpose")  # but the subject still stands in the N-pose
+    push(300)
+    assert pipe.s2s is first and pipe.stats.calibration_failures == 1
+    assert pipe.calibration_error is not None and "T-pose refused" in pipe.calibration_error
+    assert "from vertical" in status_line(3.0, {"state": "streaming", "frames": 1, "poses": 1,
+                                                "connects": 1, "calibration_error":
+                                                pipe.calibration_error,
+                                                "decoder": {"seq_lost": 0, "crc_errors": 0}})
+    for k in range(301, 700):  # now the arms go up
+        push(k)
+    pipe.request_calibration("tpose")
+    push(700)
+    assert pipe.s2s is not first and pipe.calibration_error is None
+
+
 @pytest.mark.realtime
 def test_suitlink_ctl_talks_to_a_running_daemon() -> None:
     import signal
