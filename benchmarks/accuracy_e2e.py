@@ -234,14 +234,21 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
         outside = np.flatnonzero(after >= 5.0)
         stays = 0 if outside.size == 0 else int(outside[-1]) + 1
         at_2s = float(after[min(2 * RATE, after.size - 1)]) if after.size else None
+        # the worst error after the saturation, and when the error first fell to half of it
+        peak_i = int(np.argmax(after)) if after.size else 0
+        peak = float(after[peak_i]) if after.size else None
+        halved = np.flatnonzero(after[peak_i:] < 0.5 * after[peak_i]) if after.size else []
+        half_s = (peak_i + int(halved[0])) / RATE if len(halved) else None
         reacquire[SEGMENTS[seg]] = {
             "saturated_samples": int(saturated[:, k].sum()), "error_2s_after_deg": at_2s,
+            "peak_after_deg": peak, "peak_halved_after_s": half_s,
             "first_within_5deg_s": float(first[0]) / RATE if first.size else None,
             "stays_within_5deg_s": stays / RATE if stays < after.size else None}
         r = reacquire[SEGMENTS[seg]]
         print(f"  {SEGMENTS[seg]}: {r['saturated_samples']} saturated samples; after the last, "
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
-              f"{r['stays_within_5deg_s']} s; {at_2s:.1f}° 2 s after (or at the end of the take)")
+              f"{r['stays_within_5deg_s']} s; peak {peak:.1f}°, halved {half_s} s after the "
+              f"saturation; {at_2s:.1f}° 2 s after (or at the end of the take)")
     print("\nseed system (forwarding only, not fusion): RMSE 0.3885°, max 1.0089°")
     verdict = "met" if in_range_rmse <= 1.0 else f"MISSED by {in_range_rmse - 1.0:.2f}°"
     print(f"target: ≤ 1° RMSE over the segments within the gyro's range — {in_range_rmse:.2f}°: "

@@ -140,7 +140,7 @@ class Daemon:
                                        stream_on_connect=True),
                 link_factory=link_factory, link_options=config.link_options,
                 backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
-                capture=capture, on_capture_error=self.errors.append)
+                capture=capture, on_problem=self.errors.append)
         self.reader: Reader = reader
         self.control = self._make_control(config)
 
@@ -228,7 +228,7 @@ class Daemon:
             self.link_error = None
             self.pipeline.restart()
         elif isinstance(ev, LinkDown):
-            if ev.reason.startswith("open failed"):
+            if ev.opening:
                 self.stats.open_failures += 1
             else:
                 self.stats.link_losses += 1
@@ -241,8 +241,6 @@ class Daemon:
                 self.errors.append(f"{now:.2f}s {e}")
             else:
                 self.dispatcher.configure(ev.info.rate_hz, now)
-            if isinstance(self.reader, LinkReader):
-                self.reader.record_config(now, ev.info)
         elif isinstance(ev, DeviceRebooted):
             self.stats.reboots_seen += 1
             self.pipeline.restart()
@@ -320,13 +318,12 @@ class Daemon:
     def status(self) -> dict[str, Any]:
         """A JSON-able snapshot: link, session, decoder, pipeline, outputs, latency, health."""
         p = self.pipeline.stats
-        totals = self.reader.totals
         health = self.health.last
         return {
             "state": self.session.state.value,
             "connects": self.stats.connects, "link_losses": self.stats.link_losses,
             "open_failures": self.stats.open_failures, "reboots_seen": self.stats.reboots_seen,
-            "link_error": self.link_error or totals.last_open_error,
+            "link_error": self.link_error,
             "frames": self.stats.frames, "poses": self.stats.poses,
             "rate_hz": self.pipeline.info.rate_hz if self.pipeline.info else None,
             "calibrated": self.pipeline.s2s is not None,

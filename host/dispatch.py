@@ -58,7 +58,6 @@ class Dispatcher:
     def __init__(self, listeners: Iterable[Listener] = ()) -> None:
         self.listeners: list[Listener] = list(listeners)
         self.detached: list[Detached] = []
-        self.errors = 0
 
     def add(self, listener: Listener) -> None:
         self.listeners.append(listener)
@@ -70,33 +69,30 @@ class Dispatcher:
 
     def configure(self, rate_hz: float, now_s: float) -> None:
         """The device's sample rate, to the listeners that want it."""
-        failed: list[tuple[Listener, Exception]] = []
-        for listener in self.listeners:
+        def tell(listener: Listener) -> object:
             on_configure = getattr(listener, "on_configure", None)
-            if on_configure is None:
-                continue
-            try:
-                on_configure(rate_hz)
-            except Exception as error:  # as for poses: detach it, go on
-                failed.append((listener, error))
-        for listener, exc in failed:
-            self._detach(listener, exc, now_s)
+            return None if on_configure is None else on_configure(rate_hz)
+
+        self._each(tell, now_s)
 
     def dispatch(self, pose: Pose, now_s: float, wall_us: int) -> bool:
         """Offer ``pose`` to every listener; True if any of them sent something."""
-        sent = False
+        return any(self._each(lambda x: x.on_pose(pose, now_s, wall_us), now_s))
+
+    def _each(self, call: Callable[[Listener], object], now_s: float) -> list[object]:
+        """``call`` on every listener, in order; the ones that raise are detached afterwards."""
+        results: list[object] = []
         failed: list[tuple[Listener, Exception]] = []
         for listener in self.listeners:
             try:
-                sent |= bool(listener.on_pose(pose, now_s, wall_us))
+                results.append(call(listener))
             except Exception as error:  # a listener's failure must not stop the others
                 failed.append((listener, error))
         for listener, exc in failed:
             self._detach(listener, exc, now_s)
-        return sent
+        return results
 
     def _detach(self, listener: Listener, error: Exception, now_s: float) -> None:
-        self.errors += 1
         reason = f"{type(error).__name__}: {error}"
         self.detached.append(Detached(listener.name, now_s, reason))
         on_error = getattr(listener, "on_error", None)

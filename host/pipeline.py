@@ -202,8 +202,8 @@ class Pipeline:
             norm = np.sqrt(np.einsum("ni,ni->n", qd, qd))
             bad = np.asarray(present & (np.abs(norm - 1.0) > _UNIT_TOLERANCE))
             any_bad = bool(bad.any())
-            use = present & ~bad
-            q = np.where(use[:, None], qd / np.where(use, norm, 1.0)[:, None], self._q_sensors)
+            # absent sensors hold their estimate; bad ones are held below, with the RAW ones
+            q = np.where(present[:, None], qd / np.maximum(norm, 1e-9)[:, None], self._q_sensors)
             from_device = True
         st.missing_samples += int(N - present.sum())
         if any_bad:
@@ -238,12 +238,11 @@ class Pipeline:
             segs = q
             calibrated = False
         q23 = segments_from_sensors(segs)
-        q_local = local_rotations(q23)
-        if not (np.isfinite(q23).all() and np.isfinite(q_local).all()):
+        if not np.isfinite(q23).all():  # local rotations of finite unit quaternions are finite
             st.nonfinite_poses += 1  # cannot happen past the checks above; never sent if it does
             return None
         st.poses += 1
-        return Pose(seq, device_time_us, host_time_s, arrival_s, q23, q_local,
+        return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
                     self.root_m, calibrated, from_device, present, status)
 
     def calibrate(self, q_sensors: Array | None = None) -> None:

@@ -24,9 +24,16 @@ from pathlib import Path
 from typing import Any
 
 from ..formats.capture import CONFIG, RESTART, ROUTER, CaptureWriter, read_capture
-from ..protocol import DeviceInfo, ProtocolError, decode_frame
+from ..protocol import DeviceInfo, ProtocolError, decode_frame, encode
 from ..protocol.codec import DecoderStats
-from ..protocol.host_session import Configured, HostConfig, HostEvent, HostSession, LinkLost
+from ..protocol.host_session import (
+    Configured,
+    Connected,
+    HostConfig,
+    HostEvent,
+    HostSession,
+    LinkLost,
+)
 from ..transport import Link, LinkError, open_link
 
 __all__ = ["CaptureReader", "LinkDown", "LinkOpened", "LinkReader", "ReaderTotals"]
@@ -41,23 +48,20 @@ class LinkOpened(HostEvent):
 
 @dataclass(frozen=True)
 class LinkDown(HostEvent):
-    """The link failed, or could not be opened; the reader retries at ``retry_at``."""
+    """The link failed (``opening`` False), or could not be opened (True); the reader retries
+    at ``retry_at``."""
 
     reason: str
     retry_at: float
+    opening: bool = False
 
 
 @dataclass
 class ReaderTotals:
-    """Counters over the reader's whole life: every connection's decoder figures added up."""
+    """The decoder's counters over the reader's whole life: every connection's added up.
+    (Connections, losses and open failures are counted by whoever handles the reader's events.)"""
 
-    connects: int = 0
-    link_losses: int = 0
-    open_failures: int = 0
-    reboots_seen: int = 0
-    bytes_read: int = 0
     decoder: dict[str, int] = field(default_factory=dict)  #: closed connections, summed
-    last_open_error: str | None = None
 
     def decoder_with(self, live: DecoderStats | None) -> dict[str, int]:
         """The closed connections' decoder counters plus the open one's."""
@@ -85,7 +89,7 @@ class LinkReader:
                  link_options: dict[str, Any] | None = None,
                  backoff_min_s: float = 0.05, backoff_max_s: float = 1.0,
                  capture: CaptureWriter | None = None,
-                 on_capture_error: Callable[[str], None] | None = None) -> None:
+                 on_problem: Callable[[str], None] | None = None) -> None:
         self.url = url
         self.session_config = session_config
         self.link_factory = link_factory
@@ -95,7 +99,7 @@ class LinkReader:
         self.session = HostSession(session_config)
         self.link: Link | None = None
         self.capture = capture
-        self._on_capture_error = on_capture_error
+        self._on_problem = on_problem  #: told, in words, of what fails without stopping it
         self._retry_at = 0.0
         self._backoff = backoff_min_s
 
@@ -118,13 +122,14 @@ class LinkReader:
             data = link.read(65536, timeout_s=read_timeout_s)
         except LinkError as e:
             return [*events, self._lost(now, f"link error: {e}")]
-        self.totals.bytes_read += len(data)
         self.record(now, data, ROUTER)
         got = self.session.receive_data(data, now) + self.session.tick(now)
         for ev in got:
             if isinstance(ev, LinkLost):
                 events.append(self._lost(now, f"session: {ev.reason}"))
                 break
+            if isinstance(ev, (Connected, Configured)):  # what a replay configures from
+                self.record(now, encode(ev.info, seq=0, time_us=0), CONFIG)
             events.append(ev)
         return events
 
@@ -139,13 +144,11 @@ class LinkReader:
         except OSError as e:
             self.capture.close()
             self.capture = None
-            if self._on_capture_error is not None:
-                self._on_capture_error(f"{now:.2f}s capture stopped: {e}")
+            self._report(f"{now:.2f}s capture stopped: {e}")
 
-    def record_config(self, now: float, info: DeviceInfo) -> None:
-        from ..protocol import encode
-
-        self.record(now, encode(info, seq=0, time_us=0), CONFIG)
+    def _report(self, problem: str) -> None:
+        if self._on_problem is not None:
+            self._on_problem(problem)
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -153,13 +156,9 @@ class LinkReader:
         try:
             self.link = self.link_factory(self.url, **self.link_options)
         except LinkError as e:
-            self.totals.open_failures += 1
-            self.totals.last_open_error = str(e)
             self._retry_at = now + self._backoff
             self._backoff = min(self._backoff * 2, self.backoff_max_s)
-            return LinkDown(f"open failed: {e}", self._retry_at)
-        self.totals.connects += 1
-        self.totals.last_open_error = None
+            return LinkDown(f"open failed: {e}", self._retry_at, opening=True)
         self._backoff = self.backoff_min_s
         self.totals.fold(self.session.decoder.stats)
         self.session = HostSession(self.session_config)
@@ -168,21 +167,19 @@ class LinkReader:
         return LinkOpened(getattr(self.link, "name", self.url))
 
     def _lost(self, now: float, why: str) -> LinkDown:
-        self.totals.link_losses += 1
-        self.close_link()
+        self.close_link(now)
         self._retry_at = now + self._backoff
         return LinkDown(why, self._retry_at)
 
-    def close_link(self) -> str | None:
-        """Close the link if open; returns the close error in words, if there was one."""
+    def close_link(self, now: float = 0.0) -> None:
+        """Close the link if open; a close that fails is reported, the link dropped anyway."""
         link, self.link = self.link, None
         if link is None:
-            return None
+            return
         try:
             link.close()
         except OSError as e:
-            return f"close failed: {e}"
-        return None
+            self._report(f"{now:.2f}s closing {link.name} failed: {e}")
 
     @property
     def decoder_totals(self) -> dict[str, int]:
@@ -233,7 +230,6 @@ class CaptureReader:
         t, kind, chunk = self._records[self._next]
         self._next += 1
         if kind == RESTART:
-            self.totals.connects += 1
             self.totals.fold(self.session.decoder.stats)
             self.session = HostSession(self.session_config)
             self.session.observe(t)
@@ -247,7 +243,6 @@ class CaptureReader:
                 return [Configured(frame.message, ())]
             return []
         assert kind == ROUTER
-        self.totals.bytes_read += len(chunk)
         return self.session.receive_data(chunk, t)
 
     @property

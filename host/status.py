@@ -64,9 +64,8 @@ class Health:
         """``outputs``: (name, datagrams sent so far, configured rate Hz); ``lost``: frames
         missing by sequence number so far."""
         if self._t0 is None:
-            self._t0, self._frames0, self._poses0, self._skipped0 = now_s, frames, poses, skipped
-            self._lost0 = lost
-            self._sent0 = {n: s for n, s, _ in outputs}
+            self._mark(now_s, frames, poses, skipped, lost, outputs)
+        assert self._t0 is not None
         dt = max(now_s - self._t0, 1e-9)
         f_rate = (frames - self._frames0) / dt
         p_rate = (poses - self._poses0) / dt
@@ -91,12 +90,17 @@ class Health:
             if lost > self._lost0:
                 warnings.append(f"{lost - self._lost0} frames lost on the link")
         rep = HealthReport(dt, f_rate, p_rate, rates, self._max_gap, tuple(warnings))
-        self._t0, self._frames0, self._poses0, self._skipped0 = now_s, frames, poses, skipped
-        self._lost0 = lost
-        self._sent0 = {n: s for n, s, _ in outputs}
+        self._mark(now_s, frames, poses, skipped, lost, outputs)
         self._max_gap = 0.0
         self.last = rep
         return rep
+
+    def _mark(self, now_s: float, frames: int, poses: int, skipped: int, lost: int,
+              outputs: list[tuple[str, int, float]]) -> None:
+        """Where the next window starts."""
+        self._t0, self._frames0, self._poses0, self._skipped0 = now_s, frames, poses, skipped
+        self._lost0 = lost
+        self._sent0 = {n: s for n, s, _ in outputs}
 
 
 def status_line(now_s: float, st: dict[str, Any]) -> str:

@@ -197,23 +197,30 @@ def test_the_unix_socket_is_private_and_needs_no_token(tmp_path) -> None:  # typ
     assert not path.exists()
 
 
-def test_t_pose_calibration() -> None:
-    # The calibration itself, fed the sensors' true orientations (as ORIENTATION_FRAMEs):
-    # calibrated in the T-pose, the body must read as an N-pose once the arms are down.
+def _true_orientation_pipe(script: str, seed: int, auto_calibrate_s: float):  # type: ignore[no-untyped-def]
+    """A pipeline fed a suit's true sensor orientations as ORIENTATION_FRAMEs: (pipe, push)."""
     from suitlink.emulator.router import default_device_info
     from suitlink.emulator.sensors import Suit
-    from suitlink.fusion import quaternion as qt
     from suitlink.host.pipeline import Pipeline
     from suitlink.protocol import OrientationFrame
 
-    suit = Suit(build_script("tpose:6,npose:4", 100.0), seed=2)
-    pipe = Pipeline(auto_calibrate_s=1e9)
+    suit = Suit(build_script(script, 100.0), seed=seed)
+    pipe = Pipeline(auto_calibrate_s=auto_calibrate_s)
     pipe.configure(default_device_info(100))
 
     def push(k: int):  # type: ignore[no-untyped-def]
         q = np.round(suit.q_sensor[k] * (1 << 30)).astype(np.int64)
         return pipe.push(OrientationFrame.from_slots(q), k, k * 10_000, None, 0.0)
 
+    return pipe, push
+
+
+def test_t_pose_calibration() -> None:
+    # The calibration itself, fed the sensors' true orientations (as ORIENTATION_FRAMEs):
+    # calibrated in the T-pose, the body must read as an N-pose once the arms are down.
+    from suitlink.fusion import quaternion as qt
+
+    pipe, push = _true_orientation_pipe("tpose:6,npose:4", 2, 1e9)
     for k in range(300):
         push(k)
     pipe.request_calibration("tpose")
@@ -227,20 +234,10 @@ def test_t_pose_calibration() -> None:
 
 
 def test_a_t_pose_taken_in_an_n_pose_is_refused_with_the_reason() -> None:
-    from suitlink.emulator.router import default_device_info
-    from suitlink.emulator.sensors import Suit
-    from suitlink.host.pipeline import Pipeline
     from suitlink.host.status import status_line
-    from suitlink.protocol import OrientationFrame
 
-    suit = Suit(build_script("npose:4,tpose:6", 100.0), seed=5)
-    pipe = Pipeline(auto_calibrate_s=1.5)  # the usual N-pose at the start
-    pipe.configure(default_device_info(100))
-
-    def push(k: int):  # type: ignore[no-untyped-def]
-        q = np.round(suit.q_sensor[k] * (1 << 30)).astype(np.int64)
-        return pipe.push(OrientationFrame.from_slots(q), k, k * 10_000, None, 0.0)
-
+    # the usual N-pose calibration at the start, after 1.5 s
+    pipe, push = _true_orientation_pipe("npose:4,tpose:6", 5, 1.5)
     for k in range(300):
         push(k)
     first = pipe.s2s
