@@ -71,6 +71,13 @@ def output_dir(text: str) -> Path:
     return path
 
 
+def _body_height(text: str) -> float:
+    value = _number(text)
+    if not 0.5 <= value <= 2.5:
+        raise argparse.ArgumentTypeError(f"height {text} m is outside 0.5..2.5 m")
+    return value
+
+
 def _rate(text: str) -> int:
     try:
         value = int(text)
@@ -191,9 +198,15 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--capture", type=output_file,
                     help="append every byte received to this capture")
     ho.add_argument("--euler-csv", type=output_file, help="write every pose's Euler angles here")
+    ho.add_argument("--poses", type=output_file, metavar="FILE.npz",
+                    help="write every pose here, in the convention of emulate --truth "
+                    "(docs/outputs.md)")
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
+    ho.add_argument("--height", type=_body_height, metavar="METRES",
+                    help="the subject's height: segment lengths, BVH offsets and the root's "
+                    "translation are scaled from it (default 1.75)")
     ho.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho.add_argument("--stats-json", type=output_file,
                     help="write the final status here as JSON")
@@ -226,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--bvh-fps", type=_positive_float,
                     help="BVH frames per second (default: the capture's sample rate)")
     rp.add_argument("--euler-csv", type=output_file)
+    rp.add_argument("--poses", type=output_file, metavar="FILE.npz")
+    rp.add_argument("--height", type=_body_height, default=1.75, metavar="METRES")
 
     co = sub.add_parser("conformance", help="the protocol's conformance checks against a device",
                         description="Run every check against the device on URL (any link of "
@@ -313,7 +328,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         from .hosting import run_replay
 
         return run_replay(args.capture, args.udp, args.vmc, args.mxtp, args.udp_rate,
-                          args.record, args.bvh_fps, args.euler_csv)
+                          args.record, args.bvh_fps, args.euler_csv, args.poses, args.height)
     if args.command == "demo":
         from .hosting import run_demo
 

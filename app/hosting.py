@@ -54,8 +54,8 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 
 _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
-    "record": None, "bvh_fps": None, "capture": None, "euler_csv": None, "control": None,
-    "duration": None, "stats_json": None, "status_every": 5.0, "url": None,
+    "record": None, "bvh_fps": None, "capture": None, "euler_csv": None, "poses": None, "control": None,
+    "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
 
@@ -84,7 +84,8 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         mxtp=_addresses(s["mxtp"], MXTP_PORT), udp_rate_hz=float(s["udp_rate"]),
         record_bvh=_path(s["record"]),
         bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]), capture=_path(s["capture"]),
-        euler_csv=_path(s["euler_csv"]), control=_control(s["control"]))
+        euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
+        height_m=float(s["height"]))
 
 
 def _control(text: str | None) -> tuple[str, int] | str | None:
@@ -248,17 +249,19 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
 
 def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: list[str] | None,
                udp_rate: float, record: Path | None, bvh_fps: float | None,
-               euler_csv: Path | None) -> int:
+               euler_csv: Path | None, poses: Path | None = None,
+               height_m: float = 1.75) -> int:
     """A capture through the same reader logic, pipeline and listeners, as fast as it goes."""
     from .formats.capture import CaptureError
     from .fusion.skeleton import BodyModel
     from .host.bvh_recorder import BvhRecorder
     from .host.euler_csv import EulerCsv
+    from .host.poses import PoseTake
     from .host.replay import replay
 
     listeners: list[PoseListener] = []
     try:
-        model = BodyModel.from_height(1.75)
+        model = BodyModel.from_height(height_m)
         listeners += make_outputs({"native": _addresses(udp, NATIVE_PORT),
                                    "vmc": _addresses(vmc, VMC_PORT),
                                    "mxtp": _addresses(mxtp, MXTP_PORT)}, udp_rate, model)
@@ -267,13 +270,15 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
             listeners.append(recorder)
         if euler_csv:
             listeners.append(EulerCsv(euler_csv))
+        if poses:
+            listeners.append(PoseTake(poses, height_m))
     except (ValueError, OSError) as e:
         for x in listeners:
             x.close()
         print(f"suitlink replay: {e}", file=sys.stderr)
         return 2
     try:
-        report = replay(path, listeners=listeners)
+        report = replay(path, listeners=listeners, height_m=height_m)
     except CaptureError as e:
         print(f"suitlink replay: {e}", file=sys.stderr)
         return 2

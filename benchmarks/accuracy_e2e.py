@@ -39,17 +39,25 @@ from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
 from suitlink.emulator.motion import MotionClip, build_script
 from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
+from suitlink.formats.bvh import Bvh
 from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
-from suitlink.fusion.quaternion import angle_between
-from suitlink.fusion.skeleton import SEGMENTS, SENSOR_SEGMENTS, segments_from_sensors
+from suitlink.fusion.quaternion import angle_between, conj, rotate
+from suitlink.fusion.skeleton import (
+    SEGMENTS,
+    SENSOR_SEGMENTS,
+    BodyModel,
+    segments_from_sensors,
+)
+from suitlink.fusion.translation import contact_points
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
 
 BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
 RATE = 100
+LEG_FRACTION = 0.245 + 0.246  # the body model's thigh and shank, as fractions of height
 HOLD_S = 3.0  # the subject stands still in the first BVH pose before the take
 CAL_S = 2.5  # calibration instant, inside the still period
 
@@ -57,17 +65,37 @@ CAL_S = 2.5  # calibration instant, inside the still period
 SCRIPT = "npose:3,walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
 
 
-def motions() -> list[tuple[Callable[[float], MotionClip], str]]:
-    """The CMU take (when ../shared is there) and the procedural script."""
-    out: list[tuple[Callable[[float], MotionClip], str]] = []
+#: the procedural script's phases for the translation figures: (name, start s, end s)
+SCRIPT_PHASES = (("standing", 0.0, 3.0), ("walk", 3.0, 13.0), ("squat", 17.0, 23.0))
+
+
+def subject_height(bvh: Bvh, jmap: JointMap) -> float:
+    """The height a user would give for the take's subject: the BVH's leg length (hip to knee
+    to ankle, both legs averaged) over the body model's leg fraction."""
+    legs = []
+    for side in ("Right", "Left"):
+        knee, ankle = (bvh.joints[bvh.index(jmap.segments[f"{side}{s}"])]
+                       for s in ("LowerLeg", "Foot"))
+        legs.append(np.linalg.norm(knee.offset) + np.linalg.norm(ankle.offset))
+    return float(np.mean(legs)) * jmap.scale_m / LEG_FRACTION
+
+
+def motions() -> list[tuple[Callable[[float], MotionClip], str, float, tuple[Any, ...]]]:
+    """The CMU take (when ../shared is there) and the procedural script: (source, name, the
+    subject's height, phases for the translation figures)."""
+    out: list[tuple[Callable[[float], MotionClip], str, float, tuple[Any, ...]]] = []
     if BVH.exists():
-        base = bvh_motion(parse_bvh(BVH.read_text(), str(BVH)), JointMap.cmu())
+        jmap = JointMap.cmu()
+        bvh = parse_bvh(BVH.read_text(), str(BVH))
+        base = bvh_motion(bvh, jmap)
         out.append(((lambda r: base.resample(r).with_hold(HOLD_S)),
                     f"BVH {BVH.name} ({base.duration_s:.1f} s, after {HOLD_S:.0f} s standing "
-                    "still)"))
+                    "still)", subject_height(bvh, jmap),
+                    (("standing", 0.0, HOLD_S), ("take", HOLD_S, HOLD_S + base.duration_s))))
     else:
         print(f"(no {BVH}: the CMU take is skipped; check out ../shared beside the repository)")
-    out.append(((lambda r: build_script(SCRIPT, r)), f"procedural {SCRIPT}"))
+    out.append(((lambda r: build_script(SCRIPT, r)), f"procedural {SCRIPT}", 1.75,
+                SCRIPT_PHASES))
     return out
 
 
@@ -131,12 +159,14 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    results = [run(source, name, args.seed) for source, name in motions()]
+    results = [run(source, name, args.seed, height, phases)
+               for source, name, height, phases in motions()]
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
 
 
-def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str, Any]:
+def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: float,
+        phases: tuple[Any, ...]) -> dict[str, Any]:
     """One motion through the emulated suit and the daemon; prints its table, returns it."""
     router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
     duration = router.suit.clip.duration_s
@@ -148,12 +178,14 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
         taps.append(Tap(cable.factory(url, **kw)))
         return taps[-1]
 
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, auto_calibrate_s=1e9),
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, auto_calibrate_s=1e9,
+                                 height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
     sat: dict[int, np.ndarray] = {}  # per scored pose: which sensors' samples saturated
     est_seq: dict[int, int] = {}
+    est_root: dict[int, np.ndarray] = {}  # in the truth's frame (the output frame's yaw undone)
     calibrated_at = None
     t = 0.0
     first_us = None
@@ -183,6 +215,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
         if calibrated_at is not None:
             est[i] = pose.q_global
             est_seq[i] = pose.seq
+            est_root[i] = rotate(conj(pose.world), pose.root_m)
             sat[i] = (pose.status & SensorStatusBits.SATURATED) != 0
     idx = sorted(est)
     q_est = np.array([est[i] for i in idx])
@@ -249,6 +282,11 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
               f"{r['stays_within_5deg_s']} s; peak {peak:.1f}°, halved {half_s} s after the "
               f"saturation; {at_2s:.1f}° 2 s after (or at the end of the take)")
+    moved = translation(np.array([est_root[i] for i in idx]),
+                        np.array([router.truth["root_m"][i] for i in idx]), q_est, q_true,
+                        (np.array([router.truth["time_us"][i] for i in idx]) -
+                         router.truth["time_us"][0]) / 1e6, phases,
+                        height_m)
     print("\nseed system (forwarding only, not fusion): RMSE 0.3885°, max 1.0089°")
     verdict = "met" if in_range_rmse <= 1.0 else f"MISSED by {in_range_rmse - 1.0:.2f}°"
     print(f"target: ≤ 1° RMSE over the segments within the gyro's range — {in_range_rmse:.2f}°: "
@@ -263,8 +301,54 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int) -> dict[str
             "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
             "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
                     "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},
-            "fixed_within_range_rmse_deg": fix_in_range,
+            "fixed_within_range_rmse_deg": fix_in_range, "translation": moved,
     }
+
+
+def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np.ndarray,
+                t_s: np.ndarray, phases: tuple[Any, ...], height_m: float) -> dict[str, Any]:
+    """Root translation against the truth's (``t_s``: seconds from the stream's start, which the
+    phases use): horizontal drift per metre walked (both start from
+    the calibration instant), pelvis height error (its change since calibration, which does not
+    depend on where the take's skeleton puts its hip joint), and the feet: each foot's lowest
+    point, estimated (our pose, our root) against true (the true pose on the true root, through
+    our body model), also as the change since calibration."""
+    model = BodyModel.from_height(height_m)
+    d_est, d_true = est - est[0], true - true[0]
+    # the distance walked along the truth's path at 4 Hz (the pelvis' sway and the optical
+    # solve's jitter are not distance walked)
+    step = RATE // 4
+    path = np.linalg.norm(np.diff(true[::step, :2], axis=0), axis=1)
+    walked = np.interp(np.arange(len(true)), np.arange(0, len(true), step),
+                       np.concatenate([[0.0], np.cumsum(path)]))
+    err_xy = np.linalg.norm(d_est[:, :2] - d_true[:, :2], axis=1)
+    err_z = d_est[:, 2] - d_true[:, 2]
+    feet = []
+    for q, root in ((q_est, est), (q_true, true)):
+        pts = contact_points(q, model) + root[:, None, :]
+        low = np.stack([pts[:, 0:2, 2].min(axis=1), pts[:, 2:4, 2].min(axis=1)], axis=1)
+        feet.append(low - low[0])  # from the calibration instant, as for the pelvis
+    out: dict[str, Any] = {"walked_m": float(walked[-1]),
+                           "drift_m": float(err_xy[-1]),
+                           "drift_pct": float(100 * err_xy[-1] / max(walked[-1], 1e-9))}
+    far = walked > 1.0
+    out["worst_drift_pct"] = float(100 * (err_xy[far] / walked[far]).max()) if far.any() else None
+    print(f"\nroot translation (subject {height_m:.2f} m): walked {walked[-1]:.2f} m, "
+          f"horizontal drift {err_xy[-1]:.3f} m = {out['drift_pct']:.2f} % "
+          f"(worst {out['worst_drift_pct'] or 0:.2f} % past the first metre; target ≤ 2 %: "
+          f"{'met' if out['drift_pct'] <= 2.0 else 'MISSED'})")
+    for phase, a, b in phases:
+        w = (t_s >= a) & (t_s < b)
+        if not w.any():
+            continue
+        z = float(np.sqrt(np.mean(err_z[w] ** 2)))
+        zmax = float(np.abs(err_z[w]).max())
+        foot = float(np.abs(feet[0][w] - feet[1][w]).max())
+        out[phase] = {"pelvis_height_rmse_m": z, "pelvis_height_max_m": zmax,
+                      "foot_height_max_err_m": foot}
+        print(f"  {phase:9s} pelvis height error RMSE {100 * z:.1f} cm, max {100 * zmax:.1f} cm "
+              f"(target ≤ 3 cm); feet's height error max {100 * foot:.1f} cm (target ≤ 2 cm)")
+    return out
 
 
 if __name__ == "__main__":

@@ -20,7 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..fusion.quaternion import from_axis_angle, mul, normalize, rotate
-from ..fusion.skeleton import SEGMENTS, BodyModel, forward_kinematics, global_rotations, slerp
+from ..fusion.skeleton import SEGMENTS, BodyModel, global_rotations, slerp
+from ..fusion.translation import root_trajectory
 
 __all__ = ["MOVES", "MotionClip", "MotionError", "build_script", "move"]
 
@@ -137,37 +138,29 @@ class _Pose:
 
 
 def _finish(pose: _Pose, t: Array, rate_hz: float, model: BodyModel, heading: Array,
-            forward_m: Array, name: str, bob_m: Array | None = None) -> MotionClip:
-    """Yaw the whole body, walk it forward, and keep the lower foot on the ground."""
+            name: str) -> MotionClip:
+    """Yaw the whole body and place it by its feet: the lower foot rests on the floor and a foot
+    on the floor does not slide (fusion/translation.py), so the truth root is what the legs do."""
     pose.local[:, 0] = mul(_rot(Z, heading), pose.local[:, 0])
     q = normalize(global_rotations(pose.local))
-    fk = forward_kinematics(q, model, root_m=np.zeros(3))
-    foot_z = np.minimum(fk[:, _S["LeftFoot"], 2], fk[:, _S["RightFoot"], 2])
-    # the ankle's height in the N-pose (pelvis height plus the leg offsets, which are negative)
-    ankle_h = model.offsets_m[0, 2] + model.offsets_m[_S["RightLowerLeg"], 2] + \
-        model.offsets_m[_S["RightFoot"], 2]
-    root = np.zeros((t.size, 3))
-    root[:, 2] = ankle_h - foot_z + (0 if bob_m is None else bob_m)
-    root[:, 0] = np.cos(heading) * forward_m
-    root[:, 1] = np.sin(heading) * forward_m
-    return MotionClip(rate_hz, q, root, name)
+    return MotionClip(rate_hz, q, root_trajectory(q, model), name)
 
 
-MoveFn = Callable[[Array, float, _Pose], tuple[Array, Array, Array | None]]
+MoveFn = Callable[[Array, float, _Pose], Array]  #: sets the joints, returns the turn
 
 
-def _npose(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
-    return np.zeros_like(t), np.zeros_like(t), None
+def _npose(t: Array, d: float, pose: _Pose) -> Array:
+    return np.zeros_like(t)
 
 
-def _tpose(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _tpose(t: Array, d: float, pose: _Pose) -> Array:
     up = np.pi / 2 * _ramp(t, d, min(1.0, d / 3))
     for side, sign in (("Right", -1.0), ("Left", 1.0)):
         pose.turn(f"{side}UpperArm", X, sign * up)
-    return np.zeros_like(t), np.zeros_like(t), None
+    return np.zeros_like(t)
 
 
-def _idle(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _idle(t: Array, d: float, pose: _Pose) -> Array:
     e = _ramp(t, d)
     pose.turn("Pelvis", Y, e * np.radians(2.0) * np.sin(2 * np.pi * 0.25 * t))
     pose.turn("Pelvis", X, e * np.radians(1.5) * np.sin(2 * np.pi * 0.17 * t + 1.0))
@@ -177,53 +170,55 @@ def _idle(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
     for side, sign in (("Right", -1.0), ("Left", 1.0)):
         pose.turn(f"{side}UpperArm", X, sign * e * np.radians(6.0))
         pose.turn(f"{side}ForeArm", Y, -e * np.radians(15.0 + 5 * np.sin(2 * np.pi * 0.2 * t)))
-    return np.zeros_like(t), np.zeros_like(t), None
+    return np.zeros_like(t)
 
 
-def _walk(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _walk(t: Array, d: float, pose: _Pose) -> Array:
+    """A gait cycle per leg at phase p: stance while the hip extends (p from π/2 to 3π/2, the
+    heel strikes, the foot rolls flat, the toes push off), swing with the knee bent so the foot
+    clears the floor. The foot's pitch is set in the world (toes up 15° at heel strike, down
+    15° at push-off) and the ankle does what that takes."""
     e = _ramp(t, d, 1.0)
     f = 0.9  # strides per second (a step every 0.55 s)
     ph = 2 * np.pi * f * t
     for side, shift, arm in (("Right", 0.0, 1.0), ("Left", np.pi, -1.0)):
         p = ph + shift
         hip = np.radians(22.0) * np.sin(p) + np.radians(5.0)
-        knee = np.radians(55.0) * np.maximum(np.sin(p + np.pi / 2), 0.0) ** 2 + np.radians(5.0)
-        ankle = np.radians(10.0) * np.sin(p - np.pi / 3)
+        knee = np.radians(60.0) * np.maximum(np.cos(p + 0.5), 0.0) ** 1.5 + np.radians(5.0)
+        pitch = np.radians(15.0) * np.sin(p - np.pi)  # the foot's, toes down positive
         pose.turn(f"{side}UpperLeg", Y, -e * hip)
         pose.turn(f"{side}LowerLeg", Y, e * knee)
-        pose.turn(f"{side}Foot", Y, -e * ankle)
+        pose.turn(f"{side}Foot", Y, e * (pitch + hip - knee))
         pose.turn(f"{side}UpperArm", Y, e * arm * np.radians(18.0) * np.sin(p))
         pose.turn(f"{side}ForeArm", Y, -e * np.radians(20.0))
     pose.turn("Pelvis", Z, e * np.radians(5.0) * np.sin(ph))
     pose.turn("T8", Z, -e * np.radians(6.0) * np.sin(ph))
     pose.turn("Pelvis", X, e * np.radians(3.0) * np.sin(2 * ph))
-    speed = 1.25  # m/s at full swing
-    forward = np.cumsum(e * speed) * (t[1] - t[0])
-    bob = e * 0.02 * np.cos(2 * ph)
-    return np.zeros_like(t), forward, bob
+    return np.zeros_like(t)
 
 
-def _arm_raise(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _arm_raise(t: Array, d: float, pose: _Pose) -> Array:
     cycle = 0.5 - 0.5 * np.cos(2 * np.pi * t / 3.0)  # up and down every 3 s
     e = _ramp(t, d)
     for side in ("Right", "Left"):
         pose.turn(f"{side}UpperArm", Y, -e * cycle * np.radians(165.0))
         pose.turn(f"{side}ForeArm", Y, -e * cycle * np.radians(10.0))
-    return np.zeros_like(t), np.zeros_like(t), None
+    return np.zeros_like(t)
 
 
-def _squat(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _squat(t: Array, d: float, pose: _Pose) -> Array:
     c = (0.5 - 0.5 * np.cos(2 * np.pi * t / 3.0)) * _ramp(t, d)
     for side in ("Right", "Left"):
         pose.turn(f"{side}UpperLeg", Y, -c * np.radians(95.0))
         pose.turn(f"{side}LowerLeg", Y, c * np.radians(115.0))
-        pose.turn(f"{side}Foot", Y, -c * np.radians(20.0))
+        # the pelvis' 30° + hip −95° + knee 115° + ankle −50°: the feet stay flat on the floor
+        pose.turn(f"{side}Foot", Y, -c * np.radians(50.0))
         pose.turn(f"{side}UpperArm", Y, -c * np.radians(80.0))
     pose.turn("Pelvis", Y, c * np.radians(30.0))
-    return np.zeros_like(t), np.zeros_like(t), None
+    return np.zeros_like(t)
 
 
-def _turn(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
+def _turn(t: Array, d: float, pose: _Pose) -> Array:
     """Fast turns on the spot: a full turn in about 1.2 s, every 2 s."""
     cycle = np.floor(t / 2.0)
     local = np.clip((t - 2.0 * cycle) / 1.2, 0, 1)
@@ -234,7 +229,7 @@ def _turn(t: Array, d: float, pose: _Pose) -> tuple[Array, Array, Array | None]:
     pose.turn("Head", Z, e * np.radians(10.0) * np.sin(2 * np.pi * t / 2.0))
     for side, sign in (("Right", -1.0), ("Left", 1.0)):
         pose.turn(f"{side}UpperArm", X, sign * e * np.radians(20.0))
-    return heading, np.zeros_like(t), None
+    return np.asarray(heading, np.float64)
 
 
 MOVES: dict[str, MoveFn] = {
@@ -253,8 +248,8 @@ def move(name: str, duration_s: float, rate_hz: float, model: BodyModel | None =
     model = model or BodyModel.from_height(1.75)
     t = np.arange(max(2, round(duration_s * rate_hz))) / rate_hz
     pose = _Pose(t.size)
-    turn, forward, bob = MOVES[name](t, duration_s, pose)
-    return _finish(pose, t, rate_hz, model, heading_rad + turn, forward, name, bob)
+    turn = MOVES[name](t, duration_s, pose)
+    return _finish(pose, t, rate_hz, model, heading_rad + turn, name)
 
 
 def build_script(script: str, rate_hz: float, model: BodyModel | None = None,

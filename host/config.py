@@ -12,10 +12,12 @@ record = "take.bvh"
 bvh_fps = 24
 capture = "take.slcap"
 euler_csv = "take.csv"
+poses = "take.npz"
 control = "127.0.0.1:9751"
 status_every = 5
 stats_json = "status.json"
 duration = 600
+height = 1.82             # the subject's height, metres
 ```
 
 Flags on the command line win over the file. A key that does not exist, or a value of the
@@ -48,10 +50,12 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "bvh_fps": ((int, float), "BVH frames per second (default: the sample rate)"),
     "capture": (str, "raw capture file"),
     "euler_csv": (str, "Euler CSV file"),
+    "poses": (str, "pose take file (.npz)"),
     "control": (str, "control socket HOST:PORT or unix:PATH"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),
+    "height": ((int, float), "the subject's height, metres"),
 }
 
 
@@ -75,5 +79,7 @@ def load_config(path: Path) -> dict[str, Any]:
             raise ConfigError(f"{path}: {key} must be a list of \"HOST:PORT\" strings")
         if key == "mode" and value not in ("raw", "orientation"):
             raise ConfigError(f"{path}: mode must be \"raw\" or \"orientation\", got {value!r}")
+        if key == "height" and not 0.5 <= float(value) <= 2.5:  # type: ignore[arg-type]
+            raise ConfigError(f"{path}: height must be between 0.5 and 2.5 m, got {value!r}")
         out[key] = value
     return out

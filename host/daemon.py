@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..formats.capture import CaptureWriter
+from ..fusion.skeleton import BodyModel
 from ..protocol import OrientationFrame, RawFrame
 from ..protocol.catalogue import (
     Calibrate,
@@ -57,6 +58,7 @@ from .dispatch import Callback, Dispatcher, Listener
 from .euler_csv import EulerCsv
 from .outputs import UdpOutput, make_outputs
 from .pipeline import DeviceInfoError, Pipeline, Pose
+from .poses import PoseTake
 from .reader import CaptureReader, LinkDown, LinkOpened, LinkReader
 from .status import Health, prometheus
 
@@ -75,10 +77,12 @@ class DaemonConfig:
     backoff_min_s: float = 0.05
     backoff_max_s: float = 1.0
     auto_calibrate_s: float = 1.5
+    height_m: float = 1.75  #: the subject's height: the body model, BVH offsets, translation
     record_bvh: Path | None = None
     bvh_fps: float | None = None  #: None: the device's sample rate
     capture: Path | None = None
     euler_csv: Path | None = None
+    poses: Path | None = None  #: the pose take file (.npz)
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
     control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
     control_max_clients: int = 16
@@ -119,7 +123,8 @@ class Daemon:
         self.wall_us = wall_us
         self.stats = DaemonStats()
         self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
-        self.pipeline = Pipeline(auto_calibrate_s=config.auto_calibrate_s)
+        self.pipeline = Pipeline(BodyModel.from_height(config.height_m),
+                                 auto_calibrate_s=config.auto_calibrate_s)
         self.health = Health()
         self.calibration: dict[str, Any] = {}
         self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
@@ -132,6 +137,8 @@ class Daemon:
             listeners.append(self.recorder)
         if config.euler_csv is not None:
             listeners.append(EulerCsv(config.euler_csv))
+        if config.poses is not None:
+            listeners.append(PoseTake(config.poses, config.height_m))
         self.dispatcher = Dispatcher(listeners)
         if reader is None:
             capture = CaptureWriter(config.capture) if config.capture is not None else None

@@ -3,9 +3,11 @@
 :class:`Pipeline` takes the host session's stream frames (RAW_FRAMEs: the host runs the EKF for
 all 17 sensors in one vectorised step; ORIENTATION_FRAMEs: the router ran it) and makes a
 :class:`Pose` per sample: the 23 segments' global and local rotations and the root position,
-in ENU and in Unity's frame. Calibration: the first ``auto_calibrate_s`` seconds of stream are
-taken as an N-pose (the emulator's scripts and the usual studio routine start so) unless a
-calibration is requested explicitly; until then poses carry ``calibrated=False`` and the
+in ENU and in Unity's frame. The root position comes from the feet (the lower foot on the
+floor and not sliding, :mod:`suitlink.fusion.translation`), starting at the origin at each
+calibration. Calibration: the first ``auto_calibrate_s`` seconds of stream are taken as an
+N-pose (the emulator's scripts and the usual studio routine start so) unless a calibration is
+requested explicitly; until then poses carry ``calibrated=False`` and the
 sensors' orientations stand in for the segments'.
 
 The pipeline is the daemon's validation boundary: nothing non-finite leaves it. A DEVICE_INFO
@@ -41,6 +43,7 @@ from ..fusion.skeleton import (
     unity_position,
     unity_root_rotation,
 )
+from ..fusion.translation import FootContact
 from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
 
@@ -94,6 +97,10 @@ class Pose:
     from_device: bool  #: orientations computed by the router (ORIENTATION_FRAME)
     present: npt.NDArray[np.bool_]  #: (17,) sensors in this frame
     status: npt.NDArray[np.uint8]  #: (17,) SensorStatusBits
+    #: the yaw (w first) from the magnetic-field-referenced ENU frame of the sensors (the
+    #: emulator's truth frame) to this pose's output frame, where the subject faced north at
+    #: the last heading reset: ``q_global = world ⊗ q_magnetic``, ``root_m = world · p``
+    world: Array = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
 
     def unity(self) -> tuple[Array, Array]:
         """(root position, local rotations) in Unity's left-handed Y-up frame, w first: every
@@ -139,7 +146,8 @@ class Pipeline:
         self._first_us: int | None = None
         self._calibrate_at_us: int | None = None
         self._pose: Literal["npose", "tpose"] = "npose"  #: the pose of the next calibration
-        self.root_m = self.model.offsets_m[0].copy()
+        self.root_m = self.model.offsets_m[0].copy()  #: until calibrated: the N-pose height
+        self.contact = FootContact(self.model)
         self.invalid = np.zeros(N, bool)  #: sensors whose latest sample was refused
         self.refused_info: str | None = None  #: why the latest DEVICE_INFO was refused
         self.calibration_error: str | None = None  #: why the latest calibration failed
@@ -241,9 +249,10 @@ class Pipeline:
         if not np.isfinite(q23).all():  # local rotations of finite unit quaternions are finite
             st.nonfinite_poses += 1  # cannot happen past the checks above; never sent if it does
             return None
+        root = self.contact.step(q23) if calibrated else self.root_m
         st.poses += 1
         return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
-                    self.root_m, calibrated, from_device, present, status)
+                    root, calibrated, from_device, present, status, self.reset_q)
 
     def calibrate(self, q_sensors: Array | None = None) -> None:
         """Calibration now, in the requested pose (N-pose unless a T-pose was asked for),
@@ -259,6 +268,7 @@ class Pipeline:
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self._calibrate_at_us = None
         self.calibration_error = None
+        self.contact.reanchor((0.0, 0.0))
 
     def _check_arms_raised(self, q: Array) -> None:
         assert self.s2s is not None
@@ -278,6 +288,7 @@ class Pipeline:
             raise RuntimeError("heading reset needs a calibration first")
         pelvis = mul(self.reset_q, self.s2s.apply(self._q_sensors))[0]
         self.reset_q = mul(heading_reset(pelvis, np.pi / 2), self.reset_q)
+        self.contact.reanchor()  # the world turns about the pelvis, which stays where it is
 
     def calibrate_to(self, q_segments17: Array) -> None:
         """Calibrate against a known pose: the 17 sensed segments' true orientations (→ ENU) at
@@ -286,6 +297,7 @@ class Pipeline:
                                              np.asarray(q_segments17, np.float64))
         self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
         self._calibrate_at_us = None
+        self.contact.reanchor((0.0, 0.0))
 
     def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
               status: npt.NDArray[np.uint8], t_us: int, info: DeviceInfo) -> Array:

@@ -27,12 +27,14 @@ class ReplayReport:
 
 
 def replay(path: Path, on_pose: Callable[[Pose], object] | None = None, *,
-           listeners: Iterable[Listener] = (), max_backlog: int = 4) -> ReplayReport:
+           listeners: Iterable[Listener] = (), max_backlog: int = 4,
+           height_m: float = 1.75) -> ReplayReport:
     """Read ``path`` to its end; ``on_pose`` and ``listeners`` get every pose the live daemon
     made. Raises :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
     reader = CaptureReader(path)
     clock = [0.0]
-    daemon = Daemon(DaemonConfig(str(path), max_backlog=max_backlog), reader=reader,
+    daemon = Daemon(DaemonConfig(str(path), max_backlog=max_backlog, height_m=height_m),
+                    reader=reader,
                     clock=lambda: clock[0], wall_us=lambda: round(clock[0] * 1e6))
     for listener in listeners:
         daemon.add_listener(listener)

@@ -8,6 +8,7 @@ import pytest
 from suitlink.emulator.motion import MOVES, MotionError, build_script, move
 from suitlink.fusion import quaternion as qt
 from suitlink.fusion.skeleton import SEGMENTS, BodyModel, forward_kinematics
+from suitlink.fusion.translation import contact_points
 
 MODEL = BodyModel.from_height(1.75)
 IDX = SEGMENTS.index
@@ -23,9 +24,15 @@ def test_every_move_is_smooth_and_grounded(name: str) -> None:
     c = move(name, 6.0, 100.0, MODEL)
     assert c.q.shape == (600, 23, 4) and np.allclose(np.linalg.norm(c.q, axis=-1), 1)
     assert rates(c.q, 100.0).max() < 12.0  # no jumps (a fast turn peaks near 8 rad/s)
-    fk = forward_kinematics(c.q, MODEL, c.root_m)
-    lowest = np.minimum(fk[:, IDX("LeftFoot"), 2], fk[:, IDX("RightFoot"), 2])
-    np.testing.assert_allclose(lowest[::50], 0.039 * 1.75, atol=0.03)  # an ankle on the ground
+    # the truth stands on its feet: heels and balls in the world, the lowest on the floor, and
+    # from one frame to the next some point near the floor (the anchor hands over at 5 mm)
+    # does not slide
+    feet = contact_points(c.q, MODEL) + c.root_m[:, None, :]
+    np.testing.assert_allclose(feet[..., 2].min(axis=1), 0.0, atol=1e-9)
+    grounded = (feet[1:, :, 2] < 0.02) & (feet[:-1, :, 2] < 0.02)
+    slide = np.linalg.norm(feet[1:, :, :2] - feet[:-1, :, :2], axis=-1)
+    assert np.where(grounded, slide, np.inf).min(axis=1).max() < 1e-9
+    assert feet[..., 2].min() > -1e-9  # and nothing goes through it
 
 
 def test_moves_start_and_end_in_the_n_pose_except_the_turn_heading() -> None:
@@ -49,7 +56,12 @@ def test_tpose_raises_the_arms_sideways() -> None:
 def test_walk_moves_forward_at_walking_speed() -> None:
     c = move("walk", 10.0, 100.0, MODEL)
     d = c.root_m[-1] - c.root_m[0]
-    assert 9.0 < d[1] < 12.5 and abs(d[0]) < 0.1  # north, about 1.1 m/s on average
+    assert 10.0 < d[1] < 15.0 and abs(d[0]) < 0.2  # north, 1.0–1.5 m/s on average
+    # a gait, not a shuffle: each foot's heel lands, then its ball, then the other foot's heel
+    feet = contact_points(c.q, MODEL)[..., 2]
+    low = np.argmin(feet[200:800], axis=1)
+    order = low[np.flatnonzero(np.diff(low)) + 1]
+    assert len(order) >= 16 and set(np.diff(order) % 4) == {1}
 
 
 def test_script_is_continuous_across_moves() -> None:

@@ -30,6 +30,7 @@ def test_every_key_is_read(tmp_path: Path) -> None:
     ("udp = [9750]\n", "list of \"HOST:PORT\" strings"),
     ("mode = \"both\"\n", "mode must be \"raw\" or \"orientation\""),
     ("rate = \n", "not valid TOML"),
+    ("height = 17.5\n", "height must be between 0.5 and 2.5 m"),
 ])
 def test_bad_configs_name_the_key(tmp_path: Path, text: str, message: str) -> None:
     f = tmp_path / "bad.toml"
