@@ -1,6 +1,7 @@
 // Drives a humanoid avatar's bones from suitlink's native UDP datagrams (docs/outputs.md).
-// Receives on a background thread, validates every datagram, keeps only the newest, and applies
-// the 23 local rotations in Update on the main thread.
+// Receives on a background thread, validates every datagram, keeps only the newest, and drives
+// the bones on the main thread (LateUpdate by default, after the Animator) through
+// PoseRetargeter: relative to each bone's rest rotation, so any bind pose and rig works.
 using System;
 using System.Net;
 using System.Net.Sockets;
@@ -22,8 +23,14 @@ namespace Suitlink
         public int port = 9750;
         [Tooltip("0: none; otherwise the fraction of the way to the new pose each frame")]
         [Range(0f, 1f)] public float smoothing = 0f;
-        [Tooltip("Move the hips with the root position")]
-        public bool applyRootPosition = false;
+        [Tooltip("Move the hips with the root position (scaled by the avatar's hips height)")]
+        public bool applyRootPosition = true;
+        [Tooltip("The subject's height in metres (suitlink host --height): scales the root's steps")]
+        public float subjectHeight = 1.75f;
+        [Tooltip("The pose the avatar's bind pose is in: N-pose (arms down) or T-pose (arms out, VRM)")]
+        public RestPose restPose = RestPose.NPose;
+        [Tooltip("Apply in LateUpdate, after the Animator, so an animation controller does not overwrite the pose")]
+        public bool applyInLateUpdate = true;
         public Animator animator;
         public BoneBinding[] bindings = new BoneBinding[0];
 
@@ -43,16 +50,7 @@ namespace Suitlink
         int countAtLastRate;
         float lastRateTime;
 
-        static readonly HumanBodyBones?[] Humanoid = {
-            HumanBodyBones.Hips, null, HumanBodyBones.Spine, HumanBodyBones.Chest,
-            HumanBodyBones.UpperChest, HumanBodyBones.Neck, HumanBodyBones.Head,
-            HumanBodyBones.RightShoulder, HumanBodyBones.RightUpperArm, HumanBodyBones.RightLowerArm,
-            HumanBodyBones.RightHand, HumanBodyBones.LeftShoulder, HumanBodyBones.LeftUpperArm,
-            HumanBodyBones.LeftLowerArm, HumanBodyBones.LeftHand, HumanBodyBones.RightUpperLeg,
-            HumanBodyBones.RightLowerLeg, HumanBodyBones.RightFoot, HumanBodyBones.RightToes,
-            HumanBodyBones.LeftUpperLeg, HumanBodyBones.LeftLowerLeg, HumanBodyBones.LeftFoot,
-            HumanBodyBones.LeftToes,
-        };
+        PoseRetargeter retargeter;
 
         /// Bind the 23 segments to the Animator's humanoid bones (the "Self-binding bones"
         /// button of the inspector calls this).
@@ -68,16 +66,34 @@ namespace Suitlink
             var list = new System.Collections.Generic.List<BoneBinding>();
             for (int i = 0; i < NativeDatagram.SegmentCount; i++)
             {
-                if (Humanoid[i] == null) continue;
-                var t = animator.GetBoneTransform(Humanoid[i].Value);
+                var bone = PoseRetargeter.Humanoid[i];
+                if (bone == null) continue;
+                var t = animator.GetBoneTransform(bone.Value);
                 if (t != null) list.Add(new BoneBinding { segment = NativeDatagram.Segments[i], bone = t });
             }
             bindings = list.ToArray();
+            retargeter = null;
+        }
+
+        /// Record every bound bone's rest rotation from the avatar as it stands now (its bind
+        /// pose, in the pose restPose names); done by itself before the first pose is applied.
+        [ContextMenu("Capture rest pose")]
+        public void CaptureRest()
+        {
+            var bones = new Transform[NativeDatagram.SegmentCount];
+            foreach (var b in bindings)
+            {
+                int i = Array.IndexOf(NativeDatagram.Segments, b.segment);
+                if (i >= 0) bones[i] = b.bone;
+            }
+            retargeter = new PoseRetargeter(transform, bones) { SubjectPelvisHeightM = 0.53f * subjectHeight };
+            retargeter.CaptureRest(restPose);
         }
 
         void OnEnable()
         {
             if (bindings.Length == 0) SelfBind();
+            if (retargeter == null) CaptureRest();
             client = new UdpClient(new IPEndPoint(IPAddress.Any, port));
             running = true;
             thread = new Thread(Receive) { IsBackground = true, Name = "suitlink receiver" };
@@ -114,28 +130,29 @@ namespace Suitlink
 
         void Update()
         {
-            NativeDatagram d;
-            lock (gate) { d = latest; }
-            if (d == null) return;
-            long nowUs = DateTimeOffset.UtcNow.ToUnixTimeMilliseconds() * 1000;
-            LatencyMs = (nowUs - (long)d.HostTimeUs) / 1000f;
             if (Time.time - lastRateTime >= 1f)
             {
                 RateHz = (stats.Received - countAtLastRate) / (Time.time - lastRateTime);
                 countAtLastRate = (int)stats.Received;
                 lastRateTime = Time.time;
             }
-            foreach (var b in bindings)
-            {
-                int i = Array.IndexOf(NativeDatagram.Segments, b.segment);
-                if (i < 0 || b.bone == null) continue;
-                var r = d.Rotations;
-                var q = new Quaternion(r[4 * i], r[4 * i + 1], r[4 * i + 2], r[4 * i + 3]);
-                b.bone.localRotation = smoothing > 0f
-                    ? Quaternion.Slerp(b.bone.localRotation, q, 1f - smoothing) : q;
-                if (i == 0 && applyRootPosition)
-                    b.bone.localPosition = new Vector3(d.Root[0], d.Root[1], d.Root[2]);
-            }
+            if (!applyInLateUpdate) ApplyLatest();
+        }
+
+        void LateUpdate()
+        {
+            if (applyInLateUpdate) ApplyLatest();
+        }
+
+        void ApplyLatest()
+        {
+            NativeDatagram d;
+            lock (gate) { d = latest; }
+            if (d == null) return;
+            long nowUs = DateTimeOffset.UtcNow.ToUnixTimeMilliseconds() * 1000;
+            LatencyMs = (nowUs - (long)d.HostTimeUs) / 1000f;
+            if (retargeter == null) CaptureRest();
+            retargeter.Apply(d.Rotations, d.Root, applyRootPosition, 1f - smoothing);
         }
 
         void OnGUI()
