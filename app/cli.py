@@ -13,6 +13,10 @@ from typing import NoReturn
 from ._version import __version__
 from .fusion import FILTERS
 
+#: BVH joint-name presets (suitlink.host.bvh_recorder.PRESETS; named here so the parser needs
+#: no numpy, the tests check the two agree)
+BVH_PRESETS = ("xsens", "cmu", "mixamo", "unreal", "humanik")
+
 
 def _number(text: str) -> float:
     try:
@@ -184,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="native UDP destination (repeatable; port defaults to 9750)")
     ho.add_argument("--vmc", action="append", metavar="HOST:PORT",
                     help="VMC (OSC) destination, repeatable (port defaults to 39539)")
+    ho.add_argument("--vmc-rest", choices=("npose", "tpose"),
+                    help="the VMC avatar's rest pose: npose (default), or tpose for VRM models")
     ho.add_argument("--mxtp", action="append", metavar="HOST:PORT",
                     help="Xsens-compatible MXTP destination, repeatable (port defaults to 9763)")
     ho.add_argument("--udp-rate", type=_positive_float,
@@ -195,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="record the skeleton as BVH (from the first calibrated pose)")
     ho.add_argument("--bvh-fps", type=_positive_float,
                     help="BVH frames per second (default: the sensors' sample rate)")
+    ho.add_argument("--bvh-names", choices=tuple(BVH_PRESETS),
+                    help="BVH joint names for the tool it goes to (default xsens)")
     ho.add_argument("--capture", type=output_file,
                     help="append every byte received to this capture")
     ho.add_argument("--euler-csv", type=output_file, help="write every pose's Euler angles here")
@@ -240,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="BVH frames per second (default: the capture's sample rate)")
     rp.add_argument("--euler-csv", type=output_file)
     rp.add_argument("--poses", type=output_file, metavar="FILE.npz")
+    rp.add_argument("--bvh-names", choices=tuple(BVH_PRESETS), default="xsens")
     rp.add_argument("--height", type=_body_height, default=1.75, metavar="METRES")
 
     co = sub.add_parser("conformance", help="the protocol's conformance checks against a device",
@@ -328,7 +337,8 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         from .hosting import run_replay
 
         return run_replay(args.capture, args.udp, args.vmc, args.mxtp, args.udp_rate,
-                          args.record, args.bvh_fps, args.euler_csv, args.poses, args.height)
+                          args.record, args.bvh_fps, args.euler_csv, args.poses, args.height,
+                          args.bvh_names)
     if args.command == "demo":
         from .hosting import run_demo
 

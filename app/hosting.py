@@ -54,7 +54,8 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 
 _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
-    "record": None, "bvh_fps": None, "capture": None, "euler_csv": None, "poses": None, "control": None,
+    "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
+    "poses": None, "control": None, "vmc_rest": "npose",
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -82,8 +83,10 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         str(s["url"]), rate_hz=int(s["rate"]), output_mode=MODES[s["mode"]],
         udp=_addresses(s["udp"], NATIVE_PORT), vmc=_addresses(s["vmc"], VMC_PORT),
         mxtp=_addresses(s["mxtp"], MXTP_PORT), udp_rate_hz=float(s["udp_rate"]),
+        vmc_rest=str(s["vmc_rest"]),
         record_bvh=_path(s["record"]),
-        bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]), capture=_path(s["capture"]),
+        bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]),
+        bvh_names=str(s["bvh_names"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]))
 
@@ -250,7 +253,7 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
 def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: list[str] | None,
                udp_rate: float, record: Path | None, bvh_fps: float | None,
                euler_csv: Path | None, poses: Path | None = None,
-               height_m: float = 1.75) -> int:
+               height_m: float = 1.75, bvh_names: str = "xsens") -> int:
     """A capture through the same reader logic, pipeline and listeners, as fast as it goes."""
     from .formats.capture import CaptureError
     from .fusion.skeleton import BodyModel
@@ -265,7 +268,7 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
         listeners += make_outputs({"native": _addresses(udp, NATIVE_PORT),
                                    "vmc": _addresses(vmc, VMC_PORT),
                                    "mxtp": _addresses(mxtp, MXTP_PORT)}, udp_rate, model)
-        recorder = BvhRecorder(record, model, bvh_fps) if record else None
+        recorder = BvhRecorder(record, model, bvh_fps, bvh_names) if record else None
         if recorder is not None:
             listeners.append(recorder)
         if euler_csv:

@@ -6,10 +6,12 @@ rate = 240
 mode = "raw"              # or "orientation"
 udp = ["127.0.0.1:9750"]
 vmc = ["127.0.0.1:39539"]
+vmc_rest = "tpose"        # a VRM avatar
 mxtp = []
 udp_rate = 60
 record = "take.bvh"
 bvh_fps = 24
+bvh_names = "mixamo"
 capture = "take.slcap"
 euler_csv = "take.csv"
 poses = "take.npz"
@@ -44,10 +46,12 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "mode": (str, "raw or orientation"),
     "udp": (list, "native UDP destinations"),
     "vmc": (list, "VMC destinations"),
+    "vmc_rest": (str, "the VMC avatar's rest pose: npose, or tpose (VRM)"),
     "mxtp": (list, "MXTP destinations"),
     "udp_rate": ((int, float), "datagrams per second"),
     "record": (str, "BVH file"),
     "bvh_fps": ((int, float), "BVH frames per second (default: the sample rate)"),
+    "bvh_names": (str, "BVH joint names: xsens, cmu, mixamo, unreal or humanik"),
     "capture": (str, "raw capture file"),
     "euler_csv": (str, "Euler CSV file"),
     "poses": (str, "pose take file (.npz)"),
@@ -79,6 +83,8 @@ def load_config(path: Path) -> dict[str, Any]:
             raise ConfigError(f"{path}: {key} must be a list of \"HOST:PORT\" strings")
         if key == "mode" and value not in ("raw", "orientation"):
             raise ConfigError(f"{path}: mode must be \"raw\" or \"orientation\", got {value!r}")
+        if key == "vmc_rest" and value not in ("npose", "tpose"):
+            raise ConfigError(f"{path}: vmc_rest must be \"npose\" or \"tpose\", got {value!r}")
         if key == "height" and not 0.5 <= float(value) <= 2.5:  # type: ignore[arg-type]
             raise ConfigError(f"{path}: height must be between 0.5 and 2.5 m, got {value!r}")
         out[key] = value

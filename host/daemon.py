@@ -73,6 +73,7 @@ class DaemonConfig:
     udp: tuple[tuple[str, int], ...] = ()
     udp_rate_hz: float = 60.0
     vmc: tuple[tuple[str, int], ...] = ()
+    vmc_rest: str = "npose"  #: the VMC avatar's rest pose: npose, or tpose (VRM)
     mxtp: tuple[tuple[str, int], ...] = ()
     backoff_min_s: float = 0.05
     backoff_max_s: float = 1.0
@@ -80,6 +81,7 @@ class DaemonConfig:
     height_m: float = 1.75  #: the subject's height: the body model, BVH offsets, translation
     record_bvh: Path | None = None
     bvh_fps: float | None = None  #: None: the device's sample rate
+    bvh_names: str = "xsens"  #: joint-name preset (host/bvh_recorder.PRESETS)
     capture: Path | None = None
     euler_csv: Path | None = None
     poses: Path | None = None  #: the pose take file (.npz)
@@ -131,8 +133,8 @@ class Daemon:
         self.last_pose: Pose | None = None
         self.link_error: str | None = None  #: why the link is down, while it is
         listeners: list[Listener] = list(self._make_outputs(config))
-        self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps) \
-            if config.record_bvh is not None else None
+        self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps,
+                                    config.bvh_names) if config.record_bvh is not None else None
         if self.recorder is not None:
             listeners.append(self.recorder)
         if config.euler_csv is not None:
@@ -160,7 +162,8 @@ class Daemon:
     # -- composition ------------------------------------------------------------------------------
 
     def _make_outputs(self, config: DaemonConfig) -> list[UdpOutput]:
-        return make_outputs({"native": config.udp, "vmc": config.vmc, "mxtp": config.mxtp},
+        vmc = "vmc-tpose" if config.vmc_rest == "tpose" else "vmc"
+        return make_outputs({"native": config.udp, vmc: config.vmc, "mxtp": config.mxtp},
                             config.udp_rate_hz, self.pipeline.model)
 
     @property

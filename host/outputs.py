@@ -11,6 +11,7 @@ from __future__ import annotations
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 from ..fusion.skeleton import BodyModel
 from . import mxtp, native, vmc
@@ -32,6 +33,7 @@ def encode_native(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes
 FORMATS: dict[str, tuple[Encoder, int]] = {
     "native": (encode_native, 9750),
     "vmc": (vmc.encode_bundle, 39539),
+    "vmc-tpose": (partial(vmc.encode_bundle, rest="tpose"), 39539),  # for VRM avatars
     "mxtp": (mxtp.encode, 9763),
 }
 

@@ -6,6 +6,12 @@ One OSC bundle per frame, in the order receivers expect: ``/VMC/Ext/T f`` (secon
 ``/VMC/Ext/Bone/Pos s f×7`` per mapped Unity ``HumanBodyBones`` name (local position and
 rotation). Units and axes are Unity's: metres, Y up, left-handed, quaternions (x, y, z, w).
 Segments without a humanoid bone (L5) fold into the next mapped bone's local rotation.
+
+Rest pose: a receiver writes these local rotations straight into the avatar's bones, so they
+are relative to the avatar's rest. ``rest="npose"`` (the default) is for an avatar whose bones
+are all aligned to the world with the arms down; ``rest="tpose"`` is for VRM models, whose
+normalized bones are the identity in a T-pose (arms level along ±X, palms down): each arm bone's
+rotation is taken relative to its T-pose direction, so an N-pose arrives as the arms hanging.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import struct
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.quaternion import conj, mul
+from ..fusion.quaternion import conj, mul, rotate
 from ..fusion.skeleton import PARENTS, SEGMENTS, BodyModel, unity_local_rotation
 from .pipeline import Pose
 
@@ -49,6 +55,24 @@ assert _MAPPED[0] == 0  # the Hips come first: their rotation is the root's own
 _CHILDREN = np.array(_MAPPED[1:])
 _ANCESTORS = np.array([_ANCESTOR[i] for i in _MAPPED[1:]])
 _BODY_TO_UNITY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+REST_POSES = ("npose", "tpose")
+
+
+def _t_to_n() -> npt.NDArray[np.float64]:
+    """Per mapped bone (Unity axes, w first): the world rotation taking the bone from its
+    T-pose rest to its N-pose one — the right arm's 90° down about forward (+x to −y), the
+    left arm's the other way; the identity for every other bone."""
+    out = np.tile([1.0, 0.0, 0.0, 0.0], (len(_MAPPED), 1))
+    h = np.sqrt(0.5)
+    for k, i in enumerate(_MAPPED):
+        name = SEGMENTS[i]
+        if name.endswith(("UpperArm", "ForeArm", "Hand")):
+            out[k] = [h, 0.0, 0.0, -h if name.startswith("Right") else h]
+    return out
+
+
+_T_TO_N = _t_to_n()
+_T_TO_N_PARENT = _T_TO_N[[_MAPPED.index(a) for a in _ANCESTORS]]
 
 
 def _pad(b: bytes) -> bytes:
@@ -91,17 +115,37 @@ def _local_offsets(model: BodyModel) -> dict[int, npt.NDArray[np.float64]]:
     return out
 
 
-_OFFSET_CACHE: dict[float, dict[int, npt.NDArray[np.float64]]] = {}
+def _t_pose_offsets(offsets: dict[int, npt.NDArray[np.float64]]) -> dict[int, npt.NDArray[np.float64]]:
+    """The same offsets with the arms raised: a bone whose parent is an arm bone sits along
+    the parent's T-pose direction."""
+    out = dict(offsets)
+    for k, i in enumerate(_MAPPED[1:]):
+        out[i] = rotate(conj(_T_TO_N_PARENT[k]), offsets[i])
+    return out
 
 
-def encode_bundle(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes:
-    offsets = _OFFSET_CACHE.setdefault(model.height_m, _local_offsets(model))
+_OFFSET_CACHE: dict[tuple[float, str], dict[int, npt.NDArray[np.float64]]] = {}
+
+
+def encode_bundle(pose: Pose, seq: int, wall_us: int, model: BodyModel,
+                  rest: str = "npose") -> bytes:
+    key = (model.height_m, rest)
+    if key not in _OFFSET_CACHE:
+        n_pose = _local_offsets(model)
+        _OFFSET_CACHE[key] = _t_pose_offsets(n_pose) if rest == "tpose" else n_pose
+    offsets = _OFFSET_CACHE[key]
     root_pos, rot = pose.unity()
-    msgs = [osc_message("/VMC/Ext/T", pose.device_time_us / 1e6), osc_message("/VMC/Ext/OK", 1)]
+    # loaded, and the calibration state: 3 calibrated, 0 not yet (normal mode)
+    msgs = [osc_message("/VMC/Ext/T", pose.device_time_us / 1e6),
+            osc_message("/VMC/Ext/OK", 1, 3 if pose.calibrated else 0, 0)]
     msgs.append(osc_message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))
     # every bone's rotation relative to its nearest mapped ancestor, in one call
     g = pose.q_global
     local = unity_local_rotation(mul(conj(g[_ANCESTORS]), g[_CHILDREN]))
+    if rest == "tpose":  # relative to the T-pose rests: T2N(parent)⁻¹ · local · T2N(bone)
+        local = mul(mul(conj(_T_TO_N_PARENT), local), _T_TO_N[1:])
+    elif rest != "npose":
+        raise ValueError(f"VMC rest pose {rest!r}: npose or tpose")
     for k, i in enumerate(_MAPPED):
         p, q = (root_pos, rot[0]) if i == 0 else (offsets[i], local[k - 1])
         msgs.append(osc_message("/VMC/Ext/Bone/Pos", BONES[SEGMENTS[i]], *(float(v) for v in p),
