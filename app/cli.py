@@ -212,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
+    ho.add_argument("--calibration", metavar="FILE|none",
+                    help="magnetometer calibrations per router, loaded at connection and saved "
+                    "as they improve (default $XDG_STATE_HOME/suitlink/calibration.json; "
+                    "none: no file)")
     ho.add_argument("--height", type=_body_height, metavar="METRES",
                     help="the subject's height: segment lengths, BVH offsets and the root's "
                     "translation are scaled from it (default 1.75)")

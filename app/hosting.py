@@ -55,7 +55,7 @@ def _addresses(values: list[str] | None, default_port: int) -> tuple[tuple[str, 
 _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
-    "poses": None, "control": None, "vmc_rest": "npose",
+    "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -88,7 +88,16 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]),
         bvh_names=str(s["bvh_names"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
-        height_m=float(s["height"]))
+        height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]))
+
+
+def _calibration_file(value: str | None) -> Path | None:
+    """The calibration file: the default path unless told otherwise, none for no file."""
+    from .formats.calfile import default_path
+
+    if value is None:
+        return default_path()
+    return None if value == "none" else Path(value)
 
 
 def _control(text: str | None) -> tuple[str, int] | str | None:

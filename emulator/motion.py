@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.quaternion import from_axis_angle, mul, normalize, rotate
+from ..fusion.quaternion import angle_between, from_axis_angle, mul, normalize, rotate
 from ..fusion.skeleton import SEGMENTS, BodyModel, global_rotations, slerp
 from ..fusion.translation import root_trajectory
 
@@ -232,9 +232,49 @@ def _turn(t: Array, d: float, pose: _Pose) -> Array:
     return np.asarray(heading, np.float64)
 
 
+def _magcal(t: Array, d: float, pose: _Pose) -> Array:
+    """The magnetometer calibration routine: turning on the spot twice while every limb is
+    swept through as many directions as a body allows — bows and side bends, head turns, arm
+    swings with the forearms twisting, the wrists flexing, one leg at a time raised with kicks
+    and swung behind, the feet circling — so each sensor sees the field from all round."""
+    e = _ramp(t, d, 1.0)
+    w = 2 * np.pi * t
+    s = np.clip(t / d, 0, 1)
+    heading = 4 * np.pi * s * s * (3 - 2 * s)
+    bow = np.sin(w / 5.0)
+    pose.turn("Pelvis", Y, e * np.radians(np.where(bow > 0, 50.0, 15.0)) * bow)  # bow, lean back
+    pose.turn("Pelvis", X, e * np.radians(30.0) * np.sin(w / 7.0))
+    pose.turn("T8", Y, e * np.radians(35.0) * np.sin(w / 4.0 + 1.0))
+    pose.turn("T8", Z, e * np.radians(40.0) * np.sin(w / 6.0))
+    pose.turn("T8", X, e * np.radians(25.0) * np.sin(w / 5.5 + 2.0))
+    pose.turn("Head", Z, e * np.radians(70.0) * np.sin(w / 3.0))
+    pose.turn("Head", Y, e * np.radians(45.0) * np.sin(w / 2.3 + 0.5))
+    pose.turn("Head", X, e * np.radians(30.0) * np.sin(w / 3.7))
+    for side, sign, phase in (("Right", -1.0, 0.0), ("Left", 1.0, np.pi)):
+        # arm swings from behind to overhead, lifted out to the side and back
+        pose.turn(f"{side}UpperArm", X, sign * e * np.radians(45.0) * (1 - np.cos(w / 6.0)))
+        pose.turn(f"{side}UpperArm", Y, -e * np.radians(150.0) * np.sin(w / 4.0 + phase))
+        pose.turn(f"{side}ForeArm", Z, sign * e * np.radians(80.0) * np.sin(w / 2.0 + phase))
+        pose.turn(f"{side}ForeArm", Y, -e * np.radians(55.0) * (1 - np.cos(w / 3.0)))
+        pose.turn(f"{side}Hand", Y, e * np.radians(60.0) * np.sin(w / 1.7 + phase))
+        pose.turn(f"{side}Hand", X, e * np.radians(30.0) * np.sin(w / 2.9))
+        # one leg at a time: raised in front with kicks (the knee straightening and bending),
+        # then swung behind with the heel to the buttock; the feet circling
+        up = np.sin(w / 8.0 + phase)
+        lift, back = np.clip(up, 0.0, None), np.clip(-up, 0.0, None)
+        pose.turn(f"{side}UpperLeg", Z, sign * e * np.radians(35.0) * np.sin(w / 5.0 + phase))
+        pose.turn(f"{side}UpperLeg", Y, e * np.radians(20.0 * back - 90.0 * lift))
+        pose.turn(f"{side}UpperLeg", X, sign * e * lift * np.radians(25.0))
+        kick = 0.5 + 0.5 * np.cos(w / 2.0)
+        pose.turn(f"{side}LowerLeg", Y, e * np.radians(90.0 * lift * kick + 110.0 * back))
+        pose.turn(f"{side}Foot", Y, e * (lift + back) * np.radians(45.0) * np.sin(w / 1.5))
+        pose.turn(f"{side}Foot", X, e * (lift + back) * np.radians(30.0) * np.cos(w / 1.5))
+    return np.asarray(heading, np.float64)
+
+
 MOVES: dict[str, MoveFn] = {
     "npose": _npose, "tpose": _tpose, "idle": _idle, "walk": _walk, "arms": _arm_raise,
-    "squat": _squat, "turn": _turn,
+    "squat": _squat, "turn": _turn, "magcal": _magcal,
 }
 
 
@@ -252,25 +292,63 @@ def move(name: str, duration_s: float, rate_hz: float, model: BodyModel | None =
     return _finish(pose, t, rate_hz, model, heading_rad + turn, name)
 
 
+BLEND_S = 1.0  #: the blend from one clip's last pose into a recorded clip's first
+
+
+def _placed(c: MotionClip, heading: float, origin: Array) -> MotionClip:
+    """A recorded clip turned about up so its pelvis starts facing ``heading`` and moved so
+    its root starts above ``origin`` (its own height kept)."""
+    yaw = from_axis_angle(Z, heading - _heading(c.q[0, 0]))
+    root = rotate(yaw, c.root_m - c.root_m[0]) + np.array([origin[0], origin[1], c.root_m[0, 2]])
+    return MotionClip(c.rate_hz, normalize(mul(yaw, c.q)), root, c.name, c.loops)
+
+
+def _blend(a: MotionClip, b: MotionClip, seconds: float) -> MotionClip:
+    """From ``a``'s last frame to ``b``'s first, smoothly (smoothstep in time: no jump in rate)."""
+    n = max(2, round(seconds * a.rate_hz))
+    u = (np.arange(1, n + 1) / (n + 1))
+    w = u * u * (3 - 2 * u)
+    q = np.array([slerp(a.q[-1], b.q[0], float(x)) for x in w])
+    root = a.root_m[-1] * (1 - w)[:, None] + b.root_m[0] * w[:, None]
+    return MotionClip(a.rate_hz, q, root, "blend")
+
+
 def build_script(script: str, rate_hz: float, model: BodyModel | None = None,
-                 heading_rad: float = np.pi / 2) -> MotionClip:
-    """``"npose:3,walk:20"`` — moves with durations in seconds, one continuous clip."""
+                 heading_rad: float = np.pi / 2,
+                 recorded: Callable[[str, float], MotionClip] | None = None) -> MotionClip:
+    """``"npose:3,walk:20"`` — moves with durations in seconds, one continuous clip.
+
+    With ``recorded`` (a loader: path, rate → clip), an item ``bvh:FILE`` plays that take,
+    turned and moved to carry on from where the script is, entered through a blend of
+    ``BLEND_S`` from the pose before it (and left through another into the next move); a
+    script with a recorded take ends, holding its last frame, instead of looping."""
     clips: list[MotionClip] = []
     heading = heading_rad
     origin = np.zeros(3)
+    loops = True
     for n, item in enumerate(filter(None, (s.strip() for s in script.split(","))), start=1):
         name, _, secs = item.partition(":")
-        try:
-            duration = float(secs) if secs else 5.0
-        except ValueError:
-            raise MotionError(f"script item {n} ({item!r}): {secs!r} is not a number of "
-                              "seconds") from None
-        c = move(name.strip(), duration, rate_hz, model, heading)
-        root = c.root_m + np.array([origin[0], origin[1], 0.0])
-        clips.append(MotionClip(rate_hz, c.q, root, c.name))
+        if name.strip() == "bvh":
+            if recorded is None:
+                raise MotionError(f"script item {n} ({item!r}): a recorded take cannot be "
+                                  "played here")
+            c = _placed(recorded(secs, rate_hz), heading, origin)
+            loops = False
+        else:
+            try:
+                duration = float(secs) if secs else 5.0
+            except ValueError:
+                raise MotionError(f"script item {n} ({item!r}): {secs!r} is not a number of "
+                                  "seconds") from None
+            c = move(name.strip(), duration, rate_hz, model, heading)
+            c = MotionClip(rate_hz, c.q, c.root_m + np.array([origin[0], origin[1], 0.0]),
+                           c.name)
+        if clips and np.degrees(angle_between(clips[-1].q[-1], c.q[0])).max() > 0.5:
+            clips.append(_blend(clips[-1], c, BLEND_S))
+        clips.append(c)
         heading = _heading(c.q[-1, 0])
-        origin = root[-1]
+        origin = c.root_m[-1]
     if not clips:
         raise MotionError("empty motion script")
     return MotionClip(rate_hz, np.concatenate([c.q for c in clips]),
-                      np.concatenate([c.root_m for c in clips]), script)
+                      np.concatenate([c.root_m for c in clips]), script, loops)

@@ -62,30 +62,45 @@ def serve(router: Router, endpoint: Endpoint, *, duration_s: float | None = None
 
 
 def motion_source(spec: str, bvh_map: Path | None = None) -> Callable[[float], MotionClip]:
-    """``walk``, ``npose:3,walk:20`` (a script), or ``bvh:FILE`` → motion at any rate.
+    """``walk``, ``npose:3,walk:20`` (a script), ``bvh:FILE``, or a script with recorded takes
+    in it (``npose:3,magcal:20,npose:3,bvh:FILE``) → motion at any rate.
 
     Files are read and checked here, once, so a bad BVH fails before anything is served."""
-    if spec.startswith("bvh:"):
-        path = Path(spec[4:])
-        try:
-            text = path.read_text(encoding="utf-8", errors="strict")
-        except (OSError, UnicodeDecodeError) as e:
-            raise BvhError(f"{path}: cannot read ({e})") from None
-        bvh = parse_bvh(text, str(path))
-        jmap = JointMap.load(bvh_map) if bvh_map else JointMap.cmu()
-        base = bvh_motion(bvh, jmap)  # checks the map against the file
+    jmap = JointMap.load(bvh_map) if bvh_map else JointMap.cmu()
+    takes: dict[str, MotionClip] = {}
+
+    def load(path_text: str) -> MotionClip:
+        if path_text not in takes:
+            path = Path(path_text)
+            try:
+                text = path.read_text(encoding="utf-8", errors="strict")
+            except (OSError, UnicodeDecodeError) as e:
+                raise BvhError(f"{path}: cannot read ({e})") from None
+            takes[path_text] = bvh_motion(parse_bvh(text, str(path)), jmap)  # checks the map
+        return takes[path_text]
+
+    items = [s.strip() for s in spec.split(",") if s.strip()]
+    if len(items) == 1 and items[0].startswith("bvh:"):
+        base = load(items[0][4:])
 
         def from_bvh(rate_hz: float) -> MotionClip:
             return base.resample(rate_hz)
         return from_bvh
     script = spec if (":" in spec or "," in spec) else f"{spec}:30"
     for item in script.split(","):
-        name = item.split(":")[0].strip()
-        if name and name not in MOVES:
+        name, _, rest = item.partition(":")
+        name = name.strip()
+        if name == "bvh":
+            load(rest)
+        elif name and name not in MOVES:
             raise MotionError(f"unknown motion {name!r}; choose from {', '.join(MOVES)}, a "
                               "script such as npose:3,walk:20, or bvh:FILE")
-    build_script(script, 60.0)  # fail now, not when the host sets a rate
+
+    def recorded(path_text: str, rate_hz: float) -> MotionClip:
+        return load(path_text).resample(rate_hz)
+
+    build_script(script, 60.0, recorded=recorded)  # fail now, not when the host sets a rate
 
     def from_script(rate_hz: float) -> MotionClip:
-        return build_script(script, rate_hz)
+        return build_script(script, rate_hz, recorded=recorded)
     return from_script

@@ -24,6 +24,7 @@ __all__ = [
     "MagCalibration",
     "SensorToSegment",
     "facing_from_poses",
+    "fit_hard_iron",
     "fit_magnetometer",
     "gyro_bias",
     "heading_of",
@@ -96,6 +97,17 @@ class MagCalibration:
         return self.residual_pct < 2.0 and self.coverage > 0.3
 
 
+def _mag_samples(mag_raw: npt.ArrayLike, min_samples: int) -> Array:
+    """The finite rows of a (T, 3) sweep, at least ``min_samples`` of them."""
+    m = np.asarray(mag_raw, np.float64)
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise CalibrationError(f"magnetometer samples must be (T, 3), got {m.shape}")
+    m = m[np.all(np.isfinite(m), axis=1)]
+    if m.shape[0] < min_samples:
+        raise CalibrationError(f"need at least {min_samples} finite samples, got {m.shape[0]}")
+    return m
+
+
 def fit_magnetometer(mag_raw: npt.ArrayLike, field_ut: float | None = None,
                      min_samples: int = 50) -> MagCalibration:
     """Hard- and soft-iron calibration from a rotation sweep, by an ellipsoid fit.
@@ -105,12 +117,7 @@ def fit_magnetometer(mag_raw: npt.ArrayLike, field_ut: float | None = None,
     scale is ``field_ut`` if given (the local field, say from a geomagnetic model), else the
     mean radius of the raw samples about the centre, so a good sensor stays near its own scale.
     """
-    m = np.asarray(mag_raw, np.float64)
-    if m.ndim != 2 or m.shape[1] != 3:
-        raise CalibrationError(f"magnetometer samples must be (T, 3), got {m.shape}")
-    m = m[np.all(np.isfinite(m), axis=1)]
-    if m.shape[0] < min_samples:
-        raise CalibrationError(f"need at least {min_samples} finite samples, got {m.shape[0]}")
+    m = _mag_samples(mag_raw, min_samples)
     # normalise for conditioning; undo afterwards
     c0 = m.mean(axis=0)
     s0 = float(np.sqrt(np.mean(np.sum((m - c0) ** 2, axis=1)))) or 1.0
@@ -144,6 +151,33 @@ def fit_magnetometer(mag_raw: npt.ArrayLike, field_ut: float | None = None,
     cov = dirs.T @ dirs / dirs.shape[0]  # a whole sphere gives I/3
     coverage = float(np.clip(3 * np.linalg.eigvalsh(cov).min(), 0, 1))
     return MagCalibration(hard, soft, float(scale), residual, coverage)
+
+
+def fit_hard_iron(mag_raw: npt.ArrayLike, min_samples: int = 20) -> MagCalibration:
+    """Hard iron only, by a sphere fit: for a sensor that cannot be turned through the whole
+    sphere (a thigh, the pelvis), whose samples fill only a band or a cap. Linear least squares
+    on ``|m|² = 2 m·c + (r² − |c|²)``, well posed once the directions span more than a circle;
+    the soft iron is left at the identity (its scale and skew stay in the field)."""
+    m = _mag_samples(mag_raw, min_samples)
+    c0 = m.mean(axis=0)
+    x = m - c0
+    a = np.column_stack([2 * x, np.ones(len(x))])
+    sol, _, rank, sv = np.linalg.lstsq(a, np.sum(x * x, axis=1), rcond=None)
+    if rank < 4 or sv[-1] < 1e-6 * sv[0]:
+        raise CalibrationError("the sweep is degenerate: turn the sensor through more "
+                               "directions")
+    centre = sol[:3]
+    r2 = sol[3] + centre @ centre
+    if not r2 > 0:
+        raise CalibrationError("the samples do not lie on a sphere")
+    radius = float(np.sqrt(r2))
+    hard = c0 + centre
+    v = m - hard
+    norms = np.linalg.norm(v, axis=1)
+    residual = float(np.sqrt(np.mean((norms / radius - 1.0) ** 2)) * 100)
+    dirs = v / norms[:, None]
+    coverage = float(np.clip(3 * np.linalg.eigvalsh(dirs.T @ dirs / len(dirs)).min(), 0, 1))
+    return MagCalibration(hard, np.eye(3), radius, residual, coverage)
 
 
 # -- sensor to segment -------------------------------------------------------------------------

@@ -225,6 +225,19 @@ class Ekf:
         for f in dataclasses.fields(s):
             getattr(s, f.name)[idx] = getattr(fresh, f.name)
 
+    def relearn_field(self, which: npt.ArrayLike) -> None:
+        """The magnetometer of these sensors (bool mask or indices) was just calibrated: forget
+        the field reference learned before, and open the heading's uncertainty, so the filter
+        takes its heading from the corrected field within a second instead of over minutes."""
+        idx = np.flatnonzero(np.asarray(which)) if np.asarray(which).dtype == bool \
+            else np.asarray(which, np.intp)
+        s = self.state
+        s.mag_ref_known[idx] = False
+        s.mag_disturbed_s[idx] = 0.0
+        s.p[idx, :3, :] = 0.0
+        s.p[idx, :, :3] = 0.0
+        s.p[idx, 0, 0] = s.p[idx, 1, 1] = s.p[idx, 2, 2] = self.params.max_angle_var
+
     def _init(self, idx: npt.NDArray[np.intp], acc: Array, mag: Array | None) -> None:
         s, p = self.state, self.params
         if mag is None or not np.all(np.isfinite(mag[idx])):

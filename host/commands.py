@@ -6,9 +6,12 @@ command                    changes?  what it does
 ``status``                 no        the daemon's status (as ``--stats-json`` writes it)
 ``metrics``                no        Prometheus text exposition
 ``help``                   no        the commands
-``calibrate npose|tpose``  yes       take the next sample as that pose (sensor-to-segment)
+``calibrate npose|tpose [S]`` yes    a guided pose calibration: what to do, a countdown of S
+                                    seconds (default 3), then the first still moment in that pose
 ``calibrate gyro [MS]``    yes       the router's gyro-bias calibration (100..65535 ms)
-``calibrate mag [MS]``     yes       the router's magnetometer calibration
+``calibrate mag [MS]``     yes       the router's magnetometer calibration (raw mode: the daemon's
+                                    own, from a fresh start, with the coverage still missing in
+                                    ``status``; MS is ignored)
 ``heading-reset``          yes       turn the body to face Unity's forward, tilt untouched
 =========================  ========  =====================================================
 
@@ -29,7 +32,7 @@ COMMANDS: dict[str, tuple[bool, str]] = {
     "status": (False, "status"),
     "metrics": (False, "metrics"),
     "help": (False, "help"),
-    "calibrate": (True, "calibrate npose|tpose|gyro [MS]|mag [MS]"),
+    "calibrate": (True, "calibrate npose|tpose [SECONDS]|gyro [MS]|mag [MS]"),
     "heading-reset": (True, "heading-reset"),
 }
 _DEFAULT_MS = {"gyro": 2000, "mag": 15000}
@@ -44,6 +47,7 @@ class Command:
     verb: str
     kind: str | None = None  #: calibrate's kind
     duration_ms: int | None = None  #: calibrate gyro|mag
+    countdown_s: float = 3.0  #: calibrate npose|tpose
 
     @property
     def changes_state(self) -> bool:
@@ -65,9 +69,15 @@ def parse(line: str) -> Command:
         raise CommandError(f"usage: {COMMANDS['calibrate'][1]}")
     kind = args[0]
     if kind in ("npose", "tpose"):
-        if len(args) > 1:
-            raise CommandError(f"calibrate {kind} takes no duration")
-        return Command(verb, kind)
+        if len(args) > 2:
+            raise CommandError(f"usage: calibrate {kind} [SECONDS]")
+        try:
+            countdown = float(args[1]) if len(args) > 1 else 3.0
+        except ValueError:
+            raise CommandError(f"countdown {args[1]!r} is not a number of seconds") from None
+        if not 0 <= countdown <= 60:
+            raise CommandError("countdown must be 0..60 s")
+        return Command(verb, kind, countdown_s=countdown)
     if kind in _DEFAULT_MS:
         if len(args) > 2:
             raise CommandError(f"usage: calibrate {kind} [MS]")
@@ -89,7 +99,7 @@ class Controllable(Protocol):
 
     def metrics(self) -> str: ...
 
-    def calibrate_pose(self, kind: str) -> str: ...
+    def calibrate_pose(self, kind: str, countdown_s: float) -> str: ...
 
     def calibrate_router(self, kind: str, duration_ms: int) -> str: ...
 
@@ -118,7 +128,7 @@ def execute(target: Controllable, line: str, authorised: bool = True) -> str:
             return json.dumps({"ok": target.heading_reset()})
         assert cmd.kind is not None
         if cmd.duration_ms is None:
-            return json.dumps({"ok": target.calibrate_pose(cmd.kind)})
+            return json.dumps({"ok": target.calibrate_pose(cmd.kind, cmd.countdown_s)})
         return json.dumps({"ok": target.calibrate_router(cmd.kind, cmd.duration_ms)})
     except (ValueError, RuntimeError) as e:
         return json.dumps({"error": str(e)})

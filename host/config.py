@@ -15,6 +15,7 @@ bvh_names = "mixamo"
 capture = "take.slcap"
 euler_csv = "take.csv"
 poses = "take.npz"
+calibration = "/srv/studio/suitlink-calibration.json"
 control = "127.0.0.1:9751"
 status_every = 5
 stats_json = "status.json"
@@ -55,6 +56,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "capture": (str, "raw capture file"),
     "euler_csv": (str, "Euler CSV file"),
     "poses": (str, "pose take file (.npz)"),
+    "calibration": (str, "calibration file, or \"none\""),
     "control": (str, "control socket HOST:PORT or unix:PATH"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),

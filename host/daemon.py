@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from ..formats.calfile import CalibrationFileError, load_calibrations, save_calibrations
 from ..formats.capture import CaptureWriter
-from ..fusion.skeleton import BodyModel
+from ..fusion.skeleton import SENSOR_NAMES, BodyModel
 from ..protocol import OrientationFrame, RawFrame
 from ..protocol.catalogue import (
     Calibrate,
@@ -85,6 +86,7 @@ class DaemonConfig:
     capture: Path | None = None
     euler_csv: Path | None = None
     poses: Path | None = None  #: the pose take file (.npz)
+    calibration_file: Path | None = None  #: magnetometer calibrations per router (formats/calfile)
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
     control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
     control_max_clients: int = 16
@@ -132,6 +134,12 @@ class Daemon:
         self.sensor_health: dict[int, dict[str, Any]] = {}  #: from the router's STATUS
         self.last_pose: Pose | None = None
         self.link_error: str | None = None  #: why the link is down, while it is
+        #: the calibration file: its path, the router it was read for, what was loaded and saved
+        self.calfile: dict[str, Any] = {
+            "path": None if config.calibration_file is None else str(config.calibration_file),
+            "serial": None, "loaded": 0, "saved": 0, "error": None}
+        self._cal_pending: set[int] = set()
+        self._cal_saved_at = -1e9
         listeners: list[Listener] = list(self._make_outputs(config))
         self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps,
                                     config.bvh_names) if config.record_bvh is not None else None
@@ -251,6 +259,7 @@ class Daemon:
                 self.errors.append(f"{now:.2f}s {e}")
             else:
                 self.dispatcher.configure(ev.info.rate_hz, now)
+                self._load_calibrations(ev.info.serial, now)
         elif isinstance(ev, DeviceRebooted):
             self.stats.reboots_seen += 1
             self.pipeline.restart()
@@ -275,6 +284,8 @@ class Daemon:
         self.stats.frames += 1
         pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
                                   arrival, want_pose=want_pose)
+        if self.pipeline.mag_accepted or self._cal_pending:
+            self._save_calibrations(now)
         if pose is None:
             return
         self.stats.poses += 1
@@ -287,17 +298,64 @@ class Daemon:
             if self.recorder is not None and d.name == self.recorder.name:
                 self.recorder = None
 
+    # -- the calibration file ------------------------------------------------------------------
+
+    def _load_calibrations(self, serial: int, now: float) -> None:
+        """The stored magnetometer calibrations of this router, for the sensors this run has not
+        calibrated yet."""
+        path = self.config.calibration_file
+        if path is None or serial == self.calfile["serial"]:
+            return
+        self.calfile.update(serial=serial, loaded=0, error=None)
+        try:
+            stored = load_calibrations(path, serial)
+        except CalibrationFileError as e:
+            self.calfile["error"] = str(e)
+            self.errors.append(f"{now:.2f}s {e}")
+            return
+        mc = self.pipeline.magcal
+        for slot, cal in stored.items():
+            if slot < mc.n and not mc.calibrated[slot]:
+                mc.load(slot, cal)
+                self.calfile["loaded"] += 1
+
+    def _save_calibrations(self, now: float, force: bool = False) -> None:
+        """Write the sensors calibrated since the last write: at most every 2 s while a routine
+        improves them fit after fit, and at the end."""
+        self._cal_pending.update(self.pipeline.mag_accepted)
+        self.pipeline.mag_accepted.clear()
+        path, serial = self.config.calibration_file, self.calfile["serial"]
+        if path is None or serial is None or not self._cal_pending or \
+                (not force and now - self._cal_saved_at < 2.0):
+            return
+        mc = self.pipeline.magcal
+        cals = {s: c for s in sorted(self._cal_pending)
+                if (c := mc.state[s].calibration) is not None}
+        self._cal_pending.clear()
+        self._cal_saved_at = now
+        try:
+            save_calibrations(path, serial, cals, SENSOR_NAMES)
+            self.calfile["saved"] += len(cals)
+        except CalibrationFileError as e:
+            self.calfile["error"] = str(e)
+            self.errors.append(f"{now:.2f}s {e}")
+
     # -- what the control language acts on -------------------------------------------------------
 
     def command(self, line: str, authorised: bool = True) -> str:
         """One control command (see :mod:`.commands`); returns the reply line."""
         return commands.execute(self, line, authorised)
 
-    def calibrate_pose(self, kind: str) -> str:
-        self.pipeline.request_calibration(kind)
-        return f"{kind} taken at the next sample"
+    def calibrate_pose(self, kind: str, countdown_s: float = 0.0) -> str:
+        return self.pipeline.request_calibration(kind, countdown_s)
 
     def calibrate_router(self, kind: str, duration_ms: int) -> str:
+        if kind == "mag" and self.config.output_mode is OutputMode.RAW:
+            # the daemon fuses, so it calibrates: the routine starts afresh
+            self.pipeline.magcal.restart()
+            return ("magnetometer calibration: turn every limb through every direction (bow, "
+                    "lean, swing the arms, raise each knee, turn round); see 'status' for what "
+                    "each sensor still needs")
         if self.link is None or self.session.state is not HostState.STREAMING:
             raise RuntimeError("no router connected")
         k = CalibrationKind.GYRO_BIAS if kind == "gyro" else CalibrationKind.MAGNETOMETER
@@ -362,6 +420,10 @@ class Daemon:
             "bvh_frames": self.recorder.frames if self.recorder is not None else None,
             "recent_errors": list(self.errors)[-5:],
             "calibration": self.calibration,
+            "pose_calibration": self.pipeline.quality,
+            "pose_refreshes": self.pipeline.plan.refreshes,
+            "magnetometers": self._mag_states(),
+            "calibration_file": self.calfile,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
             "control": None if self.control is None else {
@@ -374,11 +436,27 @@ class Daemon:
         pl = self.pipeline
         if pl.refused_info is not None:
             return "no usable device info"
+        plan = pl.plan.words(self.last_pose.device_time_us if self.last_pose else None)
+        if plan:
+            return plan
         if pl.s2s is not None:
             return "calibrated"
         if pl.calibration_error is not None:
             return f"calibration failed: {pl.calibration_error}"
         return "waiting for the N-pose"
+
+    def _mag_states(self) -> list[dict[str, Any]]:
+        """Per sensor: the magnetometer calibration in use (and where from), and while it is
+        being collected, the cells filled and the axes the field has not been along yet."""
+        out = []
+        for st in self.pipeline.magcal.state:
+            c = st.calibration
+            out.append({"calibrated": c is not None, "source": st.source or None,
+                        "hard_iron_ut": None if c is None else np.round(c.hard_iron_ut, 2).tolist(),
+                        "residual_pct": None if c is None else round(c.residual_pct, 2),
+                        "coverage": None if c is None else round(c.coverage, 2),
+                        "cells": st.cells, "missing": st.missing, "refused": st.refused or None})
+        return out
 
     def _sensor_states(self) -> list[str]:
         """Per sensor: ok, lost (not seen for 0.5 s), stale, invalid (its value was refused),
@@ -405,6 +483,7 @@ class Daemon:
         return out
 
     def close(self) -> None:
+        self._save_calibrations(self.clock(), force=True)
         self.reader.close()
         if self.control is not None:
             self.control.close()

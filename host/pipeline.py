@@ -5,10 +5,12 @@ all 17 sensors in one vectorised step; ORIENTATION_FRAMEs: the router ran it) an
 :class:`Pose` per sample: the 23 segments' global and local rotations and the root position,
 in ENU and in Unity's frame. The root position comes from the feet (the lower foot on the
 floor and not sliding, :mod:`suitlink.fusion.translation`), starting at the origin at each
-calibration. Calibration: the first ``auto_calibrate_s`` seconds of stream are taken as an
-N-pose (the emulator's scripts and the usual studio routine start so) unless a calibration is
-requested explicitly; until then poses carry ``calibrated=False`` and the
-sensors' orientations stand in for the segments'.
+calibration. Calibration (:mod:`.posecal`): the first still moment ``auto_calibrate_s`` or more
+into the stream is taken as an N-pose (the emulator's scripts and the usual studio routine start
+so), a requested one waits for stillness in its pose, and once a magnetometer calibration is
+accepted (:mod:`suitlink.fusion.magcal`, fed every raw sample) the next still N-pose refreshes
+it; until the first, poses carry ``calibrated=False`` and the sensors' orientations stand in
+for the segments'.
 
 The pipeline is the daemon's validation boundary: nothing non-finite leaves it. A DEVICE_INFO
 whose scales disagree with its ranges is refused (:class:`DeviceInfoError`, no poses until a
@@ -33,6 +35,7 @@ from ..fusion.calibration import (
     pose_orientations,
 )
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
+from ..fusion.magcal import OnlineMagCal
 from ..fusion.quaternion import mul, rotate
 from ..fusion.skeleton import (
     SENSOR_NAMES,
@@ -46,6 +49,7 @@ from ..fusion.skeleton import (
 from ..fusion.translation import FootContact
 from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
+from .posecal import CalibrationPlan, Stillness, npose_tilts
 
 __all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "check_device_info"]
 
@@ -143,9 +147,15 @@ class Pipeline:
         self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
         self._q_sensors = np.tile([1.0, 0.0, 0.0, 0.0], (N, 1))
         self._last_us: int | None = None
-        self._first_us: int | None = None
-        self._calibrate_at_us: int | None = None
+        self._now_us = 0  #: the latest sample's device time
         self._pose: Literal["npose", "tpose"] = "npose"  #: the pose of the next calibration
+        self.plan = CalibrationPlan(auto_calibrate_s)
+        self.stillness = Stillness(N)
+        self.magcal = OnlineMagCal(N)
+        self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
+        self._frame_no = 0
+        self._mag_every = 1
+        self.quality: dict[str, object] = {}  #: of the latest pose calibration
         self.root_m = self.model.offsets_m[0].copy()  #: until calibrated: the N-pose height
         self.contact = FootContact(self.model)
         self.invalid = np.zeros(N, bool)  #: sensors whose latest sample was refused
@@ -170,15 +180,14 @@ class Pipeline:
         """After a link loss or a reboot: keep the calibration, forget the timing."""
         self._last_us = None
 
-    def request_calibration(self, pose: str = "npose") -> None:
-        """Take the next sample as an N-pose or T-pose (sensor-to-segment and heading)."""
-        if pose == "npose":
-            self._pose = "npose"
-        elif pose == "tpose":
-            self._pose = "tpose"
-        else:
+    def request_calibration(self, pose: str = "npose", countdown_s: float = 0.0) -> str:
+        """Calibrate in the N-pose or T-pose (sensor-to-segment and heading) at the first
+        still moment after ``countdown_s``; returns what to tell the subject."""
+        if pose not in ("npose", "tpose"):
             raise ValueError(f"unknown pose {pose!r}: npose or tpose")
-        self._calibrate_at_us = -1
+        if not (np.isfinite(countdown_s) and 0 <= countdown_s <= 60):
+            raise ValueError(f"countdown {countdown_s} s is outside 0..60 s")
+        return self.plan.ask("npose" if pose == "npose" else "tpose", self._now_us, countdown_s)
 
     def push(self, frame_msg: RawFrame | OrientationFrame, seq: int, device_time_us: int,
              host_time_s: float | None, arrival_s: float, want_pose: bool = True) -> Pose | None:
@@ -223,19 +232,28 @@ class Pipeline:
         st.saturated_samples += int(np.count_nonzero(status & SensorStatusBits.SATURATED))
         st.mag_disturbed_samples += int(np.count_nonzero(status & SensorStatusBits.MAG_DISTURBED))
         st.last_seen_us[present] = device_time_us
-        if self._first_us is None:
-            self._first_us = device_time_us
-        due = self._calibrate_at_us == -1 or (
-            self.s2s is None and device_time_us - self._first_us >= self.auto_calibrate_s * 1e6)
-        if due:
+        self._now_us = device_time_us
+        still_s = self.stillness.update(q, present, device_time_us)
+        s2s = self.s2s
+        due = self.plan.due(device_time_us, still_s, s2s is not None,
+                            None if s2s is None else
+                            lambda: npose_tilts(mul(self.reset_q, s2s.apply(q))))
+        if due is not None:
+            self._pose = due
+            # the quality figures: how still each sensor held, and how upright each segment
+            # stood by the calibration before this one
+            tilts = None if s2s is None else npose_tilts(mul(self.reset_q, s2s.apply(q)))
             try:
                 self.calibrate(q)
+                self.quality = {"pose": due, "device_time_us": device_time_us,
+                                "still_for_s": round(still_s, 2),
+                                "motion_deg": np.round(self.stillness.motion_deg, 2).tolist(),
+                                "tilt_deg": None if tilts is None else
+                                np.round(tilts, 1).tolist()}
             except CalibrationError as e:  # reported in the status; the automatic one retries
                 st.calibration_failures += 1
                 self.calibration_error = str(e)
-                self._calibrate_at_us = None
                 self._pose = "npose"
-                self._first_us = device_time_us
         if not want_pose:
             st.poses_skipped += 1
             return None
@@ -266,7 +284,6 @@ class Pipeline:
         self.s2s = SensorToSegment.from_pose(q, np.pi / 2, self._pose, body)
         self._pose = "npose"
         self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
-        self._calibrate_at_us = None
         self.calibration_error = None
         self.contact.reanchor((0.0, 0.0))
 
@@ -296,7 +313,6 @@ class Pipeline:
         self.s2s = SensorToSegment.from_pose(self._q_sensors, 0.0, "npose",
                                              np.asarray(q_segments17, np.float64))
         self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
-        self._calibrate_at_us = None
         self.contact.reanchor((0.0, 0.0))
 
     def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
@@ -321,5 +337,19 @@ class Pipeline:
             mag[absent] = np.nan
         # a sample whose reading hit full scale is not trusted, and the filter re-acquires after
         saturated = (status & SensorStatusBits.SATURATED).astype(bool) & present
+        # magnetometers: calibrated as the suit moves (fusion/magcal.py); a sensor whose new
+        # calibration was accepted takes its heading from the corrected field, and the next
+        # still N-pose refreshes the body calibration its old heading went into
+        # one sample in 25 ms is plenty for direction cells (and spares the rest)
+        self._mag_every = max(1, round(info.rate_hz / 40))
+        self._frame_no += 1
+        if self._frame_no % self._mag_every == 0:
+            self.magcal.feed(mag, present & ~saturated)
+        accepted = self.magcal.update()
+        if accepted:
+            self.ekf.relearn_field(np.array(accepted))
+            self.mag_accepted.extend(accepted)
+            self.plan.refresh_pending = True
+        mag = self.magcal.apply(mag)
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

@@ -1,4 +1,5 @@
-"""Test-wide settings: hypothesis profiles (CI=true selects the derandomised ``ci`` profile)."""
+"""Test-wide settings: hypothesis profiles (CI=true selects the derandomised ``ci`` profile),
+and a state directory of the run's own for the daemons the tests start."""
 
 from __future__ import annotations
 
@@ -12,3 +13,15 @@ settings.register_profile(
 )
 settings.register_profile("dev", deadline=None, max_examples=100)
 settings.load_profile("ci" if os.environ.get("CI") else os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+# Every daemon the tests start, in process or as a subprocess, keeps its calibration file in a
+# directory of this run, never in the user's ~/.local/state. The first process of the run makes
+# it (xdist's workers inherit the variable).
+if "SUITLINK_TEST_STATE" not in os.environ:
+    import atexit
+    import shutil
+    import tempfile
+
+    _state = tempfile.mkdtemp(prefix="suitlink-test-state-")
+    os.environ["SUITLINK_TEST_STATE"] = os.environ["XDG_STATE_HOME"] = _state
+    atexit.register(shutil.rmtree, _state, True)

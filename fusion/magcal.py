@@ -1,0 +1,224 @@
+"""Magnetometer hard- and soft-iron calibration while the suit is worn, for every sensor at once.
+
+Each sensor's raw field samples are kept one per direction cell: the sphere of field directions
+(in the sensor's frame) cut into :data:`CELLS` cells of equal area (8 bands of equal height ×
+16 sectors), the newest sample in each. Whenever a sensor has filled enough cells — a user's
+calibration routine (``magcal``: turning every limb through every direction) fills them in
+seconds; ordinary motion fills them slowly — its cells are fitted with an ellipsoid
+(:func:`~.calibration.fit_magnetometer`, one point per cell, so a direction held for minutes
+weighs no more than one swept past), or, where the directions do not cover enough of the sphere
+for one (a thigh, the pelvis: a body does not turn them upside down), with a sphere for the
+hard iron alone (:func:`~.calibration.fit_hard_iron`). A fit is accepted only if the field it
+implies is the earth's, undisturbed (a fit is tried when a few more cells have filled, or, to follow a
+changed environment, after ``refit_every`` samples):
+
+* the samples lie on the ellipsoid within ``max_residual_pct`` (a disturbance, iron moved near
+  the sensor during the sweep, bends them off it);
+* the field strength is within ``field_range_ut`` (the geomagnetic field is 22–67 µT
+  everywhere), and the hard iron within ``max_hard_iron_ut``;
+* the directions cover the sphere (``min_coverage``: three times the smallest eigenvalue of
+  the spread of the cells' directions about the fitted centre, 1 for a whole sphere, 0 for a
+  circle; ``min_sphere_coverage`` for the hard-iron fit);
+* the fit has settled: its hard iron within ``settle_ut`` of the previous attempt's (a few cells
+  in a band leave the centre along the band's axis loose, and a second look with more cells
+  shows it);
+* and for a sensor already calibrated, the new fit must explain the cells better than the one
+  in use does (judged on the same cells, so a calibration from an earlier room loses to one
+  from this room).
+
+A cell's sample is replaced by the newest in its direction, so a changed environment reaches
+the fit within the time it takes to sweep the sensor again. Sans-IO and clockless: the caller
+feeds samples and asks for :meth:`OnlineMagCal.update`; vectorised over the sensors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .calibration import CalibrationError, MagCalibration, fit_hard_iron, fit_magnetometer
+
+__all__ = ["BANDS", "CELLS", "SECTORS", "MagCalState", "OnlineMagCal", "cell_of"]
+
+Array = npt.NDArray[np.float64]
+BANDS, SECTORS = 8, 16
+CELLS = BANDS * SECTORS
+_AXES = ("+x", "−x", "+y", "−y", "+z", "−z")
+_AXIS_DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
+
+
+def cell_of(directions: npt.ArrayLike) -> npt.NDArray[np.intp]:
+    """Cell index (…) of unit vectors (…, 3): equal-height bands of z (equal area, as on any
+    sphere) times equal sectors of the azimuth."""
+    d = np.asarray(directions, np.float64)
+    band = np.clip(((d[..., 2] + 1.0) * 0.5 * BANDS).astype(np.intp), 0, BANDS - 1)
+    az = np.arctan2(d[..., 1], d[..., 0])
+    sector = np.clip(((az + np.pi) / (2 * np.pi) * SECTORS).astype(np.intp), 0, SECTORS - 1)
+    return band * SECTORS + sector
+
+
+_CENTRES = np.array([[np.sqrt(1 - z * z) * np.cos(a), np.sqrt(1 - z * z) * np.sin(a), z]
+                     for b in range(BANDS) for s in range(SECTORS)
+                     for z, a in [(-1 + (2 * b + 1) / BANDS,
+                                   -np.pi + (2 * s + 1) * np.pi / SECTORS)]])
+#: for each of the six axis directions, the cells within 45° of it
+_AXIS_CELLS = (np.cos(np.radians(45.0)) < _CENTRES @ _AXIS_DIRS.T).T
+
+
+@dataclass
+class MagCalState:
+    """One sensor's calibration, for the status view."""
+
+    calibration: MagCalibration | None = None
+    source: str = ""  #: "fit" (this run) or "file" (loaded), while calibrated
+    fits: int = 0  #: accepted fits this run
+    refused: str = ""  #: why the latest fit attempt was refused (empty: none refused)
+    cells: int = 0  #: direction cells holding a sample
+    missing: list[str] = field(default_factory=list)  #: axes the field has not been along yet
+
+
+class OnlineMagCal:
+    """Per sensor: direction cells, and the calibration in use."""
+
+    def __init__(self, n: int, *, min_cells: int = 32, min_coverage: float = 0.6,
+                 min_sphere_coverage: float = 0.05,
+                 max_residual_pct: float = 2.0, field_range_ut: tuple[float, float] = (15.0, 90.0),
+                 max_hard_iron_ut: float = 200.0, settle_ut: float = 1.0, new_cells: int = 3,
+                 refit_every: int = 500) -> None:
+        self.n = n
+        self.min_cells = min_cells
+        self.min_coverage = min_coverage
+        self.min_sphere_coverage = min_sphere_coverage
+        self.max_residual_pct = max_residual_pct
+        self.field_range_ut = field_range_ut
+        self.max_hard_iron_ut = max_hard_iron_ut
+        self.settle_ut = settle_ut
+        self._last_fit = np.full((n, 3), np.nan)  #: the previous attempt's hard iron
+        self.new_cells = new_cells  #: fit once this many cells have filled since the last try
+        self.refit_every = refit_every  #: ... or this many samples have come (fresher cells)
+        self.cells = np.full((n, CELLS, 3), np.nan)
+        self.filled = np.zeros((n, CELLS), bool)
+        self.state = [MagCalState() for _ in range(n)]
+        self._since_fit = np.zeros(n, np.int64)  #: samples since the last attempt
+        self._new = np.zeros(n, np.int64)  #: cells filled since the last attempt
+        self._hard = np.zeros((n, 3))
+        self._soft = np.tile(np.eye(3), (n, 1, 1))
+        self.calibrated = np.zeros(n, bool)
+
+    def restart(self, which: npt.ArrayLike | None = None) -> None:
+        """Empty the cells (all sensors, or a mask): a routine starting from scratch. The
+        calibration in use stays until a better one is fitted."""
+        w = slice(None) if which is None else np.asarray(which, bool)
+        self.cells[w] = np.nan
+        self.filled[w] = False
+        self._since_fit[w] = 0
+        self._new[w] = 0
+
+    def load(self, sensor: int, cal: MagCalibration) -> None:
+        """Use a calibration from elsewhere (the calibration file) until a better one is fitted."""
+        self._use(sensor, cal, "file")
+
+    def apply(self, mag_ut: npt.ArrayLike) -> Array:
+        """Calibrated field (n, 3) from raw samples (n, 3); uncalibrated sensors pass through."""
+        m = np.asarray(mag_ut, np.float64)
+        fixed: Array = np.einsum("nij,nj->ni", self._soft, m - self._hard)
+        return np.where(self.calibrated[:, None], fixed, m)
+
+    def feed(self, mag_ut: npt.ArrayLike, usable: npt.ArrayLike) -> None:
+        """Raw samples (n, 3) of this step; ``usable`` (n,) those to keep (present, finite,
+        not saturated)."""
+        m = np.asarray(mag_ut, np.float64)
+        if m.shape != (self.n, 3):
+            raise ValueError(f"expected ({self.n}, 3) field samples, got {m.shape}")
+        ok = np.asarray(usable, bool) & np.all(np.isfinite(m), axis=1)
+        if not ok.any():
+            return
+        # the direction about the current hard-iron estimate (zero until the first fit): a few
+        # µT against a field of 50 only nudge a sample between neighbouring cells
+        v = m[ok] - self._hard[ok]
+        norm = np.linalg.norm(v, axis=1)
+        good = norm > 1e-6
+        idx = np.flatnonzero(ok)[good]
+        c = cell_of(v[good] / norm[good, None])
+        self._new[idx] += ~self.filled[idx, c]
+        self.cells[idx, c] = m[idx]
+        self.filled[idx, c] = True
+        self._since_fit[idx] += 1
+
+    def update(self) -> list[int]:
+        """Fit the sensors that are due; returns those whose new calibration was accepted."""
+        due = np.flatnonzero((self._new >= self.new_cells) |
+                             (self._since_fit >= self.refit_every))
+        accepted = []
+        for s in due:
+            self._since_fit[s] = 0
+            self._new[s] = 0
+            st = self.state[s]
+            st.cells = int(self.filled[s].sum())
+            st.missing = [a for a, cells in zip(_AXES, _AXIS_CELLS, strict=True)
+                          if not self.filled[s, cells].any()]
+            if st.cells < self.min_cells:
+                continue
+            cells = self.cells[s, self.filled[s]]
+            why = ""
+            for fit, coverage in ((fit_magnetometer, self.min_coverage),
+                                  (fit_hard_iron, self.min_sphere_coverage)):
+                try:
+                    cal = fit(cells, min_samples=self.min_cells)
+                except CalibrationError as e:
+                    why = str(e)
+                    continue
+                why = self._refuse(cal, st.calibration, cells, coverage)
+                if not why:
+                    moved = float(np.linalg.norm(cal.hard_iron_ut - self._last_fit[s]))
+                    self._last_fit[s] = cal.hard_iron_ut
+                    if not moved <= self.settle_ut:  # nan the first time
+                        why = (f"not settled: the hard iron moved {moved:.1f} µT since the last "
+                               "fit")
+                    break
+            if why:
+                st.refused = why
+                continue
+            st.refused = ""
+            self._use(int(s), cal, "fit")
+            accepted.append(int(s))
+        return accepted
+
+    def _refuse(self, cal: MagCalibration, current: MagCalibration | None, cells: Array,
+                min_coverage: float) -> str:
+        lo, hi = self.field_range_ut
+        if cal.residual_pct > self.max_residual_pct:
+            return (f"samples {cal.residual_pct:.1f} % off the ellipsoid (at most "
+                    f"{self.max_residual_pct} %): a disturbed field during the sweep")
+        if not lo <= cal.field_ut <= hi:
+            return f"field of {cal.field_ut:.1f} µT is not the earth's ({lo}–{hi} µT)"
+        if float(np.linalg.norm(cal.hard_iron_ut)) > self.max_hard_iron_ut:
+            return f"hard iron of {np.linalg.norm(cal.hard_iron_ut):.0f} µT is implausible"
+        # the spread of the samples' own directions about the centre (a fitted ellipsoid can
+        # stretch a thin band of directions into a sphere: judge the data, not the fit)
+        d = cells - cal.hard_iron_ut
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        spread = float(np.clip(3 * np.linalg.eigvalsh(d.T @ d / len(d)).min(), 0, 1))
+        if spread < min_coverage:
+            return (f"directions cover {spread:.2f} of the sphere (at least "
+                    f"{min_coverage}): turn the sensor further")
+        if current is not None:
+            # the calibration in use, judged on the same cells (the environment may have changed
+            # since it was fitted): keep it unless the new fit explains them better
+            r = np.linalg.norm(current.apply(cells), axis=1) / current.field_ut - 1.0
+            in_use = float(np.sqrt(np.mean(r * r)) * 100)
+            if cal.residual_pct >= in_use - 0.05:
+                return (f"no better than the calibration in use ({cal.residual_pct:.2f} % "
+                        f"against {in_use:.2f} %)")
+        return ""
+
+    def _use(self, sensor: int, cal: MagCalibration, source: str) -> None:
+        self._hard[sensor] = cal.hard_iron_ut
+        self._soft[sensor] = cal.soft_iron
+        self.calibrated[sensor] = True
+        st = self.state[sensor]
+        st.calibration = cal
+        st.source = source
+        st.fits += source == "fit"

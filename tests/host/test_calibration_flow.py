@@ -1,0 +1,159 @@
+"""The calibration a user expects without typing a command: `emulate --motion
+npose:3,magcal:...,npose:4` and `host URL` — calibrated at the first still N-pose, the
+magnetometers calibrated from the routine, the body calibration refreshed at the next still
+N-pose, and the calibration file the next run starts from. Then the pieces: the guided
+calibration's words, and the calibration file's format and failures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from suitlink.emulator.motion import build_script
+from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.sim import SimulatedCable
+from suitlink.formats.calfile import CalibrationFileError, load_calibrations, save_calibrations
+from suitlink.fusion.calibration import MagCalibration
+from suitlink.fusion.quaternion import angle_between, conj, mul
+from suitlink.fusion.skeleton import SENSOR_SEGMENTS
+from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.host.posecal import CalibrationPlan
+from support.hosting import run_simulated
+
+pytestmark = pytest.mark.xdist_group("calibration-flow")
+RATE = 50
+SCRIPT = "npose:3,magcal:16,npose:4"  # the second N-pose from 19 s to 23 s
+
+
+def _errors_deg(router: Router, daemon: Daemon) -> np.ndarray | None:
+    """The latest pose against the truth of its sample, per sensed segment (heading included:
+    the output frame's yaw undone, as in the take file)."""
+    pose = daemon.last_pose
+    tr = router.truth
+    if pose is None or not pose.calibrated:
+        return None
+    i = int(np.searchsorted(np.asarray(tr["time_us"]), pose.device_time_us))
+    q_true = np.asarray(tr["q_segment"][i])[list(SENSOR_SEGMENTS)]
+    q_est = mul(conj(pose.world), pose.q_global)[list(SENSOR_SEGMENTS)]
+    return np.degrees(angle_between(q_est, q_true))
+
+
+@pytest.fixture(scope="module")
+def flow(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    calfile = tmp_path_factory.mktemp("cal") / "calibration.json"
+    router = Router(lambda r: build_script(SCRIPT, r),
+                    RouterConfig(rate_hz=RATE, seed=2, record_truth=True))
+    cable = SimulatedCable(router)
+    clock = [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    t, first, before = 0.0, None, None
+    while t < 23.0:
+        t = run_simulated(daemon, cable, clock, 0.25, start=t)
+        if first is None and daemon.pipeline.s2s is not None:
+            first = daemon.pipeline.quality
+        if 19.3 <= t < 19.6:
+            before = _errors_deg(router, daemon)  # in the N-pose, before the refresh
+    after = _errors_deg(router, daemon)
+    status = daemon.status()
+    daemon.close()
+    return {"router": router, "status": status, "first": first, "before": before,
+            "after": after, "calfile": calfile}
+
+
+def test_the_first_still_moment_is_the_first_calibration(flow: dict[str, object]) -> None:
+    first = flow["first"]
+    assert isinstance(first, dict) and first["pose"] == "npose"
+    assert 1.5e6 <= first["device_time_us"] - 0 < 3e6 and first["still_for_s"] >= 1.0
+
+
+def test_the_routine_calibrates_the_magnetometers(flow: dict[str, object]) -> None:
+    status = flow["status"]
+    router = flow["router"]
+    assert isinstance(status, dict) and isinstance(router, Router)
+    mags = status["magnetometers"]
+    done = [i for i, m in enumerate(mags) if m["calibrated"]]
+    assert len(done) >= 15, [m["refused"] for m in mags]
+    err = [np.linalg.norm(np.array(mags[i]["hard_iron_ut"]) - router.suit.hard_iron[i])
+           for i in done]
+    true = np.linalg.norm(router.suit.hard_iron[done], axis=1)
+    assert np.median(err) < 0.6 and np.median(err) < 0.25 * np.median(true)
+
+
+def test_the_next_still_n_pose_refreshes_the_body_calibration(flow: dict[str, object]) -> None:
+    status = flow["status"]
+    assert isinstance(status, dict)
+    assert status["pose_refreshes"] >= 1
+    at = status["pose_calibration"]["device_time_us"] / 1e6
+    assert 20.0 <= at <= 23.0  # in the second N-pose, once still
+    before, after = flow["before"], flow["after"]
+    assert isinstance(before, np.ndarray) and isinstance(after, np.ndarray)
+    # the first calibration carried the uncalibrated field's heading errors; the refreshed
+    # one, on calibrated magnetometers, does not
+    assert np.median(after) < 1.5 and np.median(after) < 0.5 * np.median(before)
+    assert status["calibration_state"] == "calibrated"
+
+
+def test_the_next_run_starts_from_the_calibration_file(flow: dict[str, object]) -> None:
+    status, router, calfile = flow["status"], flow["router"], flow["calfile"]
+    assert isinstance(status, dict) and isinstance(router, Router) and isinstance(calfile, Path)
+    data = json.loads(calfile.read_text())
+    serial = f"{router.session.info.serial:08x}"
+    assert data["format"] == "suitlink-calibration" and serial in data["routers"]
+    stored = data["routers"][serial]["sensors"]
+    assert len(stored) == sum(m["calibrated"] for m in status["magnetometers"])
+    # a new daemon, a new connection to the same router: calibrated from the file at once
+    router2 = Router(lambda r: build_script("npose:2", r), RouterConfig(rate_hz=RATE, seed=2))
+    cable, clock = SimulatedCable(router2), [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit2", rate_hz=RATE, calibration_file=calfile),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    run_simulated(daemon, cable, clock, 0.5)
+    mags = daemon.status()["magnetometers"]
+    daemon.close()
+    for slot, entry in stored.items():
+        assert mags[int(slot)]["source"] == "file"
+        np.testing.assert_allclose(mags[int(slot)]["hard_iron_ut"], entry["hard_iron_ut"],
+                                   atol=0.01)
+
+
+def test_a_guided_calibration_says_what_to_do_and_waits() -> None:
+    plan = CalibrationPlan(auto_calibrate_s=0.0, hold_s=1.0, timeout_s=5.0)
+    say = plan.ask("npose", 0, countdown_s=3.0)
+    assert "arms straight down" in say and "in 3 s" in say
+    assert plan.words(1_000_000).startswith("npose in 2 s")
+    upright, tilted = np.zeros(17), np.zeros(17)
+    tilted[4] = 80.0  # the right upper arm out to the side
+    assert plan.due(2_000_000, 5.0, True, lambda: upright) is None  # still counting down
+    assert plan.due(3_100_000, 0.2, True, lambda: upright) is None  # not still yet
+    assert plan.due(3_500_000, 2.0, True, lambda: tilted) is None  # still, not an N-pose
+    assert "RightUpperArm tilted 80°" in plan.words(3_500_000)
+    assert plan.due(3_600_000, 2.0, True, lambda: upright) == "npose"
+    plan.ask("tpose", 4_000_000)
+    assert plan.due(9_100_000, 0.0, True, None) is None  # never still within 5 s
+    assert plan.refused is not None and "no still pose within 5 s" in plan.refused
+
+
+def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_read(
+        tmp_path: Path) -> None:
+    path = tmp_path / "sub" / "cal.json"
+    cal = MagCalibration(np.array([1.0, 2.0, 3.0]), np.eye(3) * 1.01, 48.0, 0.5, 0.9)
+    save_calibrations(path, 0xBEEF, {3: cal})
+    save_calibrations(path, 0xCAFE, {0: cal})
+    assert set(json.loads(path.read_text())["routers"]) == {"0000beef", "0000cafe"}
+    got = load_calibrations(path, 0xBEEF)
+    assert list(got) == [3]
+    np.testing.assert_allclose(got[3].hard_iron_ut, cal.hard_iron_ut)
+    assert load_calibrations(path, 0x1234) == {}
+    assert load_calibrations(tmp_path / "none.json", 1) == {}
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(CalibrationFileError, match="not JSON"):
+        save_calibrations(bad, 1, {0: cal})
+    assert bad.read_text() == "{not json"  # never overwritten
+    bad.write_text(json.dumps({"format": "suitlink-calibration", "version": 1, "routers": {
+        "00000001": {"sensors": {"2": {"hard_iron_ut": [1, 2]}}}}}))
+    with pytest.raises(CalibrationFileError, match="sensor 2"):
+        load_calibrations(bad, 1)
