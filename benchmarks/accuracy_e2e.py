@@ -1,21 +1,23 @@
 """End-to-end accuracy: real human motion through the emulated suit and the daemon, scored
 against the emulator's ground truth.
 
-The emulator plays ../shared/data/bvh (CMU subject 131, "start, walk, stop"; a procedural walk
-if ../shared is absent) through its realistic sensor model (mounting offsets, noise, biases,
-scale and misalignment errors, quantisation) at 100 Hz; the daemon (:class:`Daemon`, in
-simulated time over a mem:// cable) fuses, calibrates and builds the skeleton. Calibration: one
-static instant 2.5 s into the stream, at which the true pose is given to the daemon (what an
-N-pose does in the studio, with the pose known exactly); the take is preceded by 3 s of standing
-still in its first pose, as a subject stands before a take. Then every pose the daemon produces
-is scored against the truth of the same sample: per sensed segment, RMSE and max of the rotation
-angle between estimate and truth (absolute, heading included), and the mean over segments.
+The emulator plays ../shared/data/bvh (CMU subject 131, "start, walk, stop") and a procedural
+take through its realistic sensor model (mounting offsets, noise, biases, hard and soft iron,
+scale and misalignment errors, quantisation) at 100 Hz, each after the studio routine
+``npose:3,magcal:20,npose:3``; the daemon (:class:`Daemon`, in simulated time over a mem://
+cable) fuses, calibrates and builds the skeleton with no help from the truth: its first
+calibration at the first still moment, its magnetometers from the routine, the body calibration
+refreshed at the second N-pose (as a subject facing north, the emulator's default). Then every
+pose of the take is scored against the truth of the same sample: per sensed segment, RMSE and
+max of the rotation angle between estimate and truth (absolute, heading included), and the
+mean over segments.
 
 Beside it, in the same run: VQF (the ``vqf`` package, default parameters, one instance per
 sensor) and our fixed-point twin (the router's on-device filter) on exactly the samples the
-daemon received (tapped off the cable), calibrated the same way at the same instant
-(``SensorToSegment.from_pose`` against the true pose), their segments
-derived by the same skeleton code; and the seed system's published figures, which measured
+daemon received (tapped off the cable), their magnetometers corrected by the calibrations the
+daemon ended with (from the first sample), calibrated as the daemon was at the same instant
+(``SensorToSegment.from_pose``, an N-pose facing north), their segments derived by the same
+skeleton code; and the seed system's published figures, which measured
 forwarding only (the error between the BVH it sent and the bones Unity showed): max 1.0089°,
 RMSE 0.3885°.
 TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on every motion, and at
@@ -43,7 +45,7 @@ from suitlink.formats.bvh import Bvh
 from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
-from suitlink.fusion.quaternion import angle_between, conj, rotate
+from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import (
     SEGMENTS,
     SENSOR_SEGMENTS,
@@ -58,15 +60,12 @@ from suitlink.protocol.catalogue import SensorStatusBits
 BVH = Path(__file__).resolve().parents[2] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
 RATE = 100
 LEG_FRACTION = 0.245 + 0.246  # the body model's thigh and shank, as fractions of height
-HOLD_S = 3.0  # the subject stands still in the first BVH pose before the take
-CAL_S = 2.5  # calibration instant, inside the still period
-
-
-SCRIPT = "npose:3,walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
-
-
-#: the procedural script's phases for the translation figures: (name, start s, end s)
-SCRIPT_PHASES = (("standing", 0.0, 3.0), ("walk", 3.0, 13.0), ("squat", 17.0, 23.0))
+#: the studio routine before every take: an N-pose, the magnetometer routine, an N-pose again
+ROUTINE = "npose:3,magcal:20,npose:3"
+TAKE_S = 26.0  #: where the take starts, after the routine (the scoring starts there)
+SCRIPT = "walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
+#: the procedural take's phases for the translation figures: (name, start s, end s) in it
+SCRIPT_PHASES = (("walk", 0.0, 10.0), ("squat", 14.0, 20.0))
 
 
 def subject_height(bvh: Bvh, jmap: JointMap) -> float:
@@ -88,14 +87,18 @@ def motions() -> list[tuple[Callable[[float], MotionClip], str, float, tuple[Any
         jmap = JointMap.cmu()
         bvh = parse_bvh(BVH.read_text(), str(BVH))
         base = bvh_motion(bvh, jmap)
-        out.append(((lambda r: base.resample(r).with_hold(HOLD_S)),
-                    f"BVH {BVH.name} ({base.duration_s:.1f} s, after {HOLD_S:.0f} s standing "
-                    "still)", subject_height(bvh, jmap),
-                    (("standing", 0.0, HOLD_S), ("take", HOLD_S, HOLD_S + base.duration_s))))
+        script = f"{ROUTINE},bvh:{BVH}"
+        height = subject_height(bvh, jmap)
+        body = BodyModel.from_height(height)  # the routine done by the take's subject
+        out.append(((lambda r: build_script(script, r, body, recorded=lambda _p, rr:
+                                            base.resample(rr))),
+                    f"BVH {BVH.name} ({base.duration_s:.1f} s, after the routine {ROUTINE} "
+                    "and a 1 s blend into its first pose)", height,
+                    (("take", 1.0, 1.0 + base.duration_s),)))
     else:
         print(f"(no {BVH}: the CMU take is skipped; check out ../shared beside the repository)")
-    out.append(((lambda r: build_script(SCRIPT, r)), f"procedural {SCRIPT}", 1.75,
-                SCRIPT_PHASES))
+    out.append(((lambda r: build_script(f"{ROUTINE},{SCRIPT}", r)),
+                f"procedural {SCRIPT}, after the routine {ROUTINE}", 1.75, SCRIPT_PHASES))
     return out
 
 
@@ -122,21 +125,24 @@ class Tap:
         self.link.close()
 
 
-def other_filter_segments(tap: Tap, seqs: list[int], cal_seq: int, q_true_cal: np.ndarray,
-                          which: str) -> np.ndarray:
+def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
+                          fixed: np.ndarray, which: str) -> np.ndarray:
     """VQF per sensor, or our fixed-point twin for all 17, over the tapped samples (in arrival
-    order), calibrated at ``cal_seq`` against the true pose; returns the 23 segments'
-    orientations for each of ``seqs``."""
+    order), given the magnetometer samples exactly as the daemon's filter got them (``fixed``,
+    (T, 17, 3) µT: calibrated as the routine went) and calibrated as the daemon was: at each of
+    ``cal_seqs`` (seq, facing), as an N-pose facing that way, each calibration serving the
+    samples after it; returns the 23 segments' orientations for each of ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
     counts = np.array([tap.frames[q][1] for q in order])  # (T, 17, 9)
     info = default_device_info(RATE)
+    counts[..., 6:9] = np.round(fixed / info.mag_lsb_ut)
     q = np.empty((len(order), 17, 4))
     if which == "vqf":
         from vqf import VQF
 
         acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
         gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
-        mag = counts[..., 6:9] * info.mag_lsb_ut
+        mag = fixed
         for s in range(17):
             out = VQF(1.0 / RATE).updateBatch(np.ascontiguousarray(gyr[:, s]),
                                               np.ascontiguousarray(acc[:, s]),
@@ -150,8 +156,14 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seq: int, q_true_cal: n
             twin.step(c[k, :, 3:6], c[k, :, 0:3], c[k, :, 6:9], round(1e6 / RATE))
             q[k] = twin.quaternion()
     at = {seq: i for i, seq in enumerate(order)}
-    s2s = SensorToSegment.from_pose(q[at[cal_seq]], 0.0, "npose", q_true_cal)
-    return np.array([segments_from_sensors(s2s.apply(q[at[seq]])) for seq in seqs])
+    cals = [(at[c], SensorToSegment.from_pose(q[at[c]], facing, "npose"))
+            for c, facing in cal_seqs]
+    out = []
+    for seq in seqs:
+        k = at[seq]
+        s2s = [s for start, s in cals if start <= k][-1]
+        out.append(segments_from_sensors(s2s.apply(q[k])))
+    return np.array(out)
 
 
 def main() -> None:
@@ -178,17 +190,16 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
         taps.append(Tap(cable.factory(url, **kw)))
         return taps[-1]
 
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, auto_calibrate_s=1e9,
-                                 height_m=height_m),
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
+    daemon.pipeline.mag_tap = []  # the magnetometer samples as its filter gets them
+    calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
     sat: dict[int, np.ndarray] = {}  # per scored pose: which sensors' samples saturated
     est_seq: dict[int, int] = {}
     est_root: dict[int, np.ndarray] = {}  # in the truth's frame (the output frame's yaw undone)
-    calibrated_at = None
     t = 0.0
-    first_us = None
     while t < duration + 1.0:
         t += 0.005
         clock[0] = t
@@ -196,43 +207,52 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
         before = daemon.last_pose
         daemon.step(t)
         pose = daemon.last_pose
-        if pose is None or pose is before:
+        if pose is None or pose is before or not pose.calibrated:
             continue
+        q = daemon.pipeline.quality
+        if not calibrations or calibrations[-1][0] != q["device_time_us"]:
+            calibrations.append((int(q["device_time_us"]),  # type: ignore[call-overload]
+                                 np.radians(float(q["facing_deg"]))))  # type: ignore[arg-type]
         truth = router.truth
         if len(seq_index) < len(truth["seq"]):
             for i in range(len(seq_index), len(truth["seq"])):
                 seq_index[int(truth["seq"][i])] = i  # type: ignore[call-overload]
-        first_us = pose.device_time_us if first_us is None else first_us
         i = seq_index.get(pose.seq)
-        if i is None:
-            continue
-        q_true = np.asarray(truth["q_segment"][i])
-        if calibrated_at is None and pose.device_time_us - first_us >= CAL_S * 1e6:
-            daemon.pipeline.calibrate_to(q_true[list(SENSOR_SEGMENTS)])
-            calibrated_at = pose.seq
-            cal_truth = q_true[list(SENSOR_SEGMENTS)]
-            continue
-        if calibrated_at is not None:
-            est[i] = pose.q_global
-            est_seq[i] = pose.seq
-            est_root[i] = rotate(conj(pose.world), pose.root_m)
-            sat[i] = (pose.status & SensorStatusBits.SATURATED) != 0
+        if i is None or (pose.device_time_us - int(truth["time_us"][0])) / 1e6 < TAKE_S:
+            continue  # the routine is not scored: the take after it is
+        est[i] = mul(conj(pose.world), pose.q_global)  # the truth's frame
+        est_seq[i] = pose.seq
+        est_root[i] = rotate(conj(pose.world), pose.root_m).reshape(3)
+        sat[i] = (pose.status & SensorStatusBits.SATURATED) != 0
+    # the daemon's own calibrations (the first, and the refreshes), and the magnetometer samples
+    # as its filter got them: VQF and the twin get the same
+    by_time = {us: seq for seq, (us, _, _) in taps[0].frames.items()}
+    cal_seqs = [(by_time[us], facing) for us, facing in calibrations]
+    mags = daemon.pipeline.magcal
+    sphere = sum(st.calibration is not None and np.allclose(st.calibration.soft_iron, np.eye(3))
+                 for st in mags.state)
+    print(f"daemon's calibration: {sum(mags.calibrated)}/17 magnetometers ({sphere} hard iron "
+          "only), body calibrated in the N-pose at " +
+          ", ".join(f"{(us - int(router.truth['time_us'][0])) / 1e6:.2f} s"
+                    for us, _ in calibrations))
     idx = sorted(est)
     q_est = np.array([est[i] for i in idx])
     q_true = np.array([router.truth["q_segment"][i] for i in idx])
     err = np.degrees(angle_between(q_est, q_true))  # (T, 23)
-    assert len(taps) == 1 and calibrated_at is not None, "one connection, calibrated"
+    assert len(taps) == 1 and calibrations, "one connection, calibrated"
     scored = [est_seq[i] for i in idx]
-    q_vqf = other_filter_segments(taps[0], scored, calibrated_at, cal_truth, "vqf")
+    fed = np.array([m for _, m in daemon.pipeline.mag_tap or []])
+    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, "vqf")
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
-    q_fix = other_filter_segments(taps[0], scored, calibrated_at, cal_truth, "fixed")
+    q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, "fixed")
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)
     rmse = np.sqrt(np.mean(err ** 2, axis=0))
     mx = err.max(axis=0)
-    print(f"motion: {name}; {len(idx)} scored poses at {RATE} Hz after calibration at {CAL_S} s\n")
+    print(f"motion: {name}; {len(idx)} scored poses at {RATE} Hz, the take after the "
+          "routine\n")
     print(f"{'segment':16s}{'RMSE °':>9s}{'max °':>9s}{'VQF RMSE °':>12s}{'VQF max °':>11s}")
     for s in sensed:
         print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}{rmse_vqf[s]:>12.2f}"
@@ -285,7 +305,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     moved = translation(np.array([est_root[i] for i in idx]),
                         np.array([router.truth["root_m"][i] for i in idx]), q_est, q_true,
                         (np.array([router.truth["time_us"][i] for i in idx]) -
-                         router.truth["time_us"][0]) / 1e6, phases,
+                         router.truth["time_us"][0]) / 1e6 - TAKE_S, phases,
                         height_m)
     print("\nseed system (forwarding only, not fusion): RMSE 0.3885°, max 1.0089°")
     verdict = "met" if in_range_rmse <= 1.0 else f"MISSED by {in_range_rmse - 1.0:.2f}°"
@@ -307,12 +327,11 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
 
 def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np.ndarray,
                 t_s: np.ndarray, phases: tuple[Any, ...], height_m: float) -> dict[str, Any]:
-    """Root translation against the truth's (``t_s``: seconds from the stream's start, which the
-    phases use): horizontal drift per metre walked (both start from
-    the calibration instant), pelvis height error (its change since calibration, which does not
-    depend on where the take's skeleton puts its hip joint), and the feet: each foot's lowest
-    point, estimated (our pose, our root) against true (the true pose on the true root, through
-    our body model), also as the change since calibration."""
+    """Root translation against the truth's (``t_s``: seconds from the take's start, which the
+    phases use): horizontal drift per metre walked (both from the first scored sample), and per
+    phase the pelvis height error and each foot's lowest point, estimated (our pose, our root)
+    against true (the true pose on the true root, through our body model), both as changes from
+    the phase's first sample."""
     model = BodyModel.from_height(height_m)
     d_est, d_true = est - est[0], true - true[0]
     # the distance walked along the truth's path at 4 Hz (the pelvis' sway and the optical
@@ -322,12 +341,10 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
     walked = np.interp(np.arange(len(true)), np.arange(0, len(true), step),
                        np.concatenate([[0.0], np.cumsum(path)]))
     err_xy = np.linalg.norm(d_est[:, :2] - d_true[:, :2], axis=1)
-    err_z = d_est[:, 2] - d_true[:, 2]
     feet = []
     for q, root in ((q_est, est), (q_true, true)):
         pts = contact_points(q, model) + root[:, None, :]
-        low = np.stack([pts[:, 0:2, 2].min(axis=1), pts[:, 2:4, 2].min(axis=1)], axis=1)
-        feet.append(low - low[0])  # from the calibration instant, as for the pelvis
+        feet.append(np.stack([pts[:, 0:2, 2].min(axis=1), pts[:, 2:4, 2].min(axis=1)], axis=1))
     out: dict[str, Any] = {"walked_m": float(walked[-1]),
                            "drift_m": float(err_xy[-1]),
                            "drift_pct": float(100 * err_xy[-1] / max(walked[-1], 1e-9))}
@@ -341,9 +358,13 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
         w = (t_s >= a) & (t_s < b)
         if not w.any():
             continue
-        z = float(np.sqrt(np.mean(err_z[w] ** 2)))
-        zmax = float(np.abs(err_z[w]).max())
-        foot = float(np.abs(feet[0][w] - feet[1][w]).max())
+        # heights as changes from the phase's first sample: where a take's skeleton puts its
+        # hip joint is not our pelvis, and a recorded take starts after a blend
+        k = int(np.flatnonzero(w)[0])
+        err_z = (est[w, 2] - est[k, 2]) - (true[w, 2] - true[k, 2])
+        z = float(np.sqrt(np.mean(err_z ** 2)))
+        zmax = float(np.abs(err_z).max())
+        foot = float(np.abs((feet[0][w] - feet[0][k]) - (feet[1][w] - feet[1][k])).max())
         out[phase] = {"pelvis_height_rmse_m": z, "pelvis_height_max_m": zmax,
                       "foot_height_max_err_m": foot}
         print(f"  {phase:9s} pelvis height error RMSE {100 * z:.1f} cm, max {100 * zmax:.1f} cm "

@@ -56,6 +56,9 @@ class EkfParams:
     sigma_max: float = 1.5  #: cap of every measurement σ (unit vector or rad)
     acc_lowpass_tau_s: float = 3.0  #: low-pass of the specific force in the earth frame (0: off)
     mag_heading_noise_rad: float = 1.0  #: σ of the heading measured from one sample
+    #: that σ times this for a magnetometer known to be calibrated (:attr:`Ekf.mag_calibrated`):
+    #: what is left of its error is noise, not an offset that trusting it more would let in
+    mag_calibrated_scale: float = 0.5
     mag_norm_tol: float = 0.08  #: reject when |m|/ref departs from 1 by more
     mag_dip_sin_tol: float = 0.1  #: reject when the sine of the dip departs by more
     mag_ref_tau_s: float = 20.0  #: time constant of the learned field reference
@@ -198,6 +201,9 @@ class Ekf:
         self._phi_t = self._phi.transpose(0, 2, 1)  # a view: follows every write to Φ
         self._phi_dt = 0.0
         self._all = np.ones(n, bool)
+        #: sensors whose magnetometer is calibrated (the caller says so): their heading
+        #: measurement is trusted more (``mag_calibrated_scale``)
+        self.mag_calibrated = np.zeros(n, bool)
         p = self.params
         self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
@@ -446,5 +452,6 @@ class Ekf:
         psi = np.arctan2(m_e[:, 0], m_e[:, 1])  # field east of north: heading error
         h = np.zeros((self.n, 6))
         h[:, :3] = -up_s
-        r = np.minimum(p.mag_heading_noise_rad * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
+        sigma = p.mag_heading_noise_rad * np.where(self.mag_calibrated, p.mag_calibrated_scale, 1.0)
+        r = np.minimum(sigma * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
         scalar_update(h, -psi, r, use, up_s)  # type: ignore[operator]

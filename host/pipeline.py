@@ -31,6 +31,7 @@ import numpy.typing as npt
 from ..fusion.calibration import (
     CalibrationError,
     SensorToSegment,
+    heading_of,
     heading_reset,
     pose_orientations,
 )
@@ -154,8 +155,12 @@ class Pipeline:
         self.magcal = OnlineMagCal(N)
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         self._frame_no = 0
+        #: a list to collect (device µs, the (17, 3) field samples as the filter got them):
+        #: for benchmarks that feed other filters the same input; None (the default): nothing
+        self.mag_tap: list[tuple[int, Array]] | None = None
         self._mag_every = 1
         self.quality: dict[str, object] = {}  #: of the latest pose calibration
+        self.facing_rad = np.pi / 2
         self.root_m = self.model.offsets_m[0].copy()  #: until calibrated: the N-pose height
         self.contact = FootContact(self.model)
         self.invalid = np.zeros(N, bool)  #: sensors whose latest sample was refused
@@ -244,8 +249,10 @@ class Pipeline:
             # stood by the calibration before this one
             tilts = None if s2s is None else npose_tilts(mul(self.reset_q, s2s.apply(q)))
             try:
-                self.calibrate(q)
-                self.quality = {"pose": due, "device_time_us": device_time_us,
+                self.calibrate(q, refresh=self.plan.kind == "refresh")
+                self.quality = {"pose": due, "kind": self.plan.kind,
+                                "device_time_us": device_time_us,
+                                "facing_deg": round(float(np.degrees(self.facing_rad)), 3),
                                 "still_for_s": round(still_s, 2),
                                 "motion_deg": np.round(self.stillness.motion_deg, 2).tolist(),
                                 "tilt_deg": None if tilts is None else
@@ -272,19 +279,40 @@ class Pipeline:
         return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
                     root, calibrated, from_device, present, status, self.reset_q)
 
-    def calibrate(self, q_sensors: Array | None = None) -> None:
+    def calibrate(self, q_sensors: Array | None = None, refresh: bool = False) -> None:
         """Calibration now, in the requested pose (N-pose unless a T-pose was asked for),
-        facing north (Unity's forward), from these orientations. A T-pose is checked against
-        the calibration before it, when there is one: with the upper arms still hanging, it is
-        refused (:class:`CalibrationError` naming their angles), the calibration kept."""
+        facing north (Unity's forward), from these orientations; the root back at the origin.
+        A ``refresh`` (after a magnetometer calibration) keeps the output frame and the root
+        where they are, and the facing: north, the first calibration's, if the body's mean
+        heading by the calibration before is within 20° of it, else that mean heading. A T-pose is
+        checked against the calibration before it, when there is one: with the upper arms
+        still hanging, it is refused (:class:`CalibrationError` naming their angles), the
+        calibration kept."""
         q = self._q_sensors if q_sensors is None else q_sensors
         if self._pose == "tpose" and self.s2s is not None:
             self._check_arms_raised(q)
         body = pose_orientations(N, self._pose, _RIGHT_ARM, _LEFT_ARM)
-        self.s2s = SensorToSegment.from_pose(q, np.pi / 2, self._pose, body)
+        old = self.s2s
+        facing = np.pi / 2
+        if refresh and old is not None:
+            # the way the body faces, by the calibration before: every segment's heading (the
+            # same in an N-pose), averaged round the circle — each carries the heading error
+            # its own magnetometer had at that calibration, and those errors differ
+            psi = heading_of(old.apply(q))
+            mean = float(np.arctan2(np.sin(psi).sum(), np.cos(psi).sum()))
+            # within 20° of the way the first calibration was taken to face, it is that way
+            # (the studio routine faces the same way for every N-pose): the mean's own error,
+            # a degree or two, is what the refresh removes
+            off = (mean - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+            facing = np.pi / 2 if abs(off) < np.radians(20.0) else mean
+        self.facing_rad = facing  #: the heading the body was taken to face (magnetic frame)
+        self.s2s = SensorToSegment.from_pose(q, facing, self._pose, body)
         self._pose = "npose"
-        self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self.calibration_error = None
+        if refresh and old is not None:
+            self.contact.reanchor()
+            return
+        self.reset_q = heading_reset(self.s2s.apply(q)[0], np.pi / 2)
         self.contact.reanchor((0.0, 0.0))
 
     def _check_arms_raised(self, q: Array) -> None:
@@ -346,10 +374,13 @@ class Pipeline:
         if self._frame_no % self._mag_every == 0:
             self.magcal.feed(mag, present & ~saturated)
         accepted = self.magcal.update()
+        self.ekf.mag_calibrated = self.magcal.calibrated
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
         mag = self.magcal.apply(mag)
+        if self.mag_tap is not None:
+            self.mag_tap.append((t_us, mag))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

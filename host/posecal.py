@@ -9,7 +9,9 @@ calibration starts, all of them only once every sensor has held still for ``hold
   to do, then the pose is awaited (still, and looking like the pose asked for, when an earlier
   calibration lets the pose be judged), within ``timeout_s``; what went wrong is said in words;
 * **refresh**: once a magnetometer calibration has been accepted, the heading part of the
-  calibration, learned with the uncalibrated field, is wrong: the next still N-pose recalibrates.
+  calibration, learned with the uncalibrated field, is wrong: the next still N-pose recalibrates,
+  keeping the way the subject faces (from the calibration before) and where they stand, so the
+  outputs do not jump to face north or back to the origin mid-take.
 
 "Looks like an N-pose" needs an earlier calibration (sensors' mountings are unknown before
 one): every sensed segment upright within ``npose_tilt_deg`` (arms hanging, legs straight),
@@ -88,6 +90,8 @@ class CalibrationPlan:
         self.refresh_pending = False  #: a magnetometer calibration since the last pose one
         self.refreshes = 0
         self.refused: str | None = None  #: why the latest guided calibration failed
+        #: what the latest due calibration is: "auto" (the first), "asked" or "refresh"
+        self.kind = "auto"
         self._first_us: int | None = None
 
     def ask(self, pose: PoseName, now_us: int, countdown_s: float = 0.0) -> str:
@@ -124,14 +128,17 @@ class CalibrationPlan:
                     return None
             self.request = None
             self.refused = None
+            self.kind = "asked"
             return r.pose
         if not calibrated:
+            self.kind = "auto"
             return "npose" if still and \
                 t_us - self._first_us >= self.auto_calibrate_s * 1e6 else None
         if self.refresh_pending and still and tilts_of is not None and \
                 not self._not_upright(tilts_of()):
             self.refresh_pending = False
             self.refreshes += 1
+            self.kind = "refresh"
             return "npose"
         return None
 

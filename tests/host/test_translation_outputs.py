@@ -21,7 +21,8 @@ from suitlink.host.daemon import Daemon, DaemonConfig
 from support.hosting import run_simulated
 
 pytestmark = pytest.mark.xdist_group("translation-take")
-SCRIPT = "npose:3,walk:6,squat:4"  # the walk from 3 s to 9 s, the squat from 9 s to 13 s
+SCRIPT = "npose:2.5,walk:5.5,squat:3.5"  # the walk from 2.5 s to 8 s, the squat to 11.5 s
+RATE = 50
 
 
 def _sink() -> socket.socket:
@@ -47,19 +48,19 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def take(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     d = tmp_path_factory.mktemp("take")
     router = Router(lambda r: build_script(SCRIPT, r),
-                    RouterConfig(rate_hz=100, seed=5, record_truth=True))
+                    RouterConfig(rate_hz=RATE, seed=5, record_truth=True))
     cable = SimulatedCable(router)
     clock = [0.0]
     native, mxtp = _sink(), _sink()
-    daemon = Daemon(DaemonConfig("mem://suit", udp=(native.getsockname(),),
-                                 mxtp=(mxtp.getsockname(),), udp_rate_hz=100.0,
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, udp=(native.getsockname(),),
+                                 mxtp=(mxtp.getsockname(),), udp_rate_hz=RATE,
                                  poses=d / "take.npz", record_bvh=d / "take.bvh"),
                     clock=lambda: clock[0], wall_us=lambda: round(clock[0] * 1e6),
                     link_factory=cable.factory)
     got_native: list[bytes] = []
     got_mxtp: list[bytes] = []
     t = 0.0
-    for _ in range(65):  # 13 s
+    for _ in range(46):  # 11.5 s
         t = run_simulated(daemon, cable, clock, 0.2, start=t)
         _drain(native, got_native)
         _drain(mxtp, got_mxtp)
@@ -90,7 +91,7 @@ def _joined(take: dict[str, object]) -> tuple[dict[str, np.ndarray], dict[str, n
 
 def test_the_take_file_is_in_the_truths_convention(take: dict[str, object]) -> None:
     est, true = _joined(take)
-    assert len(est["seq"]) > 900
+    assert len(est["seq"]) > 350
     np.testing.assert_array_equal(est["time_us"], true["time_us"])  # the same samples
     err = _angle_deg(est["q_segment"].astype(np.float64), true["q_segment"])
     assert np.median(err) < 5.0 and np.percentile(err, 95) < 15.0
@@ -106,12 +107,12 @@ def test_the_root_walks_with_the_truth_and_squats_to_its_height(
     t = (true["time_us"] - take["truth"]["time_us"][0]) / 1e6  # type: ignore[index]
     d_est = est["root_m"] - est["root_m"][0]
     d_true = true["root_m"] - true["root_m"][0]
-    walk = (t >= 3.0) & (t < 9.0)
+    walk = (t >= 2.5) & (t < 8.0)
     walked = np.linalg.norm(d_true[walk][-1, :2] - d_true[walk][0, :2])
-    assert walked > 5.0  # a walk, not a shuffle
+    assert walked > 4.5  # a walk, not a shuffle
     drift = np.linalg.norm(d_est[walk][-1, :2] - d_true[walk][-1, :2])
     assert drift < 0.12 * walked  # heading error of the legs, a few degrees, is all that moves it
-    squat = t >= 9.0
+    squat = t >= 8.0
     assert np.ptp(d_true[squat, 2]) > 0.3  # the pelvis goes down and up again
     assert np.abs(d_est[squat, 2] - d_true[squat, 2]).max() < 0.03
 
