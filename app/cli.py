@@ -212,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
+    ho.add_argument("--calibrate", choices=("npose", "tpose"),
+                    help="a guided calibration in this pose (3 s countdown) as soon as the "
+                    "router streams, instead of the automatic one at the first still moment")
     ho.add_argument("--calibration", metavar="FILE|none",
                     help="magnetometer calibrations per router, loaded at connection and saved "
                     "as they improve (default $XDG_STATE_HOME/suitlink/calibration.json; "

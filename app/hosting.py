@@ -56,6 +56,7 @@ _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
     "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
+    "calibrate": None,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -88,7 +89,8 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         bvh_fps=None if s["bvh_fps"] is None else float(s["bvh_fps"]),
         bvh_names=str(s["bvh_names"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
-        height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]))
+        height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
+        start_calibration=s["calibrate"])
 
 
 def _calibration_file(value: str | None) -> Path | None:

@@ -21,6 +21,7 @@ status_every = 5
 stats_json = "status.json"
 duration = 600
 height = 1.82             # the subject's height, metres
+calibrate = "tpose"       # a guided calibration (3 s countdown) when the router streams
 ```
 
 Flags on the command line win over the file. A key that does not exist, or a value of the
@@ -62,6 +63,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),
     "height": ((int, float), "the subject's height, metres"),
+    "calibrate": (str, "a guided calibration at start: npose or tpose"),
 }
 
 
@@ -85,6 +87,8 @@ def load_config(path: Path) -> dict[str, Any]:
             raise ConfigError(f"{path}: {key} must be a list of \"HOST:PORT\" strings")
         if key == "mode" and value not in ("raw", "orientation"):
             raise ConfigError(f"{path}: mode must be \"raw\" or \"orientation\", got {value!r}")
+        if key == "calibrate" and value not in ("npose", "tpose"):
+            raise ConfigError(f"{path}: calibrate must be \"npose\" or \"tpose\", got {value!r}")
         if key == "vmc_rest" and value not in ("npose", "tpose"):
             raise ConfigError(f"{path}: vmc_rest must be \"npose\" or \"tpose\", got {value!r}")
         if key == "height" and not 0.5 <= float(value) <= 2.5:  # type: ignore[arg-type]

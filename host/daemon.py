@@ -80,6 +80,9 @@ class DaemonConfig:
     backoff_max_s: float = 1.0
     auto_calibrate_s: float = 1.5
     height_m: float = 1.75  #: the subject's height: the body model, BVH offsets, translation
+    #: a guided calibration (npose or tpose, a 3 s countdown) as soon as a router streams,
+    #: instead of the automatic one at the first still moment
+    start_calibration: str | None = None
     record_bvh: Path | None = None
     bvh_fps: float | None = None  #: None: the device's sample rate
     bvh_names: str = "xsens"  #: joint-name preset (host/bvh_recorder.PRESETS)
@@ -139,6 +142,7 @@ class Daemon:
             "path": None if config.calibration_file is None else str(config.calibration_file),
             "serial": None, "loaded": 0, "saved": 0, "error": None}
         self._cal_pending: set[int] = set()
+        self._start_calibration_asked = False
         self._cal_saved_at = -1e9
         listeners: list[Listener] = list(self._make_outputs(config))
         self.recorder = BvhRecorder(config.record_bvh, self.pipeline.model, config.bvh_fps,
@@ -260,6 +264,10 @@ class Daemon:
             else:
                 self.dispatcher.configure(ev.info.rate_hz, now)
                 self._load_calibrations(ev.info.serial, now)
+                if self.config.start_calibration and not self._start_calibration_asked:
+                    self._start_calibration_asked = True
+                    self.errors.append(f"{now:.2f}s " + self.pipeline.request_calibration(
+                        self.config.start_calibration, 3.0))
         elif isinstance(ev, DeviceRebooted):
             self.stats.reboots_seen += 1
             self.pipeline.restart()

@@ -61,6 +61,7 @@ _LEFT_ARM = [SENSOR_NAMES.index(s) for s in ("LeftUpperArm", "LeftForeArm", "Lef
 _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
+STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
 
 class DeviceInfoError(ValueError):
@@ -155,6 +156,7 @@ class Pipeline:
         self.magcal = OnlineMagCal(N)
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         self._frame_no = 0
+        self._gyro_still_s = np.zeros(N)  #: how long each gyroscope has read under STILL_RATE
         #: a list to collect (device µs, the (17, 3) field samples as the filter got them):
         #: for benchmarks that feed other filters the same input; None (the default): nothing
         self.mag_tap: list[tuple[int, Array]] | None = None
@@ -239,6 +241,10 @@ class Pipeline:
         st.last_seen_us[present] = device_time_us
         self._now_us = device_time_us
         still_s = self.stillness.update(q, present, device_time_us)
+        if not from_device and present.any():
+            # raw samples: stillness from the gyroscopes themselves, which a filter still
+            # settling after a move does not fool
+            still_s = float(self._gyro_still_s[present].min())
         s2s = self.s2s
         due = self.plan.due(device_time_us, still_s, s2s is not None,
                             None if s2s is None else
@@ -357,6 +363,9 @@ class Pipeline:
         s = samples.astype(np.float64)
         acc = s[:, 0:3] * (info.acc_lsb_g * GRAVITY_M_S2)
         gyr = s[:, 3:6] * np.radians(info.gyr_lsb_dps)
+        rate = np.sqrt(np.einsum("ni,ni->n", gyr, gyr))
+        self._gyro_still_s = (self._gyro_still_s + dt_us * 1e-6) * \
+            ((rate < STILL_RATE_RAD_S) | ~present)
         mag = s[:, 6:9] * info.mag_lsb_ut
         absent = ~present
         if absent.any():

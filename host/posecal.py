@@ -3,8 +3,13 @@
 Sans-IO and on the device clock (µs), as the pipeline is. Three ways a sensor-to-segment
 calibration starts, all of them only once every sensor has held still for ``hold_s``:
 
+Still: every sensor's gyroscope reading under 0.1 rad/s (5.7°/s: a person holding a pose, with
+the gyros' biases), or for the router's orientations none moving 2°.
+
 * **automatically**, the first time: ``auto_calibrate_s`` into the stream, at the first still
-  moment (a daemon that joins a take mid-walk waits for the subject to stand);
+  moment (a daemon that joins a take mid-walk waits for the subject to stand); after
+  ``give_up_s`` more without one, on the moving body, with a warning that says so, refined
+  (as a refresh) at the next still N-pose;
 * **guided** (``calibrate npose|tpose [SECONDS]`` on the control socket): a countdown says what
   to do, then the pose is awaited (still, and looking like the pose asked for, when an earlier
   calibration lets the pose be judged), within ``timeout_s``; what went wrong is said in words;
@@ -43,7 +48,9 @@ INSTRUCTIONS = {
 
 class Stillness:
     """How long every present sensor has been still: no orientation moved more than
-    ``tol_deg`` from where it was when the stillness began."""
+    ``tol_deg`` from where it was when the stillness began. For orientations computed
+    elsewhere (the router's); with raw samples the pipeline times the gyroscopes' rates, and
+    keeps this for the motion figure of a calibration."""
 
     def __init__(self, n: int, tol_deg: float = 2.0) -> None:
         self.tol_rad = np.radians(tol_deg)
@@ -81,8 +88,10 @@ class CalibrationPlan:
     """What the pipeline asks each sample: is a calibration due now, and in which pose."""
 
     def __init__(self, auto_calibrate_s: float = 1.5, hold_s: float = 1.0,
-                 timeout_s: float = 20.0, npose_tilt_deg: float = 25.0) -> None:
+                 timeout_s: float = 20.0, npose_tilt_deg: float = 25.0,
+                 give_up_s: float = 8.0) -> None:
         self.auto_calibrate_s = auto_calibrate_s
+        self.give_up_s = give_up_s
         self.hold_s = hold_s
         self.timeout_s = timeout_s
         self.npose_tilt_deg = npose_tilt_deg
@@ -132,13 +141,20 @@ class CalibrationPlan:
             return r.pose
         if not calibrated:
             self.kind = "auto"
-            return "npose" if still and \
-                t_us - self._first_us >= self.auto_calibrate_s * 1e6 else None
+            waited = (t_us - self._first_us) / 1e6 - self.auto_calibrate_s
+            if waited >= self.give_up_s:  # better a rough calibration than none at all
+                self.kind = "auto, not still"
+                self.refused = (f"calibrated on a moving body (no still moment in "
+                                f"{self.give_up_s:g} s): the next still N-pose refines it")
+                self.refresh_pending = True
+                return "npose"
+            return "npose" if still and waited >= 0 else None
         if self.refresh_pending and still and tilts_of is not None and \
                 not self._not_upright(tilts_of()):
             self.refresh_pending = False
             self.refreshes += 1
             self.kind = "refresh"
+            self.refused = None
             return "npose"
         return None
 

@@ -157,3 +157,30 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
         "00000001": {"sensors": {"2": {"hard_iron_ut": [1, 2]}}}}}))
     with pytest.raises(CalibrationFileError, match="sensor 2"):
         load_calibrations(bad, 1)
+
+
+def test_a_calibration_asked_for_at_start_counts_down_and_takes_that_pose() -> None:
+    router = Router(lambda r: build_script("tpose:8", r), RouterConfig(rate_hz=RATE, seed=4))
+    cable, clock = SimulatedCable(router), [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit3", rate_hz=RATE, start_calibration="tpose"),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    t = run_simulated(daemon, cable, clock, 2.0)
+    words = daemon.status()["calibration_state"]
+    assert daemon.pipeline.s2s is None and words.startswith("tpose in ")  # counting down
+    assert any("arms straight out" in e for e in daemon.errors)  # what to do, said once
+    run_simulated(daemon, cable, clock, 3.0, start=t)
+    q = daemon.pipeline.quality
+    daemon.close()
+    assert q["pose"] == "tpose" and q["kind"] == "asked"
+    assert q["device_time_us"] >= 3_000_000  # after the countdown, not at the first still moment
+
+
+def test_a_body_that_never_stands_still_is_calibrated_roughly_and_says_so() -> None:
+    plan = CalibrationPlan(auto_calibrate_s=1.5, give_up_s=8.0)
+    moving = [plan.due(t, 0.0, False, None) for t in range(0, 9_400_000, 100_000)]
+    assert moving[-1] is None and plan.refused is None  # 9.4 s of motion: still waiting
+    assert plan.due(9_600_000, 0.0, False, None) == "npose" and plan.kind == "auto, not still"
+    assert "moving body" in plan.words(9_600_000) and plan.refresh_pending
+    upright = np.zeros(17)
+    assert plan.due(12_000_000, 1.5, True, lambda: upright) == "npose"  # refined when still
+    assert plan.kind == "refresh" and plan.words(12_000_000) == ""

@@ -1,6 +1,7 @@
 """What VRM avatars and retargeting tools receive: VMC relative to a T-pose rest, read with
 python-osc and applied to a VRM-like rig; BVH with each joint-name preset, read with the
-independent ``bvh`` library and its global rotations rebuilt down the file's own hierarchy."""
+independent ``bvh`` library (global rotations rebuilt down the file's own hierarchy) and with
+``bvhio`` (world positions of every joint, composed by the library)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,13 @@ from scipy.spatial.transform import Rotation
 from suitlink.cli import BVH_PRESETS
 from suitlink.emulator.motion import build_script
 from suitlink.fusion.quaternion import mul, normalize, rotate, to_matrix
-from suitlink.fusion.skeleton import SEGMENTS, BodyModel, local_rotations, unity_position
+from suitlink.fusion.skeleton import (
+    SEGMENTS,
+    BodyModel,
+    forward_kinematics,
+    local_rotations,
+    unity_position,
+)
 from suitlink.host import vmc
 from suitlink.host.bvh_recorder import PRESETS, BvhRecorder
 from suitlink.host.pipeline import Pose
@@ -116,6 +123,75 @@ def test_every_preset_carries_the_same_global_rotations(tmp_path: Path, preset: 
                                                         ["Xposition", "Yposition", "Zposition"])]
     np.testing.assert_allclose(pos, 100 * ENU_TO_BVH @ poses[-1].root_m, atol=1e-3)
     assert np.ptp(unity_position(np.array([p.root_m for p in poses]))[:, 2]) > 0.2  # walked
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_bvhio_places_every_joint_where_the_skeleton_has_it(tmp_path: Path, preset: str) -> None:
+    """A second independent reader, which composes offsets and rotations into world positions
+    itself (as a 3D application's importer does): every joint where forward kinematics of the
+    streamed pose puts its segment, root translation included."""
+    bvhio = pytest.importorskip("bvhio", reason="bvhio is not installed (pip install bvhio)")
+    poses = _poses("npose:1,arms:3,walk:2", [30, 120, 240])
+    path = tmp_path / f"{preset}.bvh"
+    rec = BvhRecorder(path, MODEL, 50.0, preset)
+    for p in poses:
+        rec.offer(p)
+    rec.close()
+    root = bvhio.readAsHierarchy(str(path))
+    joint_of = {v: k for k, v in PRESETS[preset].items()}
+    for k, pose in enumerate(poses):
+        root.loadPose(k)
+        fk = forward_kinematics(pose.q_global, MODEL, pose.root_m)
+        for joint, _, _ in root.layout():
+            want = 100 * ENU_TO_BVH @ fk[SEGMENTS.index(joint_of[joint.Name])]
+            np.testing.assert_allclose(np.array(joint.PositionWorld), want, atol=0.02,
+                                       err_msg=f"{preset} {joint.Name} frame {k}")
+
+
+def test_every_output_carries_the_same_global_rotations(tmp_path: Path) -> None:
+    """One moving body through the native datagram (struct), VMC (python-osc), MXTP (struct)
+    and BVH (the bvh library), each read back on its own terms and brought to one form: each
+    segment's rotation away from the N-pose facing north, in Unity's axes."""
+    import struct
+
+    from suitlink.fusion.quaternion import conj, from_matrix
+    from suitlink.fusion.skeleton import BODY_FACING_NORTH, PARENTS, unity_rotation
+    from suitlink.host import mxtp
+    from suitlink.host.outputs import encode_native
+
+    poses = _poses("npose:1,arms:3,walk:2,turn:2", [120, 230, 300, 380])
+    rec = BvhRecorder(tmp_path / "t.bvh", MODEL, 50.0)
+    for p in poses:
+        rec.offer(p)
+    rec.close()
+    mocap = Bvh((tmp_path / "t.bvh").read_text())
+    vmc_of = {seg: bone for seg, bone in vmc.BONES.items()}
+    for k, pose in enumerate(poses):
+        want = unity_rotation(mul(pose.q_global, conj(BODY_FACING_NORTH)))  # (23, 4)
+        # native: 23 local rotations (x, y, z, w) at byte 40, multiplied down the tree
+        dg = encode_native(pose, k, 0, MODEL)
+        local = np.array(struct.unpack_from("<92f", dg, 40)).reshape(23, 4)[:, [3, 0, 1, 2]]
+        native = np.empty((23, 4))
+        for i in range(23):
+            native[i] = local[i] if PARENTS[i] < 0 else mul(native[PARENTS[i]], local[i])
+        # MXTP: global quaternions (w, x, y, z), ENU, per 32-byte segment after the header
+        m = mxtp.encode(pose, k, 0, MODEL)
+        g = np.array([struct.unpack_from(">4f", m, 24 + 32 * i + 16) for i in range(23)])
+        from_mxtp = unity_rotation(mul(g, conj(BODY_FACING_NORTH)))
+        # VMC: local rotations applied down HumanBodyBones as a receiver does
+        from_vmc = _vrm_world(vmc.encode_bundle(pose, k, 0, MODEL))
+        # BVH: matrices composed down the file's hierarchy, back to ENU segment rotations
+        bvh_g = _bvh_globals(mocap, k)
+        for i, seg in enumerate(SEGMENTS):
+            checks = [native[i], from_mxtp[i]]
+            if seg in vmc_of:
+                checks.append(from_vmc[vmc_of[seg]])
+            r = ENU_TO_BVH.T @ bvh_g[seg] @ BODY_TO_BVH
+            checks.append(unity_rotation(mul(from_matrix(r), conj(BODY_FACING_NORTH))))
+            for got in checks:  # the angle from the vector part of got⁻¹ · want: precise near 0
+                d = mul(conj(normalize(got)), want[i])
+                angle = np.degrees(2 * np.arctan2(np.linalg.norm(d[1:]), abs(d[0])))
+                assert angle < 0.01, (seg, k, angle)
 
 
 def test_the_command_line_offers_exactly_the_presets() -> None:
