@@ -262,6 +262,17 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Run every check against the device on URL (any link of "
                         "suitlink host) and print each with its evidence; exit 0 only if all "
                         "pass.")
+    rs = sub.add_parser("reprocess", help="a raw capture smoothed over the whole take, as BVH "
+                        "or a pose take file",
+                        description="Replay a raw capture (suitlink host --capture) through "
+                        "the daemon as it ran, smooth every sensor's orientation over the whole "
+                        "take (an RTS pass backwards over the filter), take the body "
+                        "calibrations again on the smoothed orientations, and write the "
+                        "calibrated poses as BVH (.bvh) or a pose take file (.npz).")
+    rs.add_argument("capture", type=Path)
+    rs.add_argument("output", type=output_file, help="OUT.bvh or OUT.npz")
+    rs.add_argument("--height", type=_body_height, default=1.75, metavar="METRES")
+    rs.add_argument("--bvh-names", choices=tuple(BVH_PRESETS), default="xsens")
     co.add_argument("url")
     co.add_argument("--json", type=output_file, help="write the report here")
     co.add_argument("--stream-seconds", type=_positive_float, default=3.0)
@@ -346,6 +357,10 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         return run_replay(args.capture, args.udp, args.vmc, args.mxtp, args.udp_rate,
                           args.record, args.bvh_fps, args.euler_csv, args.poses, args.height,
                           args.bvh_names)
+    if args.command == "reprocess":
+        from .hosting import run_reprocess
+
+        return run_reprocess(args.capture, args.output, args.height, args.bvh_names)
     if args.command == "demo":
         from .hosting import run_demo
 

@@ -303,6 +303,20 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
     return 1 if report.detached else 0
 
 
+def run_reprocess(capture: Path, out: Path, height_m: float, bvh_names: str) -> int:
+    from .formats.capture import CaptureError
+    from .host.reprocess import ReprocessError, reprocess
+
+    try:
+        r = reprocess(capture, out, height_m, bvh_names)
+    except (CaptureError, ReprocessError, OSError) as e:
+        print(f"suitlink reprocess: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"frames": r.frames, "poses": r.poses, "calibrations": r.calibrations,
+                      "rate_hz": r.rate_hz, "output": str(out)}), flush=True)
+    return 0 if r.poses else 1
+
+
 def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> int:
     from .host.conformance import run_conformance
     from .transport import open_link

@@ -14,15 +14,16 @@ mean over segments.
 
 Beside it, in the same run: VQF (the ``vqf`` package, default parameters, one instance per
 sensor) and our fixed-point twin (the router's on-device filter) on exactly the samples the
-daemon received (tapped off the cable), their magnetometers corrected by the calibrations the
-daemon ended with (from the first sample), calibrated as the daemon was at the same instant
-(``SensorToSegment.from_pose``, an N-pose facing north), their segments derived by the same
-skeleton code; and the seed system's published figures, which measured
-forwarding only (the error between the BVH it sent and the bones Unity showed): max 1.0089°,
-RMSE 0.3885°.
+daemon received (tapped off the cable), their magnetometer samples corrected as the daemon's
+filter got them, calibrated as the daemon was at the same instants
+(``SensorToSegment.from_pose``, an N-pose facing as the daemon took it), their segments derived
+by the same skeleton code; the offline figures in the same way: our RTS smoother over the
+daemon's own filter (what ``suitlink reprocess`` does to a capture) and ``vqf.offlineVQF``; and
+the seed system's published figures, which measured forwarding only (the error between the BVH
+it sent and the bones Unity showed): max 1.0089°, RMSE 0.3885°.
 TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on every motion, and at
-or below VQF on the same data; segments that saturated are reported apart, with the time to
-re-acquire within 5° after the saturation ends.
+or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
+are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
     python benchmarks/accuracy_e2e.py [--json FILE]
 """
@@ -52,6 +53,7 @@ from suitlink.fusion.skeleton import (
     BodyModel,
     segments_from_sensors,
 )
+from suitlink.fusion.smoother import EkfRecord, rts_smooth
 from suitlink.fusion.translation import contact_points
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.protocol import Decoder, RawFrame
@@ -126,29 +128,34 @@ class Tap:
 
 
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
-                          fixed: np.ndarray, which: str) -> np.ndarray:
-    """VQF per sensor, or our fixed-point twin for all 17, over the tapped samples (in arrival
-    order), given the magnetometer samples exactly as the daemon's filter got them (``fixed``,
-    (T, 17, 3) µT: calibrated as the routine went) and calibrated as the daemon was: at each of
-    ``cal_seqs`` (seq, facing), as an N-pose facing that way, each calibration serving the
-    samples after it; returns the 23 segments' orientations for each of ``seqs``."""
+                          fixed: np.ndarray, which: str, q: np.ndarray | None = None) -> np.ndarray:
+    """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
+    for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
+    tapped samples (in arrival order), given the magnetometer samples exactly as the daemon's
+    filter got them (``fixed``, (T, 17, 3) µT: calibrated as the routine went) and calibrated as
+    the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
+    calibration serving the samples after it; returns the 23 segments' orientations for each of
+    ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
-    counts = np.array([tap.frames[q][1] for q in order])  # (T, 17, 9)
+    counts = np.array([tap.frames[k][1] for k in order])  # (T, 17, 9)
     info = default_device_info(RATE)
     counts[..., 6:9] = np.round(fixed / info.mag_lsb_ut)
-    q = np.empty((len(order), 17, 4))
-    if which == "vqf":
-        from vqf import VQF
+    if q is not None:
+        pass
+    elif which in ("vqf", "offline-vqf"):
+        from vqf import VQF, offlineVQF
 
+        q = np.empty((len(order), 17, 4))
         acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
         gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
         mag = fixed
         for s in range(17):
-            out = VQF(1.0 / RATE).updateBatch(np.ascontiguousarray(gyr[:, s]),
-                                              np.ascontiguousarray(acc[:, s]),
-                                              np.ascontiguousarray(mag[:, s]))
+            g, a, m = (np.ascontiguousarray(x[:, s]) for x in (gyr, acc, mag))
+            out = VQF(1.0 / RATE).updateBatch(g, a, m) if which == "vqf" else \
+                offlineVQF(g, a, m, 1.0 / RATE)
             q[:, s] = out["quat9D"]
     else:  # the integer twin, as the router's firmware runs it
+        q = np.empty((len(order), 17, 4))
         twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                 info.mag_lsb_ut))
         c = counts.astype(np.int64)
@@ -193,6 +200,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.mag_tap = []  # the magnetometer samples as its filter gets them
+    daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
@@ -246,6 +254,10 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, "fixed")
+    # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
+    q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, "rts",
+                                  rts_smooth(daemon.pipeline.ekf.record))
+    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, "offline-vqf")
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)
@@ -278,6 +290,16 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     print(f"fixed-point twin (the router's filter) within range: {fix_in_range:.2f}° "
           f"({gap:+.2f}° from the float; target within 0.1°: "
           f"{'met' if abs(gap) <= 0.1 else 'MISSED'})")
+    offline = {}
+    for label, qq in (("rts", q_rts), ("offline_vqf", q_ovqf)):
+        e = np.degrees(angle_between(qq, q_true))
+        offline[label] = {
+            "within_range_rmse_deg": float(np.sqrt(np.mean(e[:, in_range] ** 2))),
+            "rmse_deg": {SEGMENTS[s]: float(np.sqrt(np.mean(e[:, s] ** 2))) for s in sensed}}
+    o_ours, o_vqf = (offline[k]["within_range_rmse_deg"] for k in ("rts", "offline_vqf"))
+    print(f"offline, within range: our RTS smoother {o_ours:.2f}°, offline VQF {o_vqf:.2f}° "
+          f"(targets: ≤ 0.7°: {'met' if o_ours <= 0.7 else f'MISSED by {o_ours - 0.7:.2f}°'}; "
+          f"below offline VQF: {'met' if o_ours < o_vqf else 'MISSED'})")
     reacquire: dict[str, dict[str, float | None]] = {}
     for k in hit:
         seg = sensed[k]
@@ -322,6 +344,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
             "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
                     "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},
             "fixed_within_range_rmse_deg": fix_in_range, "translation": moved,
+            "offline": offline,
     }
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -204,6 +205,8 @@ class Ekf:
         #: sensors whose magnetometer is calibrated (the caller says so): their heading
         #: measurement is trusted more (``mag_calibrated_scale``)
         self.mag_calibrated = np.zeros(n, bool)
+        #: set to a :class:`~.smoother.EkfRecord` to keep what a smoother needs of every step
+        self.record: Any = None
         p = self.params
         self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
@@ -288,10 +291,12 @@ class Ekf:
             acc0 = np.where(acc_fin[:, None], acc, 0.0)
         a_norm = _norm3(acc0)
         acc_ok = acc_fin & (a_norm > 0.1 * GRAVITY_M_S2)
+        started = None  #: sensors (re)initialised at this step: no smoothing across it
         if not s.initialised.all():
             fresh = np.flatnonzero(~s.initialised & acc_ok)
             if fresh.size:
                 self._init(fresh, acc0, m)
+                started = fresh
         sat = None
         if saturated is not None:
             sat = np.asarray(saturated, bool).reshape(n)
@@ -301,9 +306,11 @@ class Ekf:
                     (_norm3(np.nan_to_num(gyr) - s.bias) < p.reacquire_rate_rad_s)
                 if quiet.any():
                     keep = s.bias.copy()
-                    self._init(np.flatnonzero(quiet), acc0, m)
+                    again = np.flatnonzero(quiet)
+                    self._init(again, acc0, m)
                     s.bias[:] = keep
                     s.reacquire &= ~quiet
+                    started = again if started is None else np.union1d(started, again)
             s.reacquire |= sat
             if not sat.any():
                 sat = None
@@ -329,6 +336,8 @@ class Ekf:
             for j in range(3):
                 pp[:, j, j] = np.where(sat, p.max_angle_var, pp[:, j, j])
         s.p = pp
+        if self.record is not None:
+            self.record.predicted(s.q, s.bias, pp, phi, started, ~live)
         rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 
         dx = np.zeros((n, 6))
@@ -419,6 +428,8 @@ class Ekf:
         d = pp.reshape(n, 36)[:, _DIAG6]
         np.clip(d, 1e-12, self._clamp, out=d)  # d is a view: this clamps pp's diagonal
         s.p = pp
+        if self.record is not None:
+            self.record.updated(s.q, s.bias, pp)
         return s.q
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],

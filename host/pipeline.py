@@ -52,7 +52,8 @@ from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
 from .posecal import CalibrationPlan, Stillness, npose_tilts
 
-__all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "check_device_info"]
+__all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "body_in_pose",
+           "check_device_info"]
 
 Array = npt.NDArray[np.float64]
 N = 17
@@ -62,6 +63,11 @@ _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
+
+
+def body_in_pose(pose: str) -> Array:
+    """The 17 sensed segments' orientations (body frame) in the N-pose or the T-pose."""
+    return pose_orientations(N, "tpose" if pose == "tpose" else "npose", _RIGHT_ARM, _LEFT_ARM)
 
 
 class DeviceInfoError(ValueError):
@@ -160,6 +166,12 @@ class Pipeline:
         #: a list to collect (device µs, the (17, 3) field samples as the filter got them):
         #: for benchmarks that feed other filters the same input; None (the default): nothing
         self.mag_tap: list[tuple[int, Array]] | None = None
+        #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
+        #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
+        #: what an offline pass (host/reprocess.py) needs to rebuild the take; None: nothing
+        self.frame_tap: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8],
+                                   Array]] | None = None
+        self.calibration_log: list[tuple[int, str, float, bool]] = []
         self._mag_every = 1
         self.quality: dict[str, object] = {}  #: of the latest pose calibration
         self.facing_rad = np.pi / 2
@@ -217,6 +229,8 @@ class Pipeline:
         if isinstance(frame_msg, RawFrame):
             q = self._fuse(samples, present, status, device_time_us, info)
             from_device = False
+            if self.frame_tap is not None:
+                self.frame_tap.append((seq, device_time_us, present, status, self.reset_q))
             any_bad = not np.isfinite(q).all()
             bad = np.asarray(~np.isfinite(q).all(axis=1)) if any_bad else _NONE
             if any_bad:  # a sample drove a filter non-finite: hold, and start it again
@@ -297,7 +311,7 @@ class Pipeline:
         q = self._q_sensors if q_sensors is None else q_sensors
         if self._pose == "tpose" and self.s2s is not None:
             self._check_arms_raised(q)
-        body = pose_orientations(N, self._pose, _RIGHT_ARM, _LEFT_ARM)
+        body = body_in_pose(self._pose)
         old = self.s2s
         facing = np.pi / 2
         if refresh and old is not None:
@@ -313,6 +327,9 @@ class Pipeline:
             facing = np.pi / 2 if abs(off) < np.radians(20.0) else mean
         self.facing_rad = facing  #: the heading the body was taken to face (magnetic frame)
         self.s2s = SensorToSegment.from_pose(q, facing, self._pose, body)
+        if self.frame_tap is not None:
+            self.calibration_log.append((len(self.frame_tap) - 1, self._pose, facing,
+                                         bool(refresh and old is not None)))
         self._pose = "npose"
         self.calibration_error = None
         if refresh and old is not None:

@@ -89,8 +89,11 @@ class CalibrationPlan:
 
     def __init__(self, auto_calibrate_s: float = 1.5, hold_s: float = 1.0,
                  timeout_s: float = 20.0, npose_tilt_deg: float = 25.0,
-                 give_up_s: float = 8.0) -> None:
+                 give_up_s: float = 8.0, refresh_hold_s: float = 2.0) -> None:
         self.auto_calibrate_s = auto_calibrate_s
+        #: a refresh is in no hurry: it waits until the filters have settled after the routine
+        #: (their tilt follows the accelerometer with a 3 s time constant)
+        self.refresh_hold_s = refresh_hold_s
         self.give_up_s = give_up_s
         self.hold_s = hold_s
         self.timeout_s = timeout_s
@@ -149,7 +152,7 @@ class CalibrationPlan:
                 self.refresh_pending = True
                 return "npose"
             return "npose" if still and waited >= 0 else None
-        if self.refresh_pending and still and tilts_of is not None and \
+        if self.refresh_pending and still_s >= self.refresh_hold_s and tilts_of is not None and \
                 not self._not_upright(tilts_of()):
             self.refresh_pending = False
             self.refreshes += 1

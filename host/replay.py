@@ -28,7 +28,8 @@ class ReplayReport:
 
 def replay(path: Path, on_pose: Callable[[Pose], object] | None = None, *,
            listeners: Iterable[Listener] = (), max_backlog: int = 4,
-           height_m: float = 1.75) -> ReplayReport:
+           height_m: float = 1.75,
+           prepare: Callable[[Daemon], object] | None = None) -> ReplayReport:
     """Read ``path`` to its end; ``on_pose`` and ``listeners`` get every pose the live daemon
     made. Raises :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
     reader = CaptureReader(path)
@@ -36,6 +37,8 @@ def replay(path: Path, on_pose: Callable[[Pose], object] | None = None, *,
     daemon = Daemon(DaemonConfig(str(path), max_backlog=max_backlog, height_m=height_m),
                     reader=reader,
                     clock=lambda: clock[0], wall_us=lambda: round(clock[0] * 1e6))
+    if prepare is not None:  # before the first byte: taps on the pipeline, say
+        prepare(daemon)
     for listener in listeners:
         daemon.add_listener(listener)
     if on_pose is not None:

@@ -182,5 +182,6 @@ def test_a_body_that_never_stands_still_is_calibrated_roughly_and_says_so() -> N
     assert plan.due(9_600_000, 0.0, False, None) == "npose" and plan.kind == "auto, not still"
     assert "moving body" in plan.words(9_600_000) and plan.refresh_pending
     upright = np.zeros(17)
-    assert plan.due(12_000_000, 1.5, True, lambda: upright) == "npose"  # refined when still
+    assert plan.due(11_000_000, 1.5, True, lambda: upright) is None  # a refresh waits 2 s
+    assert plan.due(12_000_000, 2.5, True, lambda: upright) == "npose"  # refined when still
     assert plan.kind == "refresh" and plan.words(12_000_000) == ""

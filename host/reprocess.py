@@ -1,0 +1,106 @@
+"""Offline reprocessing of a take (``suitlink reprocess CAPTURE OUT``): the raw capture through
+the daemon as it ran live, then a smoother over the whole of it, as studio suites reprocess a
+take after recording.
+
+1. The capture is replayed through the daemon's own reader, pipeline and calibration logic
+   (:func:`~.replay.replay`), with the filter recording every step (:class:`EkfRecord`) and the
+   pipeline noting every fused frame and every body calibration.
+2. :func:`~suitlink.fusion.smoother.rts_smooth` runs backwards over the filter's steps: each
+   sensor's orientation from all the samples, before and after.
+3. The body calibrations are taken again, at the same samples, in the same poses and facings,
+   from the smoothed orientations (a calibration is only as good as the orientation it was
+   taken from), and the take is rebuilt: segments, local rotations, the root by the feet.
+4. The calibrated poses are written as BVH (``.bvh``, at the device's sample rate) or as a
+   pose take file (``.npz``, :mod:`suitlink.formats.take`).
+
+Raw mode only (a capture of ORIENTATION_FRAMEs has no samples to smooth).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from ..fusion.calibration import SensorToSegment
+from ..fusion.quaternion import mul
+from ..fusion.skeleton import BodyModel, local_rotations, segments_from_sensors
+from ..fusion.smoother import EkfRecord, rts_smooth
+from ..fusion.translation import FootContact
+from .bvh_recorder import BvhRecorder
+from .daemon import Daemon
+from .pipeline import Pose, body_in_pose
+from .poses import PoseTake
+from .replay import replay
+
+__all__ = ["ReprocessError", "ReprocessReport", "reprocess"]
+
+Array = npt.NDArray[np.float64]
+
+
+class ReprocessError(ValueError):
+    """A capture that cannot be reprocessed, or an output that cannot be written; says why."""
+
+
+@dataclass(frozen=True)
+class ReprocessReport:
+    frames: int  #: RAW frames fused
+    poses: int  #: calibrated poses written
+    calibrations: int  #: body calibrations taken again on the smoothed orientations
+    rate_hz: int | None
+
+
+def reprocess(capture: Path, out: Path, height_m: float = 1.75,
+              bvh_names: str = "xsens") -> ReprocessReport:
+    """Reprocess ``capture`` into ``out`` (.bvh or .npz). Raises :class:`ReprocessError`, or
+    :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
+    if out.suffix not in (".bvh", ".npz"):
+        raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
+    holder: list[Daemon] = []
+
+    def prepare(daemon: Daemon) -> None:
+        daemon.pipeline.ekf.record = EkfRecord()
+        daemon.pipeline.frame_tap = []
+        holder.append(daemon)
+
+    report = replay(capture, height_m=height_m, prepare=prepare)
+    pipe = holder[0].pipeline
+    frames, cal_log = pipe.frame_tap or [], pipe.calibration_log
+    record = pipe.ekf.record
+    if not frames:
+        raise ReprocessError(f"{capture}: no raw frames to smooth (a capture of the router's "
+                             "orientations, or of no stream)")
+    if not cal_log:
+        raise ReprocessError(f"{capture}: the body was never calibrated in it (no still "
+                             "moment): nothing to rebuild")
+    assert isinstance(record, EkfRecord) and len(record) == len(frames)
+    q_s = rts_smooth(record)
+    model = BodyModel.from_height(height_m)
+    rate = report.rate_hz
+    sink = BvhRecorder(out, model, float(rate or 100), bvh_names) if out.suffix == ".bvh" \
+        else PoseTake(out, height_m)
+    contact = FootContact(model)
+    s2s: SensorToSegment | None = None
+    events = {k: (pose, facing, refresh) for k, pose, facing, refresh in cal_log}
+    poses = 0
+    try:
+        for k, (seq, t_us, present, status, world) in enumerate(frames):
+            if k in events:
+                pose, facing, refresh = events[k]
+                s2s = SensorToSegment.from_pose(q_s[k], facing, "tpose" if pose == "tpose"
+                                                else "npose", body_in_pose(pose))
+                if not refresh:
+                    contact.reanchor((0.0, 0.0))
+            if s2s is None:
+                continue
+            q23 = segments_from_sensors(mul(world, s2s.apply(q_s[k])))
+            p = Pose(seq, t_us, None, 0.0, q23, local_rotations(q23), contact.step(q23), True,
+                     False, present, status, world)
+            sink.on_pose(p, 0.0, 0)
+            poses += 1
+    finally:
+        sink.close()
+    return ReprocessReport(len(frames), poses, len(cal_log), rate)
+
