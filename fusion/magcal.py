@@ -174,7 +174,9 @@ class OnlineMagCal:
                 if not why:
                     moved = float(np.linalg.norm(cal.hard_iron_ut - self._last_fit[s]))
                     self._last_fit[s] = cal.hard_iron_ut
-                    if not moved <= self.settle_ut:  # nan the first time
+                    if np.isnan(moved):
+                        why = "first fit: waiting for a second, with more cells, to agree"
+                    elif moved > self.settle_ut:
                         why = (f"not settled: the hard iron moved {moved:.1f} µT since the last "
                                "fit")
                     break

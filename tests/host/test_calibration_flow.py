@@ -185,3 +185,28 @@ def test_a_body_that_never_stands_still_is_calibrated_roughly_and_says_so() -> N
     assert plan.due(11_000_000, 1.5, True, lambda: upright) is None  # a refresh waits 2 s
     assert plan.due(12_000_000, 2.5, True, lambda: upright) == "npose"  # refined when still
     assert plan.kind == "refresh" and plan.words(12_000_000) == ""
+
+
+def test_a_refresh_keeps_the_output_frame_and_where_the_body_stands() -> None:
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import Suit
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.protocol import OrientationFrame
+
+    suit = Suit(build_script("npose:2,walk:4,npose:4", 50.0), seed=6)
+    pipe = Pipeline(auto_calibrate_s=1.0)
+    pipe.configure(default_device_info(50))
+    poses = []
+    for k in range(suit.clip.frames):
+        if k == 320:  # as if a magnetometer calibration had just been accepted
+            pipe.plan.refresh_pending = True
+        q = np.round(suit.q_sensor[k] * (1 << 30)).astype(np.int64)
+        poses.append(pipe.push(OrientationFrame.from_slots(q), k, k * 20_000, None, 0.0))
+    assert pipe.plan.refreshes == 1 and pipe.quality["kind"] == "refresh"
+    at = int(pipe.quality["device_time_us"]) // 20_000  # type: ignore[call-overload]
+    before, after = poses[at - 1], poses[at]
+    assert before is not None and after is not None
+    assert np.linalg.norm(before.root_m[:2]) > 3.0  # it walked away from the origin ...
+    np.testing.assert_allclose(after.root_m, before.root_m, atol=0.01)  # ... and stays there
+    np.testing.assert_array_equal(after.world, before.world)  # the output frame did not turn
+    assert abs(float(pipe.quality["facing_deg"]) - 90.0) < 1e-9  # type: ignore[arg-type]
