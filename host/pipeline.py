@@ -196,8 +196,11 @@ class Pipeline:
         self.refused_info = None
 
     def restart(self) -> None:
-        """After a link loss or a reboot: keep the calibration, forget the timing."""
+        """After a link loss or a reboot: keep the calibration, forget the timing (the
+        device's clock may have started again, which the calibration plan sees for itself;
+        stillness must be seen again)."""
         self._last_us = None
+        self._gyro_still_s[:] = 0.0
 
     def request_calibration(self, pose: str = "npose", countdown_s: float = 0.0) -> str:
         """Calibrate in the N-pose or T-pose (sensor-to-segment and heading) at the first

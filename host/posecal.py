@@ -105,6 +105,7 @@ class CalibrationPlan:
         #: what the latest due calibration is: "auto" (the first), "asked" or "refresh"
         self.kind = "auto"
         self._first_us: int | None = None
+        self._last_us = -1
 
     def ask(self, pose: PoseName, now_us: int, countdown_s: float = 0.0) -> str:
         """A calibration in ``pose`` after ``countdown_s``; returns what to tell the subject."""
@@ -121,6 +122,12 @@ class CalibrationPlan:
         with the current calibration, computed only when needed (None before the first)."""
         if self._first_us is None:
             self._first_us = t_us
+        if t_us < self._last_us:  # the router's clock started again (a reboot)
+            self._first_us = t_us
+            if self.request is not None:
+                self.request = None
+                self.refused = "the router restarted during a guided calibration: ask again"
+        self._last_us = t_us
         still = still_s >= self.hold_s
         r = self.request
         if r is not None:

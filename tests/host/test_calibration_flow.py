@@ -210,3 +210,12 @@ def test_a_refresh_keeps_the_output_frame_and_where_the_body_stands() -> None:
     np.testing.assert_allclose(after.root_m, before.root_m, atol=0.01)  # ... and stays there
     np.testing.assert_array_equal(after.world, before.world)  # the output frame did not turn
     assert abs(float(pipe.quality["facing_deg"]) - 90.0) < 1e-9  # type: ignore[arg-type]
+
+
+def test_a_router_clock_that_starts_again_restarts_the_wait() -> None:
+    plan = CalibrationPlan(auto_calibrate_s=1.5)
+    assert plan.due(50_000_000, 0.0, False, None) is None  # joined a router up for 50 s
+    plan.ask("npose", 50_000_000, countdown_s=3.0)
+    assert plan.due(100_000, 0.0, False, None) is None  # it rebooted: its clock is back at 0
+    assert plan.request is None and "restarted" in (plan.refused or "")
+    assert plan.due(1_700_000, 1.2, False, None) == "npose"  # 1.5 s on the new clock, still

@@ -24,7 +24,9 @@ def suitlink(*args: str) -> subprocess.Popen[str]:
 
 def test_pty_to_host_to_udp_with_a_link_drop_and_a_reboot() -> None:
     listener = Listener("127.0.0.1", 0)
-    emu = suitlink("emulate", "--pty", "--motion", "npose:2,walk:20",
+    # an N-pose long enough to be calibrated in however late the daemon starts (the first
+    # calibration waits for a still moment), then a walk
+    emu = suitlink("emulate", "--pty", "--motion", "npose:4,walk:20",
                    "--faults", "linkdrop=1.5@3,reboot@5.5,bitflip=5e-5")
     assert emu.stdout is not None
     path = emu.stdout.readline().split(": ", 1)[1].strip()
