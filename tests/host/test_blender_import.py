@@ -1,10 +1,13 @@
 """The BVH recorder's file through Blender's own importer (the `bpy` module, its bundled
 io_anim_bvh add-on): every joint of a known motion where forward kinematics puts it, in
-Blender's axes, for the default and a folded preset. Skipped, with the reason, where `bpy` is
-not installed (.ci/run installs it; `pip install bpy` on Python 3.11)."""
+Blender's axes, for the default and a folded preset. Blender runs in a child process, in the
+Python named by $SUITLINK_BLENDER_PYTHON (a venv of its own: bpy pins an older numpy), or in
+this one if it has bpy; skipped, with the reason, where neither has it (.ci/run installs it;
+`pip install bpy` on Python 3.11)."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,9 +20,20 @@ from suitlink.fusion.skeleton import SEGMENTS, BodyModel, forward_kinematics, lo
 from suitlink.host.bvh_recorder import PRESETS, BvhRecorder
 from suitlink.host.pipeline import Pose
 
-pytest.importorskip("bpy", reason="Blender as a Python module (bpy) is not installed "
-                    "(pip install bpy, Python 3.11); .ci/run installs it when it can")
-pytestmark = pytest.mark.xdist_group("blender")
+
+def _blender_python() -> str | None:
+    for exe in (os.environ.get("SUITLINK_BLENDER_PYTHON"), sys.executable):
+        if exe and subprocess.run([exe, "-c", "import bpy"], capture_output=True,
+                                  timeout=120, check=False).returncode == 0:
+            return exe
+    return None
+
+
+BLENDER = _blender_python()
+pytestmark = [pytest.mark.skipif(BLENDER is None, reason="Blender as a Python module (bpy) is "
+                                 "not installed here nor in $SUITLINK_BLENDER_PYTHON (pip install "
+                                 "bpy, Python 3.11); .ci/run installs it when it can"),
+              pytest.mark.xdist_group("blender")]
 MODEL = BodyModel.from_height(1.75)
 ENU_TO_BVH = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 #: Blender's importer with its defaults (forward −Z, up Y): BVH (x, y, z) → Blender (x, −z, y)
@@ -53,7 +67,8 @@ def test_blender_puts_every_joint_where_the_skeleton_has_it(tmp_path: Path, pres
         rec.offer(p)
     rec.close()
     (tmp_path / "read.py").write_text(SCRIPT)
-    r = subprocess.run([sys.executable, str(tmp_path / "read.py"), str(path), str(len(poses))],
+    assert BLENDER is not None
+    r = subprocess.run([BLENDER, str(tmp_path / "read.py"), str(path), str(len(poses))],
                        capture_output=True, text=True, timeout=300, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     import json
