@@ -54,7 +54,7 @@ from suitlink.fusion.skeleton import (
     segments_from_sensors,
 )
 from suitlink.fusion.smoother import EkfRecord, rts_smooth
-from suitlink.fusion.translation import contact_points
+from suitlink.fusion.translation import contact_points, root_trajectory
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
@@ -377,6 +377,14 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
           f"horizontal drift {err_xy[-1]:.3f} m = {out['drift_pct']:.2f} % "
           f"(worst {out['worst_drift_pct'] or 0:.2f} % past the first metre; target ≤ 2 %: "
           f"{'met' if out['drift_pct'] <= 2.0 else 'MISSED'})")
+    # the rule alone, on the truth's own rotations: what the placement costs without any
+    # fusion error (the body model, the contact points, the take's own feet)
+    rule = root_trajectory(q_true, model)
+    d_rule = rule - rule[0]
+    out["rule_on_truth_drift_pct"] = float(
+        100 * np.linalg.norm(d_rule[-1, :2] - d_true[-1, :2]) / max(walked[-1], 1e-9))
+    print(f"  the rule alone on the truth's rotations: drift "
+          f"{out['rule_on_truth_drift_pct']:.2f} %")
     for phase, a, b in phases:
         w = (t_s >= a) & (t_s < b)
         if not w.any():

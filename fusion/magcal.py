@@ -10,7 +10,7 @@ weighs no more than one swept past), or, where the directions do not cover enoug
 for one (a thigh, the pelvis: a body does not turn them upside down), with a sphere for the
 hard iron alone (:func:`~.calibration.fit_hard_iron`). A fit is accepted only if the field it
 implies is the earth's, undisturbed (a fit is tried when a few more cells have filled, or, to follow a
-changed environment, after ``refit_every`` samples):
+changed environment, after ``refit_every`` samples; the thresholds are :class:`MagCalParams`):
 
 * the samples lie on the ellipsoid within ``max_residual_pct`` (a disturbance, iron moved near
   the sensor during the sweep, bends them off it);
@@ -40,7 +40,8 @@ import numpy.typing as npt
 
 from .calibration import CalibrationError, MagCalibration, fit_hard_iron, fit_magnetometer
 
-__all__ = ["BANDS", "CELLS", "SECTORS", "MagCalState", "OnlineMagCal", "cell_of"]
+__all__ = ["BANDS", "CELLS", "SECTORS", "MagCalParams", "MagCalState", "OnlineMagCal",
+           "cell_of"]
 
 Array = npt.NDArray[np.float64]
 BANDS, SECTORS = 8, 16
@@ -79,25 +80,28 @@ class MagCalState:
     missing: list[str] = field(default_factory=list)  #: axes the field has not been along yet
 
 
+@dataclass(frozen=True)
+class MagCalParams:
+    """When a fit is tried and what it must pass to be accepted (the module docstring)."""
+
+    min_cells: int = 32  #: cells holding a sample before a fit is tried
+    min_coverage: float = 0.6  #: direction spread an ellipsoid fit needs (1: a whole sphere)
+    min_sphere_coverage: float = 0.05  #: ... and the hard-iron sphere fit
+    max_residual_pct: float = 2.0  #: samples this far off the fitted surface: disturbed
+    field_range_ut: tuple[float, float] = (15.0, 90.0)  #: the earth's field, anywhere
+    max_hard_iron_ut: float = 200.0
+    settle_ut: float = 1.0  #: the hard iron within this of the previous attempt's
+    new_cells: int = 3  #: fit once this many cells have filled since the last try
+    refit_every: int = 500  #: ... or this many samples have come (fresher cells)
+
+
 class OnlineMagCal:
     """Per sensor: direction cells, and the calibration in use."""
 
-    def __init__(self, n: int, *, min_cells: int = 32, min_coverage: float = 0.6,
-                 min_sphere_coverage: float = 0.05,
-                 max_residual_pct: float = 2.0, field_range_ut: tuple[float, float] = (15.0, 90.0),
-                 max_hard_iron_ut: float = 200.0, settle_ut: float = 1.0, new_cells: int = 3,
-                 refit_every: int = 500) -> None:
+    def __init__(self, n: int, params: MagCalParams | None = None) -> None:
         self.n = n
-        self.min_cells = min_cells
-        self.min_coverage = min_coverage
-        self.min_sphere_coverage = min_sphere_coverage
-        self.max_residual_pct = max_residual_pct
-        self.field_range_ut = field_range_ut
-        self.max_hard_iron_ut = max_hard_iron_ut
-        self.settle_ut = settle_ut
+        self.params = params or MagCalParams()
         self._last_fit = np.full((n, 3), np.nan)  #: the previous attempt's hard iron
-        self.new_cells = new_cells  #: fit once this many cells have filled since the last try
-        self.refit_every = refit_every  #: ... or this many samples have come (fresher cells)
         self.cells = np.full((n, CELLS, 3), np.nan)
         self.filled = np.zeros((n, CELLS), bool)
         self.state = [MagCalState() for _ in range(n)]
@@ -123,6 +127,8 @@ class OnlineMagCal:
     def apply(self, mag_ut: npt.ArrayLike) -> Array:
         """Calibrated field (n, 3) from raw samples (n, 3); uncalibrated sensors pass through."""
         m = np.asarray(mag_ut, np.float64)
+        if not self.calibrated.any():
+            return m
         fixed: Array = np.einsum("nij,nj->ni", self._soft, m - self._hard)
         return np.where(self.calibrated[:, None], fixed, m)
 
@@ -149,8 +155,8 @@ class OnlineMagCal:
 
     def update(self) -> list[int]:
         """Fit the sensors that are due; returns those whose new calibration was accepted."""
-        due = np.flatnonzero((self._new >= self.new_cells) |
-                             (self._since_fit >= self.refit_every))
+        due = np.flatnonzero((self._new >= self.params.new_cells) |
+                             (self._since_fit >= self.params.refit_every))
         accepted = []
         for s in due:
             self._since_fit[s] = 0
@@ -159,14 +165,14 @@ class OnlineMagCal:
             st.cells = int(self.filled[s].sum())
             st.missing = [a for a, cells in zip(_AXES, _AXIS_CELLS, strict=True)
                           if not self.filled[s, cells].any()]
-            if st.cells < self.min_cells:
+            if st.cells < self.params.min_cells:
                 continue
             cells = self.cells[s, self.filled[s]]
             why = ""
-            for fit, coverage in ((fit_magnetometer, self.min_coverage),
-                                  (fit_hard_iron, self.min_sphere_coverage)):
+            for fit, coverage in ((fit_magnetometer, self.params.min_coverage),
+                                  (fit_hard_iron, self.params.min_sphere_coverage)):
                 try:
-                    cal = fit(cells, min_samples=self.min_cells)
+                    cal = fit(cells, min_samples=self.params.min_cells)
                 except CalibrationError as e:
                     why = str(e)
                     continue
@@ -176,7 +182,7 @@ class OnlineMagCal:
                     self._last_fit[s] = cal.hard_iron_ut
                     if np.isnan(moved):
                         why = "first fit: waiting for a second, with more cells, to agree"
-                    elif moved > self.settle_ut:
+                    elif moved > self.params.settle_ut:
                         why = (f"not settled: the hard iron moved {moved:.1f} µT since the last "
                                "fit")
                     break
@@ -190,13 +196,13 @@ class OnlineMagCal:
 
     def _refuse(self, cal: MagCalibration, current: MagCalibration | None, cells: Array,
                 min_coverage: float) -> str:
-        lo, hi = self.field_range_ut
-        if cal.residual_pct > self.max_residual_pct:
+        lo, hi = self.params.field_range_ut
+        if cal.residual_pct > self.params.max_residual_pct:
             return (f"samples {cal.residual_pct:.1f} % off the ellipsoid (at most "
-                    f"{self.max_residual_pct} %): a disturbed field during the sweep")
+                    f"{self.params.max_residual_pct} %): a disturbed field during the sweep")
         if not lo <= cal.field_ut <= hi:
             return f"field of {cal.field_ut:.1f} µT is not the earth's ({lo}–{hi} µT)"
-        if float(np.linalg.norm(cal.hard_iron_ut)) > self.max_hard_iron_ut:
+        if float(np.linalg.norm(cal.hard_iron_ut)) > self.params.max_hard_iron_ut:
             return f"hard iron of {np.linalg.norm(cal.hard_iron_ut):.0f} µT is implausible"
         # the spread of the samples' own directions about the centre (a fitted ellipsoid can
         # stretch a thin band of directions into a sphere: judge the data, not the fit)

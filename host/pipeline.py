@@ -160,6 +160,7 @@ class Pipeline:
         self.plan = CalibrationPlan(auto_calibrate_s)
         self.stillness = Stillness(N)
         self.magcal = OnlineMagCal(N)
+        self.ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         self._frame_no = 0
         self._gyro_still_s = np.zeros(N)  #: how long each gyroscope has read under STILL_RATE
@@ -194,6 +195,8 @@ class Pipeline:
             raise DeviceInfoError(f"DEVICE_INFO refused: {self.refused_info}")
         self.info = info
         self.refused_info = None
+        # the magnetometer calibration takes a sample in 25 ms: plenty for its direction cells
+        self._mag_every = max(1, round(info.rate_hz / 40))
 
     def restart(self) -> None:
         """After a link loss or a reboot: keep the calibration, forget the timing (the
@@ -263,14 +266,13 @@ class Pipeline:
             # settling after a move does not fool
             still_s = float(self._gyro_still_s[present].min())
         s2s = self.s2s
-        due = self.plan.due(device_time_us, still_s, s2s is not None,
-                            None if s2s is None else
-                            lambda: npose_tilts(mul(self.reset_q, s2s.apply(q))))
+        # how upright each segment stands by the calibration in use: asked for only when a
+        # calibration is to be judged (and then its quality figure)
+        tilts_of = None if s2s is None else lambda: npose_tilts(mul(self.reset_q, s2s.apply(q)))
+        due = self.plan.due(device_time_us, still_s, s2s is not None, tilts_of)
         if due is not None:
             self._pose = due
-            # the quality figures: how still each sensor held, and how upright each segment
-            # stood by the calibration before this one
-            tilts = None if s2s is None else npose_tilts(mul(self.reset_q, s2s.apply(q)))
+            tilts = None if tilts_of is None else tilts_of()
             try:
                 self.calibrate(q, refresh=self.plan.kind == "refresh")
                 self.quality = {"pose": due, "kind": self.plan.kind,
@@ -397,13 +399,10 @@ class Pipeline:
         # magnetometers: calibrated as the suit moves (fusion/magcal.py); a sensor whose new
         # calibration was accepted takes its heading from the corrected field, and the next
         # still N-pose refreshes the body calibration its old heading went into
-        # one sample in 25 ms is plenty for direction cells (and spares the rest)
-        self._mag_every = max(1, round(info.rate_hz / 40))
         self._frame_no += 1
         if self._frame_no % self._mag_every == 0:
             self.magcal.feed(mag, present & ~saturated)
         accepted = self.magcal.update()
-        self.ekf.mag_calibrated = self.magcal.calibrated
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
             self.mag_accepted.extend(accepted)

@@ -28,7 +28,7 @@ from ..fusion.calibration import SensorToSegment
 from ..fusion.quaternion import mul
 from ..fusion.skeleton import BodyModel, local_rotations, segments_from_sensors
 from ..fusion.smoother import EkfRecord, rts_smooth
-from ..fusion.translation import FootContact
+from ..fusion.translation import root_trajectory
 from .bvh_recorder import BvhRecorder
 from .daemon import Daemon
 from .pipeline import Pose, body_in_pose
@@ -81,25 +81,27 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
     rate = report.rate_hz
     sink = BvhRecorder(out, model, float(rate or 100), bvh_names) if out.suffix == ".bvh" \
         else PoseTake(out, height_m)
-    contact = FootContact(model)
-    s2s: SensorToSegment | None = None
-    events = {k: (pose, facing, refresh) for k, pose, facing, refresh in cal_log}
+    # the take in stretches, each served by one calibration: rotations for a whole stretch at
+    # once, the root by the feet carried on from stretch to stretch unless a calibration put it
+    # back at the origin
+    seq, t_us, present, status, world = (list(col) for col in zip(*frames, strict=True))
+    yaws = np.array([np.reshape(w, 4) for w in world])
+    starts = [k for k, _, _, _ in cal_log] + [len(frames)]
+    xy = np.zeros(2)
     poses = 0
     try:
-        for k, (seq, t_us, present, status, world) in enumerate(frames):
-            if k in events:
-                pose, facing, refresh = events[k]
-                s2s = SensorToSegment.from_pose(q_s[k], facing, "tpose" if pose == "tpose"
-                                                else "npose", body_in_pose(pose))
-                if not refresh:
-                    contact.reanchor((0.0, 0.0))
-            if s2s is None:
-                continue
-            q23 = segments_from_sensors(mul(world, s2s.apply(q_s[k])))
-            p = Pose(seq, t_us, None, 0.0, q23, local_rotations(q23), contact.step(q23), True,
-                     False, present, status, world)
-            sink.on_pose(p, 0.0, 0)
-            poses += 1
+        for (k0, pose, facing, refresh), k1 in zip(cal_log, starts[1:], strict=True):
+            s2s = SensorToSegment.from_pose(q_s[k0], facing, "tpose" if pose == "tpose"
+                                            else "npose", body_in_pose(pose))
+            q23 = segments_from_sensors(mul(yaws[k0:k1, None, :],
+                                            s2s.apply(q_s[k0:k1])))
+            local = local_rotations(q23)
+            root = root_trajectory(q23, model, start_xy=xy if refresh else (0.0, 0.0))
+            xy = root[-1, :2]
+            for j, k in enumerate(range(k0, k1)):
+                sink.on_pose(Pose(seq[k], t_us[k], None, 0.0, q23[j], local[j], root[j], True,
+                                  False, present[k], status[k], world[k]), 0.0, 0)
+            poses += k1 - k0
     finally:
         sink.close()
     return ReprocessReport(len(frames), poses, len(cal_log), rate)
