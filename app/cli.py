@@ -12,6 +12,7 @@ from typing import NoReturn
 
 from ._version import __version__
 from .fusion import FILTERS
+from .native import describe as describe_core
 
 #: BVH joint-name presets (suitlink.host.bvh_recorder.PRESETS; named here so the parser needs
 #: no numpy, the tests check the two agree)
@@ -115,7 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="suitlink",
         description="Protocol stack and tools for a 17-sensor inertial motion-capture suit.",
     )
-    parser.add_argument("--version", action="version", version=f"suitlink {__version__}")
+    parser.add_argument("--version", action="version",
+                        version=f"suitlink {__version__} ({describe_core()})")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     spec = sub.add_parser("spec", help="print the protocol's message table")

@@ -22,6 +22,11 @@ One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
 4. **rest**: when rate and specific force have been still for a while, the raw gyroscope is a
    direct measurement of the bias (three scalar updates), so the bias is learned fast at rest.
 
+The same step is in C (native/src/ekf.c); where the C core is built, :meth:`Ekf.step` runs it on
+this class's own state arrays (to rounding: the tests hold the two to 1e-12), except while a
+smoother's :attr:`Ekf.record` is attached, which takes this code. ``native=False`` keeps a filter
+on the Python code.
+
 ``P`` is symmetrised after each step and its diagonal clamped. Parameters, state and derived
 coefficients are kept apart: :class:`EkfParams` is frozen, :class:`EkfState` is snapshot and
 restored as a whole.
@@ -30,12 +35,15 @@ restored as a whole.
 from __future__ import annotations
 
 import dataclasses
+import operator
+import struct
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from ..native import core as _native
 from .quaternion import from_matrix, rotate
 
 __all__ = ["GRAVITY_M_S2", "Ekf", "EkfParams", "EkfState", "initial_orientation"]
@@ -189,10 +197,32 @@ def _apply(r: Array, v: Array) -> Array:
     return out
 
 
-class Ekf:
-    """The filter for N sensors. Not thread-safe; one instance per stream."""
+_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(EkfState))
+_state_tuple = operator.attrgetter(*_STATE_FIELDS)
+_BOOL_FIELDS = frozenset(("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "reacquire"))
 
-    def __init__(self, n: int, params: EkfParams | None = None) -> None:
+
+def _c_params(p: EkfParams) -> bytes:
+    """The parameters as the C struct sl_ekf_params lays them out: every field in order, then
+    the squares the Python step uses (computed here, so both round them alike)."""
+    values = [float(getattr(p, f.name)) for f in dataclasses.fields(p)]
+    derived = [p.gyr_noise_rad_s**2, p.bias_walk_rad_s2**2, p.rest_bias_noise_rad_s**2,
+               p.init_angle_rad**2, p.init_bias_rad_s**2]
+    return struct.pack(f"={len(values) + len(derived)}d", *values, *derived)
+
+
+def _rows(x: npt.ArrayLike, n: int) -> Array:
+    return np.ascontiguousarray(np.asarray(x, np.float64).reshape(n, 3))
+
+
+class Ekf:
+    """The filter for N sensors. Not thread-safe; one instance per stream.
+
+    ``native`` (default: wherever the C core is built) runs each step in C on the same state.
+    """
+
+    def __init__(self, n: int, params: EkfParams | None = None, *,
+                 native: bool | None = None) -> None:
         if n < 1:
             raise ValueError(f"need at least one sensor, got {n}")
         self.n = n
@@ -210,6 +240,8 @@ class Ekf:
         p = self.params
         self._clamp = np.array([p.max_angle_var] * 3 + [p.max_bias_var] * 3)
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
+        self.native = _native is not None if native is None else native and _native is not None
+        self._c_params = _c_params(p)
 
     def snapshot(self) -> EkfState:
         return self.state.copy()
@@ -280,6 +312,8 @@ class Ekf:
         """
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        if self.native and self.record is None:
+            return self._native_step(gyr_rad_s, acc_m_s2, mag, float(dt_s), saturated)
         s, p, n = self.state, self.params, self.n
         gyr = np.asarray(gyr_rad_s, np.float64).reshape(n, 3)
         acc = np.asarray(acc_m_s2, np.float64).reshape(n, 3)
@@ -431,6 +465,25 @@ class Ekf:
         if self.record is not None:
             self.record.updated(s.q, s.bias, pp)
         return s.q
+
+    def _native_step(self, gyr: npt.ArrayLike, acc: npt.ArrayLike, mag: npt.ArrayLike | None,
+                     dt_s: float, saturated: npt.ArrayLike | None) -> Array:
+        assert _native is not None
+        n, s = self.n, self.state
+        args = (_rows(gyr, n), _rows(acc, n), None if mag is None else _rows(mag, n), dt_s,
+                None if saturated is None else
+                np.ascontiguousarray(np.asarray(saturated, bool).reshape(n)),
+                np.ascontiguousarray(np.asarray(self.mag_calibrated, bool).reshape(n)))
+        try:
+            _native.ekf_step(self._c_params, _state_tuple(s), *args)
+        except (TypeError, ValueError, BufferError):
+            # a state array someone replaced with a view or another dtype: make them all what
+            # the core reads, then step (a second failure is a real error and propagates)
+            for name in _STATE_FIELDS:
+                setattr(s, name, np.ascontiguousarray(
+                    getattr(s, name), np.bool_ if name in _BOOL_FIELDS else np.float64))
+            _native.ekf_step(self._c_params, _state_tuple(s), *args)
+        return s.q.copy()
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],
                  dt_s: float, scalar_update: object) -> None:

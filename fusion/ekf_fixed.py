@@ -24,6 +24,10 @@ dt                            Q0.31   s (from whole µs)
 timers                        int     µs
 ============================  ======  ==================================================
 
+The same filter is in C (native/src/ekf_fixed.c, what a router runs); where the C core is built,
+:meth:`EkfFixed.step` runs it on this class's own state arrays, bit for bit the same (the tests
+hold the two to each other on every scenario; ``native=False`` keeps a filter on this code).
+
 Rounding is half up on every right shift; divisions round to nearest; P is symmetrised and its
 diagonal clamped every step; the quaternion is renormalised with Newton–Raphson 1/√x every
 step. The tiny per-step process noise of the bias is added through a Q30 carry so that none of it
@@ -33,17 +37,21 @@ is lost to rounding.
 from __future__ import annotations
 
 import dataclasses
+import operator
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from ..native import core as _native
 from .ekf import GRAVITY_M_S2, EkfParams
 from .fixed import (
     atan2_q30,
     div_round,
     inv_sqrt_q30,
     mul_shift,
+    mul_shift_wide,
     rshift,
     sat32,
     sqrt_wide_q30,
@@ -269,11 +277,32 @@ def _initial(acc_q26: I64, mag_q18: I64) -> I64:
     return _from_matrix(np.stack([east, north, up], axis=1))
 
 
+_STATE_WORDS = tuple(f.name for f in dataclasses.fields(FixedState))
+_state_tuple = operator.attrgetter(*_STATE_WORDS)
+_STATE_DTYPES = {name: (np.bool_ if name in ("initialised", "mag_ref_known", "mag_disturbed",
+                                             "at_rest") else np.int64) for name in _STATE_WORDS}
+
+
+def _counts16(x: npt.ArrayLike, n: int) -> npt.NDArray[np.int16] | None:
+    """(n, 3) int16 counts for the C core, or None if a value does not fit int16 (such a
+    sample takes the Python path, which computes with whatever integers it is given)."""
+    a = np.asarray(x)
+    if a.dtype != np.int16:
+        w = a.astype(np.int64)
+        if w.size and (w.min() < -32768 or w.max() > 32767):
+            return None
+        a = w.astype(np.int16)
+    return np.ascontiguousarray(a.reshape(n, 3))
+
+
 class EkfFixed:
-    """The integer twin of :class:`~suitlink.fusion.ekf.Ekf` for N sensors."""
+    """The integer twin of :class:`~suitlink.fusion.ekf.Ekf` for N sensors.
+
+    ``native`` (default: wherever the C core is built) runs each step in C on the same state.
+    """
 
     def __init__(self, n: int, params: EkfParams | None = None,
-                 scales: SensorScales | None = None) -> None:
+                 scales: SensorScales | None = None, *, native: bool | None = None) -> None:
         if n < 1:
             raise ValueError(f"need at least one sensor, got {n}")
         self.n = n
@@ -281,6 +310,10 @@ class EkfFixed:
         self.scales = scales or SensorScales()
         self.c = FixedCoefficients.from_params(self.params, self.scales)
         self.state = FixedState.empty(n)
+        self.native = _native is not None if native is None else native and _native is not None
+        # the coefficients as the C struct sl_fixed_coef lays them out (24 int64, field order)
+        self._coef = struct.pack(f"={len(dataclasses.fields(self.c))}q",
+                                 *dataclasses.astuple(self.c))
 
     def snapshot(self) -> FixedState:
         return self.state.copy()
@@ -297,6 +330,12 @@ class EkfFixed:
         """One sample of int16 counts, (N, 3) each; returns the (N, 4) Q1.30 quaternions."""
         if not isinstance(dt_us, (int, np.integer)) or not 0 < dt_us < 1_000_000:
             raise ValueError(f"dt_us must be a whole number of µs in 1..999999, got {dt_us!r}")
+        if self.native and _native is not None:
+            g16, a16 = _counts16(gyr_counts, self.n), _counts16(acc_counts, self.n)
+            m16 = None if mag_counts is None else _counts16(mag_counts, self.n)
+            if g16 is not None and a16 is not None and (mag_counts is None or m16 is not None):
+                self._native_step(g16, a16, m16, int(dt_us))
+                return self.state.q.copy()
         s, c, n = self.state, self.c, self.n
         gyr = np.asarray(gyr_counts, np.int64).reshape(n, 3) * c.gyr_lsb_q25  # Q25 rad/s
         acc = np.asarray(acc_counts, np.int64).reshape(n, 3) * c.acc_lsb_q26  # Q26 g
@@ -324,10 +363,14 @@ class EkfFixed:
 
         # -- 1. predict ----------------------------------------------------------------------
         omega = gyr - s.bias  # Q25
-        half = rshift(omega * dt_q31, 27)  # ω dt / 2, Q30 rad
+        # ω dt / 2, Q30 rad; clipped to ±0.25 (and ω dt below to ±0.5 rad: 50 rad/s at 100 Hz,
+        # beyond any gyroscope's range) so that a long sample period at a high rate cannot take
+        # the products below out of int64 (a turn that large in one sample is beyond what a
+        # first-order step follows anyway)
+        half = np.clip(rshift(omega * dt_q31, 27), -(ONE >> 2), ONE >> 2)
         inc = np.concatenate([np.full((n, 1), ONE, np.int64), half], axis=1)
         s.q = np.where(live[:, None], _qnormalize(_qmul(s.q, inc)), s.q)
-        wdt = rshift(omega * dt_q31, 26)  # ω dt, Q30
+        wdt = np.clip(rshift(omega * dt_q31, 26), -(ONE >> 1), ONE >> 1)  # ω dt, Q30
         # Φ = I + D, applied as P + D P (and again from the right): the products stay within
         # int64 even with P at its clamp, which I·P with I in Q30 would not.
         d = np.zeros((n, 6, 6), np.int64)
@@ -338,7 +381,9 @@ class EkfFixed:
         p = s.p + rshift(np.einsum("nij,njk->nik", d, s.p), 30)
         p = p + rshift(np.einsum("nij,nkj->nik", p, d), 30)
         # process noise through a Q30 carry, so that sub-LSB increments still add up
-        qn = np.array([c.gyr_var_q50] * 3 + [c.bias_var_q56] * 3, np.int64) * dt_q31 >> 31
+        # floor(var · dt / 2^31) in two parts, so that no product leaves int64 at a long dt
+        var = np.array([c.gyr_var_q50] * 3 + [c.bias_var_q56] * 3, np.int64)
+        qn = (var >> 31) * dt_q31 + (((var & 0x7FFFFFFF) * dt_q31) >> 31)
         carry = s.q_carry + qn
         add = carry >> 15
         s.q_carry = carry - (add << 15)
@@ -390,8 +435,10 @@ class EkfFixed:
         h_up = rot[:, 2, :]
         w2 = rshift(np.sum(omega * omega, axis=1), 20)  # Q30 (rad/s)²
         w_norm = sqrt_wide_q30(w2)
-        sigma = c.acc_noise_q30 + mul_shift(c.acc_dynamic_gain_q30, np.abs(a_norm - ONE), 30) + \
-            mul_shift(c.acc_rate_gain_q30, w_norm, 30)
+        # wide products: a saturated accelerometer (27 g) or gyroscope would leave int64 here
+        sigma = c.acc_noise_q30 + \
+            mul_shift_wide(c.acc_dynamic_gain_q30, np.abs(a_norm - ONE), 30) + \
+            mul_shift_wide(c.acc_rate_gain_q30, w_norm, 30)
         sigma = np.minimum(sigma, c.sigma_max_q30)
         r_acc = rshift(sigma * sigma, 37)
         # east and north components of the measured up direction; rows −north and east
@@ -431,6 +478,19 @@ class EkfFixed:
         hi = np.array([c.max_angle_var_q15] * 3 + [c.max_bias_var_q15] * 3, np.int64)
         s.p[:, np.arange(6), np.arange(6)] = np.clip(d, 1, hi)
         return s.q
+
+    def _native_step(self, gyr: npt.NDArray[np.int16], acc: npt.NDArray[np.int16],
+                     mag: npt.NDArray[np.int16] | None, dt_us: int) -> None:
+        assert _native is not None
+        s = self.state
+        try:
+            _native.fixed_step(self._coef, _state_tuple(s), gyr, acc, mag, dt_us)
+        except (TypeError, ValueError, BufferError):
+            # a state array someone replaced with a view or another dtype: make them all what
+            # the core reads, then step (a second failure is a real error and propagates)
+            for name in _STATE_WORDS:
+                setattr(s, name, np.ascontiguousarray(getattr(s, name), _STATE_DTYPES[name]))
+            _native.fixed_step(self._coef, _state_tuple(s), gyr, acc, mag, dt_us)
 
     def _heading(self, mag: I64, rot: I64, up_s: I64, live: npt.NDArray[np.bool_], dt: int,
                  update: object) -> None:

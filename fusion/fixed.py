@@ -20,6 +20,7 @@ __all__ = [
     "div_round",
     "inv_sqrt_q30",
     "mul_shift",
+    "mul_shift_wide",
     "rshift",
     "sat32",
     "sqrt_q30",
@@ -51,6 +52,15 @@ def rshift(x: npt.ArrayLike, n: int) -> I64:
 def mul_shift(a: npt.ArrayLike, b: npt.ArrayLike, n: int) -> I64:
     """(a · b) >> n, rounded; the product must fit in int64."""
     return rshift(np.asarray(a, np.int64) * np.asarray(b, np.int64), n)
+
+
+def mul_shift_wide(a: npt.ArrayLike, b: npt.ArrayLike, n: int) -> I64:
+    """:func:`mul_shift` for a ≥ 0, b ≥ 0 whose product may exceed int64 (a < 2^31): b is split
+    at bit n, so the result is exactly that of the wide product wherever the result fits."""
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    out: I64 = a * (b >> n) + rshift(a * (b & ((1 << n) - 1)), n)
+    return out
 
 
 def sat32(x: npt.ArrayLike) -> I64:

@@ -16,6 +16,11 @@ CRC-32 of the whole decoded frame is the constant residue 0x2144DF1C.
 
 :class:`Decoder` never raises for what arrives on the link: it counts what it rejects and returns
 every valid frame from the very ``feed`` call that delivers the frame's closing delimiter.
+
+Where the C core is built (suitlink.native), the decoder's hot path — complete, in-order
+RAW_FRAMEs — runs in C (native/src/frame.c's checks), a whole chunk per call; every other run of
+bytes takes the Python code below, so frames and counters are the same either way (the tests
+feed both the same streams).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 from cobs import cobs as _cobs_c
 
+from ..native import core as _native
 from .catalogue import (
     MESSAGES,
     RAW_ENTRY,
@@ -299,7 +305,10 @@ class Decoder:
     """
 
     def __init__(self, *, keep_unknown: bool = False, keep_invalid: bool = False,
-                 track_sequence: bool = True, seq_window: int = 1024) -> None:
+                 track_sequence: bool = True, seq_window: int = 1024,
+                 native: bool | None = None) -> None:
+        #: the hot path runs in the C core (default: wherever it is built)
+        self.native = _native is not None if native is None else native and _native is not None
         self._stats = DecoderStats()
         self.sequence = SequenceTracker(window=seq_window)
         self._seq_before = (0, 0, 0, 0)  # lost, late, duplicates, resets of trackers reset away
@@ -340,7 +349,10 @@ class Decoder:
         out: list[Frame] = []
         pieces = self._split(data)
         if pieces:
-            self._decode_pieces(pieces, out)
+            if self.native:
+                self._decode_native(pieces, SENSOR_SLOTS, out, None)
+            else:
+                self._decode_pieces(pieces, out)
         return out
 
     def feed_batch(self, data: bytes | bytearray | memoryview, slots: int = SENSOR_SLOTS) -> Batch:
@@ -354,6 +366,10 @@ class Decoder:
         pieces = self._split(data)
         if not pieces:
             return Batch.empty(slots)
+        if self.native:
+            batch = self._decode_native(pieces, slots, [], [])
+            assert batch is not None
+            return batch
         pieces = [p for p in pieces if p]
         fast = self._fast_batch(pieces, slots)
         if fast is not None:
@@ -398,6 +414,71 @@ class Decoder:
         stats.frame_bytes += sum(map(len, pieces))
         return Batch(rows["entries"], seq, rows["time_us"], (rows["head"] >> 16).astype(np.uint8),
                      ())
+
+    def _decode_native(self, pieces: list[bytes], slots: int, out: list[Frame],
+                       batch_other: list[Frame] | None) -> Batch | None:
+        """The pieces through the C hot path, each run it does not take through
+        :meth:`_decode_pieces`. Frames go to ``out`` in order; with ``batch_other`` (a batch),
+        complete RAW_FRAMEs are gathered into one array instead and the rest go there."""
+        assert _native is not None
+        scan = _native.scan_raw
+        n = len(pieces)
+        entries = np.empty((n, slots), RAW_ENTRY)
+        seq = np.empty(n, np.uint16)
+        time_us = np.empty(n, np.uint32)
+        flags = np.empty(n, np.uint8)
+        stats = self._stats
+        tracker = self.sequence if self._track else None
+        full = (1 << slots) - 1
+        row = i = 0
+        while i < n:
+            newest = -1 if tracker is None else tracker.newest
+            if newest is not None:
+                i, count, nbytes, last = scan(pieces, i, newest, slots, entries, seq, time_us,
+                                              flags, row)
+                if count:
+                    stats.frames += count
+                    stats.frame_bytes += nbytes
+                    if tracker is not None:
+                        tracker.accept_run(count, last)
+                    if batch_other is None:
+                        self._emit_raw(entries, seq, time_us, flags, row, count, full, out)
+                    row += count
+                if i >= n:
+                    break
+            # a run the C path leaves to Python: junk, another message, a gap, a first frame
+            got: list[Frame] = []
+            self._decode_pieces(pieces[i:i + 1], got)
+            i += 1
+            if batch_other is None:
+                out += got
+                continue
+            for fr in got:
+                m = fr.message
+                if isinstance(m, RawFrame) and m.mask == full:
+                    entries[row] = m.entries
+                    seq[row], time_us[row], flags[row] = fr.seq, fr.time_us, fr.flags
+                    row += 1
+                else:
+                    batch_other.append(fr)
+        if batch_other is None:
+            return None
+        return Batch(entries[:row], seq[:row], time_us[:row], flags[:row], tuple(batch_other))
+
+    @staticmethod
+    def _emit_raw(entries: npt.NDArray[Any], seq: npt.NDArray[np.uint16],
+                  time_us: npt.NDArray[np.uint32], flags: npt.NDArray[np.uint8], row: int,
+                  count: int, mask: int, out: list[Frame]) -> None:
+        new = object.__new__
+        tuple_new = tuple.__new__
+        append = out.append
+        end = row + count
+        for e, sq, t, fl in zip(entries[row:end], seq[row:end].tolist(),
+                                time_us[row:end].tolist(), flags[row:end].tolist(), strict=True):
+            msg = new(RawFrame)
+            _set_mask(msg, mask)
+            _set_entries(msg, e)
+            append(tuple_new(Frame, (msg, sq, t, fl, 0, PROTOCOL_VERSION)))
 
     def _split(self, data: bytes | bytearray | memoryview) -> list[bytes] | None:
         """Complete pieces between delimiters; keeps the unfinished tail (bounded)."""

@@ -103,6 +103,13 @@ class SequenceTracker:
         """Bookkeeping for an in-order frame whose ``newest`` the caller already set."""
         self.gaps = (self.gaps << 1) & self._keep
 
+    def accept_run(self, count: int, newest: int) -> None:
+        """Bookkeeping for ``count`` consecutive in-order frames ending at ``newest`` (what
+        ``count`` calls of :meth:`accept` would do; the caller checked they are in order)."""
+        self.newest = newest
+        if self.gaps:
+            self.gaps = (self.gaps << count) & self._keep
+
     def _restart(self, seq: int) -> None:
         self.newest = seq
         self.gaps = 0

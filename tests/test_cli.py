@@ -17,7 +17,7 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_version() -> None:
     r = run("--version")
-    assert r.returncode == 0 and r.stdout.strip() == f"suitlink {__version__}"
+    assert r.returncode == 0 and r.stdout.startswith(f"suitlink {__version__} (core: ")
 
 
 def test_spec_prints_every_message() -> None:

@@ -1,6 +1,7 @@
-"""The dependency rule of the house plan, checked on the source: protocol, transport and fusion
-import nothing else of the project; formats only fusion (its quaternion helpers); emulator and
-host import only those four, never each other; no generic top-level name is installed."""
+"""The dependency rule of the house plan, checked on the source: native imports nothing of the
+project; protocol, transport and fusion nothing else but native; formats only those and fusion
+(its quaternion helpers); emulator and host import only those, never each other; no generic
+top-level name is installed. (native/tools holds build scripts, not the package.)"""
 
 from __future__ import annotations
 
@@ -10,14 +11,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ["protocol", "transport", "fusion", "formats", "emulator", "host"]
+ROOMS = ["native", "protocol", "transport", "fusion", "formats", "emulator", "host"]
 ALLOWED = {
-    "protocol": set(),
-    "transport": set(),
-    "fusion": set(),
-    "formats": {"fusion"},
-    "emulator": {"protocol", "transport", "fusion", "formats"},
-    "host": {"protocol", "transport", "fusion", "formats"},
+    "native": set(),
+    "protocol": {"native"},
+    "transport": {"native"},
+    "fusion": {"native"},
+    "formats": {"fusion", "native"},
+    "emulator": {"protocol", "transport", "fusion", "formats", "native"},
+    "host": {"protocol", "transport", "fusion", "formats", "native"},
 }
 
 
@@ -51,7 +53,8 @@ def _project_imports(path: Path, room: str, root: Path = ROOT) -> set[str]:
 
 @pytest.mark.parametrize("room", ROOMS)
 def test_room_imports_only_what_the_rule_allows(room) -> None:
-    files = sorted((ROOT / room).rglob("*.py"))
+    files = sorted(p for p in (ROOT / room).rglob("*.py")
+                   if p.relative_to(ROOT).parts[:2] != ("native", "tools"))
     assert files, f"{room}/ has no modules"
     for path in files:
         bad = _project_imports(path, room) - ALLOWED[room]

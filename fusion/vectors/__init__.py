@@ -39,7 +39,7 @@ def _scenario(name: str, note: str, traces: list[Any], mag: bool) -> dict[str, A
     gyr = np.stack([_counts(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], axis=1)
     acc = np.stack([_counts(t.acc_m_s2, sc.acc_lsb_g * GRAVITY_M_S2) for t in traces], axis=1)
     mg = np.stack([_counts(t.mag_ut, sc.mag_lsb_ut) for t in traces], axis=1) if mag else None
-    f = EkfFixed(len(traces), EkfParams(), sc)
+    f = EkfFixed(len(traces), EkfParams(), sc, native=False)  # the reference writes the file
     steps = []
     for k in range(STEPS):
         f.step(gyr[k], acc[k], None if mg is None else mg[k], DT_US)
@@ -97,10 +97,12 @@ def render() -> str:
     return json.dumps(build_vectors(), separators=(",", ":")) + "\n"
 
 
-def check_vector(scenario: dict[str, Any], coefficients: dict[str, int] | None = None) -> list[str]:
-    """Run one scenario through :class:`EkfFixed`; the list of disagreements (empty: conforms)."""
+def check_vector(scenario: dict[str, Any], coefficients: dict[str, int] | None = None, *,
+                 native: bool | None = None) -> list[str]:
+    """Run one scenario through :class:`EkfFixed` (its C core or, ``native=False``, the Python
+    code); the list of disagreements (empty: conforms)."""
     sc = SensorScales(**scenario["scales"])
-    f = EkfFixed(scenario["sensors"], EkfParams(), sc)
+    f = EkfFixed(scenario["sensors"], EkfParams(), sc, native=native)
     problems = []
     if coefficients is not None and dataclasses.asdict(f.c) != coefficients:
         problems.append("coefficients differ from the file's")
