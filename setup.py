@@ -16,8 +16,10 @@ ext = Extension(
     include_dirs=["native/include"],
     depends=[f"native/include/suitlink/{m}.h" for m in CORE]
     + ["native/src/crc32_table.h", "native/src/ekf_fixed_default.h"],
-    # no fused multiply-add: the float filter rounds as the numpy reference does
-    extra_compile_args=["-O2", "-ffp-contract=off"],
+    # no fused multiply-add: the float filter rounds as the numpy reference does; and no
+    # -fwrapv (CPython builds with it): the core has no signed overflow, and wrapping semantics
+    # cost the fixed-point filter half its speed
+    extra_compile_args=["-O2", "-ffp-contract=off", "-fno-wrapv"],
     optional=True,
 )
 

@@ -9,7 +9,9 @@ same suitlink frames through the construct definitions of the spec (protocol/dec
 Streams are fed in chunks of 4096 bytes (what a pty or USB-serial read returns) and of 65536 bytes
 (a host that reads whatever has accumulated). suitlink is measured through ``Decoder.feed`` (one
 Frame object per frame) and ``Decoder.feed_batch`` (complete RAW_FRAMEs as one numpy array per
-chunk). Best of ``--repeat`` runs. Prints frames/s, MB/s and the ratios.
+chunk), each on the C core and on the pure-Python core, and through the C decoder alone
+(native/src/frame.c, every frame delivered to a C callback: what a firmware or a C host gets,
+one call for the whole stream). Best of ``--repeat`` runs. Prints frames/s, MB/s and the ratios.
 
     python benchmarks/decode.py [--frames N] [--repeat R] [--json FILE]
 """
@@ -58,11 +60,28 @@ def best_of(repeat: int, fn: Callable[[], int]) -> tuple[float, int]:
     return best, count
 
 
-def bench_suitlink(stream: bytes, repeat: int, batch: bool = False) -> dict[str, float]:
+def bench_c_decoder(stream: bytes, repeat: int) -> dict[str, float] | None:
+    from suitlink.native import core
+
+    if core is None:
+        return None
     parts = chunks(stream)
 
     def run() -> int:
-        dec = Decoder()
+        count, _, _ = core.decode_stream(parts, False)
+        return int(count)
+
+    dt, n = best_of(repeat, run)
+    return {"frames": n, "seconds": dt, "frames_per_s": n / dt, "mb_per_s": len(stream) / dt / 1e6,
+            "bytes_per_frame": len(stream) / n}
+
+
+def bench_suitlink(stream: bytes, repeat: int, batch: bool = False,
+                   native: bool = True) -> dict[str, float]:
+    parts = chunks(stream)
+
+    def run() -> int:
+        dec = Decoder(native=native)
         feed = dec.feed_batch if batch else dec.feed
         n = 0
         for c in parts:
@@ -154,30 +173,41 @@ def main() -> int:
         CHUNK = size
         ours = bench_suitlink(stream, args.repeat)
         ours_b = bench_suitlink(stream, args.repeat, batch=True)
+        pure = bench_suitlink(stream, args.repeat, native=False)
+        pure_b = bench_suitlink(stream, args.repeat, batch=True, native=False)
+        c_dec = bench_c_decoder(stream, args.repeat)
         mav = bench_pymavlink(max(5000, args.frames // 5), args.repeat, native_crc=True)
         mav_py = bench_pymavlink(2000, 1, native_crc=False)
         con = bench_construct(stream[: len(stream) // 25], 1)
-        rows = [("suitlink Decoder.feed", ours), ("suitlink Decoder.feed_batch", ours_b),
+        if not Decoder().native:
+            print("# the C core is not built (or SUITLINK_PURE_PYTHON is set): the 'C core' rows "
+                  "are the pure-Python ones")
+        rows = [("Decoder.feed_batch, C core", ours_b), ("Decoder.feed, C core", ours),
+                ("Decoder.feed_batch, pure", pure_b), ("Decoder.feed, pure", pure),
+                ("C decoder alone, per frame", c_dec),
                 ("pymavlink, native CRC (fastcrc)", mav), ("pymavlink, pure-Python CRC", mav_py),
                 ("construct (same suitlink frames)", con)]
         print(f"\nchunks of {size} bytes")
         print(f"{'parser':<34} {'frames/s':>12} {'MB/s':>8} {'bytes/frame':>12}")
         for name, r in rows:
             if r is None:
-                print(f"{name:<34} not installed (pip install '.[bench]')")
+                print(f"{name:<34} not available (pip install '.[bench]', or the C core)")
                 continue
             print(f"{name:<34} {r['frames_per_s']:>12,.0f} {r['mb_per_s']:>8.1f} "
                   f"{r['bytes_per_frame']:>12.0f}")
-        best = max(ours["frames_per_s"], ours_b["frames_per_s"])
-        print(f"target ≥ 300,000 frames/s: feed {'met' if ours['frames_per_s'] >= 3e5 else 'MISSED'}, "
-              f"feed_batch {'met' if ours_b['frames_per_s'] >= 3e5 else 'MISSED'}")
-        entry: dict[str, object] = {"feed": ours, "feed_batch": ours_b, "pymavlink": mav,
-                                    "pymavlink_pure_python_crc": mav_py, "construct": con}
+        entry: dict[str, object] = {"feed": ours, "feed_batch": ours_b, "feed_pure": pure,
+                                    "feed_batch_pure": pure_b, "c_decoder": c_dec,
+                                    "pymavlink": mav, "pymavlink_pure_python_crc": mav_py,
+                                    "construct": con}
+        if c_dec is not None:
+            ok = c_dec["frames_per_s"] >= 1e6
+            print(f"target ≥ 1,000,000 frames/s per frame (C decoder): "
+                  f"{c_dec['frames_per_s']:,.0f} — {'met' if ok else 'MISSED'}")
         if mav is not None and mav_py is not None:
             for label, ref in (("native CRC", mav), ("pure-Python CRC", mav_py)):
-                ratio = best / ref["frames_per_s"]
-                bratio = max(ours["mb_per_s"], ours_b["mb_per_s"]) / ref["mb_per_s"]
-                print(f"best suitlink / pymavlink ({label}): {ratio:.1f}× frames/s, "
+                ratio = ours_b["frames_per_s"] / ref["frames_per_s"]
+                bratio = ours_b["mb_per_s"] / ref["mb_per_s"]
+                print(f"feed_batch (C core) / pymavlink ({label}): {ratio:.1f}× frames/s, "
                       f"{bratio:.1f}× MB/s (target ≥ 10×: {'met' if ratio >= 10 else 'MISSED'})")
                 entry[f"ratio_frames_vs_pymavlink_{label.split()[0].lower()}"] = ratio
         print(f"suitlink feed / construct: {ours['frames_per_s'] / con['frames_per_s']:.0f}×")

@@ -4,13 +4,18 @@ One step = predict + accelerometer + magnetometer updates for all 17 sensors of 
 are a recorded BROAD trial when ../shared is present (the same samples fed to every sensor, each
 sensor started at a different sample), else a synthetic tumble; the filters run warm. Contenders:
 
-* ``suitlink-ekf``   — :class:`Ekf` (float), one vectorised call for the 17 sensors
-* ``suitlink-fixed`` — :class:`EkfFixed` (the integer twin), one vectorised call
+* ``suitlink-ekf``   — :class:`Ekf` (float), one call for the 17 sensors, on the C core
+  (native/src/ekf.c) and on the pure-Python core (numpy, vectorised over the sensors)
+* ``suitlink-fixed`` — :class:`EkfFixed` (the integer twin), likewise on both cores
 * ``vqf x17``        — PyPI ``vqf`` (C++ core), 17 instances, ``update(gyr, acc, mag)`` once per
   sensor per sample: what a host driving one VQF per sensor pays
+* ``vqf batch x17``  — the same 17 filters through ``updateBatch`` over the whole recording, per
+  sample: VQF's own floor, without Python's per-call cost (an offline figure: no host can
+  batch samples it has not received yet)
 
 Prints µs per 17-sensor step (best of ``--repeat``), the share of one core at 1000 Hz, and the
-targets: float step ≤ 17 VQF calls; 17 sensors at 1000 Hz in under a quarter of one core.
+targets: float step ≤ 17 VQF calls; fixed step ≤ float step; 17 sensors at 1000 Hz in under a
+quarter of one core.
 
     python benchmarks/fusion_speed.py [--steps N] [--repeat R] [--json FILE]
 """
@@ -75,25 +80,33 @@ def main() -> None:
     mc = quantise(m, sc.mag_lsb_ut)
     dt_us = round(dt * 1e6)
 
-    ekf = Ekf(N)
-    fx = EkfFixed(N, scales=sc)
-    for k in range(200):  # warm up: initialised, references learned
-        ekf.step(g[k], a[k], m[k], dt)
-        fx.step(gc[k], ac[k], mc[k], dt_us)
-
-    def run_ekf() -> None:
-        for k in range(args.steps):
-            ekf.step(g[k], a[k], m[k], dt)
-
-    fixed_steps = max(args.steps // 4, 100)  # the integer twin is slow in numpy: fewer steps
-
-    def run_fixed() -> None:
-        for k in range(fixed_steps):
-            fx.step(gc[k], ac[k], mc[k], dt_us)
-
+    gc16, ac16, mc16 = (x.astype(np.int16) for x in (gc, ac, mc))  # what a RAW_FRAME carries
     results: dict[str, float] = {}
-    results["suitlink-ekf"] = best_of(args.repeat, run_ekf, args.steps)
-    results["suitlink-fixed"] = best_of(max(args.repeat // 2, 1), run_fixed, fixed_steps)
+    cores = [True, False] if Ekf(1).native else [False]
+    if not Ekf(1).native:
+        print("# the C core is not built (or SUITLINK_PURE_PYTHON is set): pure-Python rows only")
+    for native in cores:
+        label = "C core" if native else "pure"
+        ekf = Ekf(N, native=native)
+        fx = EkfFixed(N, scales=sc, native=native)
+        for k in range(200):  # warm up: initialised, references learned
+            ekf.step(g[k], a[k], m[k], dt)
+            fx.step(gc16[k], ac16[k], mc16[k], dt_us)
+
+        def run_ekf(ekf: Ekf = ekf) -> None:
+            for k in range(args.steps):
+                ekf.step(g[k], a[k], m[k], dt)
+
+        # the integer twin is slow in numpy: fewer steps there
+        fixed_steps = args.steps if native else max(args.steps // 4, 100)
+
+        def run_fixed(fx: EkfFixed = fx, steps: int = fixed_steps) -> None:
+            for k in range(steps):
+                fx.step(gc16[k], ac16[k], mc16[k], dt_us)
+
+        results[f"suitlink-ekf ({label})"] = best_of(args.repeat, run_ekf, args.steps)
+        results[f"suitlink-fixed ({label})"] = best_of(max(args.repeat // (1 if native else 2), 1),
+                                                       run_fixed, fixed_steps)
     try:
         from vqf import VQF
     except ImportError:
@@ -111,16 +124,26 @@ def main() -> None:
 
         results["vqf x17"] = best_of(args.repeat, run_vqf, args.steps)
 
+        def run_vqf_batch() -> None:
+            for i in range(N):
+                VQF(dt).updateBatch(gs[i][:args.steps], as_[i][:args.steps], ms[i][:args.steps])
+
+        results["vqf batch x17"] = best_of(args.repeat, run_vqf_batch, args.steps)
+
     print(f"input: {source}; {platform.python_implementation()} {platform.python_version()}, "
           f"numpy {np.__version__}, {platform.machine()}")
-    print(f"{'contender':16s}{'µs / 17-sensor step':>22s}{'core share at 1000 Hz':>24s}")
+    print(f"{'contender':26s}{'µs / 17-sensor step':>22s}{'core share at 1000 Hz':>24s}")
     for name, us in results.items():
-        print(f"{name:16s}{us:>22.1f}{us / 1000:>23.1%}")
-    ours = results["suitlink-ekf"]
+        print(f"{name:26s}{us:>22.1f}{us / 1000:>23.1%}")
+    best = "C core" if cores[0] else "pure"
+    ours = results[f"suitlink-ekf ({best})"]
+    fixed = results[f"suitlink-fixed ({best})"]
     if "vqf x17" in results:
         v = results["vqf x17"]
         verdict = "met" if ours <= v else f"MISSED: {ours / v:.1f}× slower"
         print(f"\ntarget: float step ≤ 17 VQF calls: {ours:.1f} vs {v:.1f} µs — {verdict}")
+    verdict = "met" if fixed <= ours else f"MISSED: {fixed / ours:.1f}× the float step"
+    print(f"target: fixed step ≤ the float step: {fixed:.1f} vs {ours:.1f} µs — {verdict}")
     verdict = "met" if ours < 250 else f"MISSED by {ours - 250:.0f} µs"
     print(f"target: 17 sensors at 1000 Hz under 25 % of a core (< 250 µs): {ours:.1f} µs — "
           f"{verdict}")

@@ -98,6 +98,8 @@ MAX_WIRE = max_encoded_size(MAX_FRAME)
 MIN_WIRE = HEADER_SIZE + CRC_SIZE + 1
 CRC_RESIDUE = 0x2144DF1C
 _CRC = struct.Struct("<I")
+#: pieces from which Decoder.feed takes the C path (measured: benchmarks/decode.py's crossover)
+_NATIVE_MIN_PIECES = 8
 _RAW_HEAD = struct.Struct("<BBBBHHII")  # header + presence mask
 _RAW_SIZE = RAW_ENTRY.itemsize
 # Slot setters of the frozen RawFrame, for building one without the dataclass __init__ overhead.
@@ -309,6 +311,9 @@ class Decoder:
                  native: bool | None = None) -> None:
         #: the hot path runs in the C core (default: wherever it is built)
         self.native = _native is not None if native is None else native and _native is not None
+        #: reads of fewer pieces than this take the Python loop in :meth:`feed`
+        self.native_min_pieces = _NATIVE_MIN_PIECES
+        self._scratch = (np.empty(64, np.uint16), np.empty(64, np.uint32), np.empty(64, np.uint8))
         self._stats = DecoderStats()
         self.sequence = SequenceTracker(window=seq_window)
         self._seq_before = (0, 0, 0, 0)  # lost, late, duplicates, resets of trackers reset away
@@ -349,7 +354,9 @@ class Decoder:
         out: list[Frame] = []
         pieces = self._split(data)
         if pieces:
-            if self.native:
+            # a read of a few frames (a low-latency host) is faster on the Python loop, whose
+            # per-call cost is lower; from _NATIVE_MIN_PIECES on, the C path wins
+            if self.native and len(pieces) >= self.native_min_pieces:
                 self._decode_native(pieces, SENSOR_SLOTS, out, None)
             else:
                 self._decode_pieces(pieces, out)
@@ -423,10 +430,14 @@ class Decoder:
         assert _native is not None
         scan = _native.scan_raw
         n = len(pieces)
-        entries = np.empty((n, slots), RAW_ENTRY)
-        seq = np.empty(n, np.uint16)
-        time_us = np.empty(n, np.uint32)
-        flags = np.empty(n, np.uint8)
+        entries = np.empty((n, slots), RAW_ENTRY)  # fresh: the frames returned are views of it
+        if batch_other is None:  # header fields are read out as ints: scratch arrays will do
+            if len(self._scratch[0]) < n:
+                self._scratch = (np.empty(2 * n, np.uint16), np.empty(2 * n, np.uint32),
+                                 np.empty(2 * n, np.uint8))
+            seq, time_us, flags = self._scratch
+        else:
+            seq, time_us, flags = np.empty(n, np.uint16), np.empty(n, np.uint32), np.empty(n, np.uint8)
         stats = self._stats
         tracker = self.sequence if self._track else None
         full = (1 << slots) - 1

@@ -1,5 +1,7 @@
 #include "suitlink/cobs.h"
 
+#include <string.h>
+
 void sl_cobs_enc_begin(sl_cobs_enc *e, uint8_t *out)
 {
     e->out = out;
@@ -51,24 +53,26 @@ size_t sl_cobs_encode(const uint8_t *src, size_t n, uint8_t *dst)
 long sl_cobs_decode(const uint8_t *src, size_t n, uint8_t *dst, size_t cap)
 {
     size_t i = 0, o = 0;
+    /* Any zero byte makes the block invalid wherever it stands (every byte is read either as a
+     * code or as data before the end): one fast scan, then the blocks are plain copies. */
+    if (memchr(src, 0, n) != NULL) {
+        return SL_COBS_EZERO;
+    }
     while (i < n) {
-        size_t code = src[i], j;
-        if (code == 0) {
-            return SL_COBS_EZERO;
-        }
+        size_t code = src[i], len = code - 1;
         if (code > n - i) {
             return SL_COBS_ESHORT;
         }
-        if (o + code - 1 > cap) {
+        if (o + len > cap) {
             return SL_COBS_ESPACE;
         }
-        for (j = 1; j < code; j++) {
-            uint8_t b = src[i + j];
-            if (b == 0) {
-                return SL_COBS_EZERO;
-            }
-            dst[o++] = b;
+        if (len > 16) {
+            memcpy(dst + o, src + i + 1, len);
+        } else { /* short blocks (small int16 values make many): a call costs more than a loop */
+            size_t j;
+            for (j = 0; j < len; j++) dst[o + j] = src[i + 1 + j];
         }
+        o += len;
         i += code;
         if (code != 0xFFu && i < n) {
             if (o >= cap) {

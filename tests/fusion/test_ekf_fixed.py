@@ -56,6 +56,28 @@ def test_state_words_are_int32() -> None:
                 assert all(-(2**31) <= w < 2**31 for w in words)
 
 
+@pytest.mark.parametrize("native", [False, True], ids=["python", "c-core"])
+def test_full_scale_at_a_long_period_stays_in_range(native) -> None:
+    """A 1 Hz stream at the gyroscope's full scale with a saturated accelerometer (27 g): once
+    int64 overflowed here (numpy wrapped silently); now every word stays int32, the quaternion a
+    unit one, and the Python twin and the C core (where built) agree on it bit for bit."""
+    f = EkfFixed(3, native=native)
+    ref = EkfFixed(3, native=False)
+    gyr = np.array([[32767, -32768, 32767], [32767, 32767, 32767], [0, 0, -32768]])
+    acc = np.array([[32767, 32767, 32767], [-32768, -32768, -32768], [0, 0, 2048]])
+    mag = np.array([[32767, -32768, 0], [100, 200, -300], [-32768, -32768, -32768]])
+    for k in range(40):
+        g = np.roll(gyr, k, axis=1)
+        a = acc if k % 3 else np.roll(acc, 1, axis=0)
+        q = f.step(g, a, mag, 999_999)
+        ref.step(g, a, mag, 999_999)
+        for name, w in f.state.words().items():
+            assert all(-(2**31) <= x < 2**31 for x in w), name
+        norm = np.linalg.norm(q.astype(float) / (1 << 30), axis=1)
+        assert np.all(np.abs(norm - 1) < 1e-6)
+    assert f.state.words() == ref.state.words()
+
+
 def wobble(n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     t = np.arange(n) * 0.01

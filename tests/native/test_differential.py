@@ -127,6 +127,7 @@ def test_native_decoder_gives_the_frames_and_counters_of_the_pure_one(case, keep
     chunks, _ = case
     pure = Decoder(keep_unknown=keep, keep_invalid=keep, track_sequence=track, native=False)
     fast = Decoder(keep_unknown=keep, keep_invalid=keep, track_sequence=track, native=True)
+    fast.native_min_pieces = 1  # every read through the C path, however few its frames
     assert fast.native and not pure.native
     for c in chunks:
         assert fast.feed(c) == pure.feed(c)
