@@ -199,7 +199,6 @@ def _apply(r: Array, v: Array) -> Array:
 
 _STATE_FIELDS = tuple(f.name for f in dataclasses.fields(EkfState))
 _state_tuple = operator.attrgetter(*_STATE_FIELDS)
-_BOOL_FIELDS = frozenset(("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "reacquire"))
 
 
 def _c_params(p: EkfParams) -> bytes:
@@ -212,7 +211,19 @@ def _c_params(p: EkfParams) -> bytes:
 
 
 def _rows(x: npt.ArrayLike, n: int) -> Array:
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n, 3) and \
+            x.flags.c_contiguous:
+        return x
     return np.ascontiguousarray(np.asarray(x, np.float64).reshape(n, 3))
+
+
+# The C core reads the state as two packed buffers (one acquisition each, not thirteen): the
+# float fields in this order, each (n, width) with n the slowest axis inside its block, then the
+# booleans, one block of n each (native/python/_core.c ekf_step_packed lays them out alike).
+_PACK_F = (("q", 4), ("bias", 3), ("p", 36), ("mag_norm_ref", 1), ("mag_dip_ref", 1),
+           ("mag_disturbed_s", 1), ("rest_s", 1), ("acc_lp_earth", 3))
+_PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "reacquire")
+_PACK_WIDTH = sum(w for _, w in _PACK_F)
 
 
 class Ekf:
@@ -242,6 +253,8 @@ class Ekf:
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
         self.native = _native is not None if native is None else native and _native is not None
         self._c_params = _c_params(p)
+        self._packed: tuple[Array, npt.NDArray[np.bool_]] | None = None
+        self._views: tuple[Any, ...] = ()  #: the state arrays that are views of the packs
 
     def snapshot(self) -> EkfState:
         return self.state.copy()
@@ -466,23 +479,42 @@ class Ekf:
             self.record.updated(s.q, s.bias, pp)
         return s.q
 
+    def _pack(self) -> tuple[Array, npt.NDArray[np.bool_]]:
+        """Copy the state into the two packed buffers and make its arrays views of them (again
+        whenever an array was replaced: by :meth:`restore`, a Python step, or a caller)."""
+        s, n = self.state, self.n
+        f = np.empty(_PACK_WIDTH * n)
+        b = np.empty(len(_PACK_B) * n, bool)
+        at = 0
+        for name, width in _PACK_F:
+            cur = np.asarray(getattr(s, name), np.float64)
+            view = f[at:at + width * n].reshape(cur.shape)
+            view[...] = cur
+            setattr(s, name, view)
+            at += width * n
+        for k, name in enumerate(_PACK_B):
+            view = b[k * n:(k + 1) * n]
+            view[...] = np.asarray(getattr(s, name), bool)
+            setattr(s, name, view)
+        self._packed = (f, b)
+        self._views = _state_tuple(s)
+        return self._packed
+
     def _native_step(self, gyr: npt.ArrayLike, acc: npt.ArrayLike, mag: npt.ArrayLike | None,
                      dt_s: float, saturated: npt.ArrayLike | None) -> Array:
         assert _native is not None
         n, s = self.n, self.state
-        args = (_rows(gyr, n), _rows(acc, n), None if mag is None else _rows(mag, n), dt_s,
-                None if saturated is None else
-                np.ascontiguousarray(np.asarray(saturated, bool).reshape(n)),
-                np.ascontiguousarray(np.asarray(self.mag_calibrated, bool).reshape(n)))
-        try:
-            _native.ekf_step(self._c_params, _state_tuple(s), *args)
-        except (TypeError, ValueError, BufferError):
-            # a state array someone replaced with a view or another dtype: make them all what
-            # the core reads, then step (a second failure is a real error and propagates)
-            for name in _STATE_FIELDS:
-                setattr(s, name, np.ascontiguousarray(
-                    getattr(s, name), np.bool_ if name in _BOOL_FIELDS else np.float64))
-            _native.ekf_step(self._c_params, _state_tuple(s), *args)
+        packed = self._packed
+        if packed is None or not all(map(operator.is_, _state_tuple(s), self._views)):
+            packed = self._pack()
+        cal = self.mag_calibrated
+        if not (type(cal) is np.ndarray and cal.dtype == np.bool_ and cal.shape == (n,)):
+            cal = np.ascontiguousarray(np.asarray(cal, bool).reshape(n))
+        _native.ekf_step_packed(
+            self._c_params, packed[0], packed[1], _rows(gyr, n), _rows(acc, n),
+            None if mag is None else _rows(mag, n), dt_s,
+            None if saturated is None else np.ascontiguousarray(np.asarray(saturated, bool).reshape(n)),
+            np.ascontiguousarray(cal))
         return s.q.copy()
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],

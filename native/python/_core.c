@@ -586,36 +586,42 @@ static PyObject *py_fixed_step(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* ekf_step(params_bytes, state_tuple, gyr, acc, mag_or_None, dt_s, saturated_or_None,
- *          mag_calibrated) */
-static PyObject *py_ekf_step(PyObject *self, PyObject *args)
+/* ekf_step_packed(params_bytes, floats, bools, gyr, acc, mag_or_None, dt_s, saturated_or_None,
+ *                 mag_calibrated): ekf_step with the state in two packed buffers (fusion/ekf.py
+ * _PACK_F, _PACK_B): floats q 4n, bias 3n, p 36n, mag_norm_ref n, mag_dip_ref n,
+ * mag_disturbed_s n, rest_s n, acc_lp_earth 3n; bools initialised, mag_ref_known,
+ * mag_disturbed, at_rest, reacquire, n each. */
+static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
 {
     Py_buffer pb;
-    PyObject *st, *g, *a, *m, *sat, *cal;
-    double dt;
+    PyObject *fo, *bo, *g, *a, *m, *sat, *cal;
+    double dt, *f;
+    uint8_t *b;
     sl_ekf_params p;
     sl_ekf_state s;
     buffers bs;
     Py_ssize_t n;
     const double *gy, *ac, *mg = NULL;
     const uint8_t *sa = NULL, *ca;
-    int rc;
+    int rc, ok;
     (void)self;
     bs.n = 0;
-    if (!PyArg_ParseTuple(args, "y*O!OOOdOO", &pb, &PyTuple_Type, &st, &g, &a, &m, &dt, &sat, &cal))
+    if (!PyArg_ParseTuple(args, "y*OOOOOdOO", &pb, &fo, &bo, &g, &a, &m, &dt, &sat, &cal)) return NULL;
+    ok = pb.len == (Py_ssize_t)sizeof p;
+    if (ok) memcpy(&p, pb.buf, sizeof p);
+    PyBuffer_Release(&pb);
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "parameters of the wrong size");
         return NULL;
-    if ((n = filter_setup(&pb, &p, sizeof p, st, F64)) < 0) return NULL;
-#define T(i, name, kinds, size, cnt) take(&bs, PyTuple_GET_ITEM(st, i), name, kinds, size, cnt, 1)
-    if (!(s.q = T(0, "q", F64, 8, 4 * n)) || !(s.bias = T(1, "bias", F64, 8, 3 * n)) ||
-        !(s.p = T(2, "p", F64, 8, 36 * n)) || !(s.initialised = T(3, "initialised", BOOL, 1, n)) ||
-        !(s.mag_norm_ref = T(4, "mag_norm_ref", F64, 8, n)) ||
-        !(s.mag_dip_ref = T(5, "mag_dip_ref", F64, 8, n)) ||
-        !(s.mag_ref_known = T(6, "mag_ref_known", BOOL, 1, n)) ||
-        !(s.mag_disturbed_s = T(7, "mag_disturbed_s", F64, 8, n)) ||
-        !(s.rest_s = T(8, "rest_s", F64, 8, n)) ||
-        !(s.acc_lp_earth = T(9, "acc_lp_earth", F64, 8, 3 * n)) ||
-        !(s.mag_disturbed = T(10, "mag_disturbed", BOOL, 1, n)) ||
-        !(s.at_rest = T(11, "at_rest", BOOL, 1, n)) || !(s.reacquire = T(12, "reacquire", BOOL, 1, n)) ||
+    }
+    if (!(b = take(&bs, bo, "bools", BOOL, 1, -1, 1))) return NULL;
+    n = bs.b[0].len / 5;
+    if (n < 1 || n > MAX_SENSORS_BINDING || bs.b[0].len != 5 * n) {
+        release_all(&bs);
+        PyErr_SetString(PyExc_ValueError, "the boolean pack must hold 5 x n, n in 1..1024");
+        return NULL;
+    }
+    if (!(f = take(&bs, fo, "floats", F64, 8, 50 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", F64, 8, 3 * n, 0)) || !(ac = take(&bs, a, "acc", F64, 8, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", F64, 8, 3 * n, 0))) ||
         (sat != Py_None && !(sa = take(&bs, sat, "saturated", BOOL, 1, n, 0))) ||
@@ -623,7 +629,19 @@ static PyObject *py_ekf_step(PyObject *self, PyObject *args)
         release_all(&bs);
         return NULL;
     }
-#undef T
+    s.q = (double(*)[4])f;
+    s.bias = (double(*)[3])(f + 4 * n);
+    s.p = (double(*)[36])(f + 7 * n);
+    s.mag_norm_ref = f + 43 * n;
+    s.mag_dip_ref = f + 44 * n;
+    s.mag_disturbed_s = f + 45 * n;
+    s.rest_s = f + 46 * n;
+    s.acc_lp_earth = (double(*)[3])(f + 47 * n);
+    s.initialised = b;
+    s.mag_ref_known = b + n;
+    s.mag_disturbed = b + 2 * n;
+    s.at_rest = b + 3 * n;
+    s.reacquire = b + 4 * n;
     rc = sl_ekf_step(&p, &s, (int)n, gy, ac, mg, dt, sa, ca);
     release_all(&bs);
     if (rc < 0) {
@@ -652,7 +670,8 @@ static PyMethodDef methods[] = {
     {"encode_frame", py_encode_frame, METH_VARARGS, "one frame on the wire"},
     {"encode_payload", py_encode_payload, METH_VARARGS, "a device -> host payload"},
     {"fixed_step", py_fixed_step, METH_VARARGS, "one step of the fixed-point filter"},
-    {"ekf_step", py_ekf_step, METH_VARARGS, "one step of the float filter"},
+    {"ekf_step_packed", py_ekf_step_packed, METH_VARARGS,
+     "one step of the float filter, its state in two packed buffers"},
     {"sizes", py_sizes, METH_NOARGS, "sizes of the core's structs"},
     {NULL, NULL, 0, NULL},
 };
