@@ -755,9 +755,15 @@ class RawFrame(_StreamFrame):
         self, n: int = SENSOR_SLOTS
     ) -> tuple[npt.NDArray[np.int16], npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
         """(n, 9) int16 samples, (n,) status and (n,) present; absent slots are zero."""
+        e = self.entries
+        if self.mask == (1 << n) - 1 and e.flags.c_contiguous and len(e) == n:
+            # every slot present (the stream's common case): an entry is 9 int16 then the
+            # status byte, so the samples are the first 18 bytes of each 19
+            raw = e.view(np.uint8).reshape(n, RAW_ENTRY.itemsize)
+            return (raw[:, :18].copy().view("<i2").astype(np.int16), raw[:, 18].copy(),
+                    np.ones(n, bool))
         slots, status, present = self._slot_arrays(n)
         samples = np.zeros((n, 9), np.int16)
-        e = self.entries
         samples[slots, 0:3] = e["acc"]
         samples[slots, 3:6] = e["gyr"]
         samples[slots, 6:9] = e["mag"]
