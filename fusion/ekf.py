@@ -35,7 +35,6 @@ restored as a whole.
 from __future__ import annotations
 
 import dataclasses
-import operator
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -44,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..native import core as _native
+from ._packing import Packing
 from .quaternion import from_matrix, rotate
 
 __all__ = ["GRAVITY_M_S2", "Ekf", "EkfParams", "EkfState", "initial_orientation"]
@@ -197,8 +197,6 @@ def _apply(r: Array, v: Array) -> Array:
     return out
 
 
-_STATE_FIELDS = tuple(f.name for f in dataclasses.fields(EkfState))
-_state_tuple = operator.attrgetter(*_STATE_FIELDS)
 
 
 def _c_params(p: EkfParams) -> bytes:
@@ -217,13 +215,11 @@ def _rows(x: npt.ArrayLike, n: int) -> Array:
     return np.ascontiguousarray(np.asarray(x, np.float64).reshape(n, 3))
 
 
-# The C core reads the state as two packed buffers (one acquisition each, not thirteen): the
-# float fields in this order, each (n, width) with n the slowest axis inside its block, then the
-# booleans, one block of n each (native/python/_core.c ekf_step_packed lays them out alike).
+# The state as the C core reads it (native/python/_core.c ekf_step_packed lays it out alike):
+# the float fields in this order, each (n, width), then the booleans, n each.
 _PACK_F = (("q", 4), ("bias", 3), ("p", 36), ("mag_norm_ref", 1), ("mag_dip_ref", 1),
            ("mag_disturbed_s", 1), ("rest_s", 1), ("acc_lp_earth", 3))
 _PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "reacquire")
-_PACK_WIDTH = sum(w for _, w in _PACK_F)
 
 
 class Ekf:
@@ -253,8 +249,7 @@ class Ekf:
         self._process_noise = np.array([p.gyr_noise_rad_s**2] * 3 + [p.bias_walk_rad_s2**2] * 3)
         self.native = _native is not None if native is None else native and _native is not None
         self._c_params = _c_params(p)
-        self._packed: tuple[Array, npt.NDArray[np.bool_]] | None = None
-        self._views: tuple[Any, ...] = ()  #: the state arrays that are views of the packs
+        self._packing = Packing(_PACK_F, _PACK_B, np.float64, n)
 
     def snapshot(self) -> EkfState:
         return self.state.copy()
@@ -479,34 +474,11 @@ class Ekf:
             self.record.updated(s.q, s.bias, pp)
         return s.q
 
-    def _pack(self) -> tuple[Array, npt.NDArray[np.bool_]]:
-        """Copy the state into the two packed buffers and make its arrays views of them (again
-        whenever an array was replaced: by :meth:`restore`, a Python step, or a caller)."""
-        s, n = self.state, self.n
-        f = np.empty(_PACK_WIDTH * n)
-        b = np.empty(len(_PACK_B) * n, bool)
-        at = 0
-        for name, width in _PACK_F:
-            cur = np.asarray(getattr(s, name), np.float64)
-            view = f[at:at + width * n].reshape(cur.shape)
-            view[...] = cur
-            setattr(s, name, view)
-            at += width * n
-        for k, name in enumerate(_PACK_B):
-            view = b[k * n:(k + 1) * n]
-            view[...] = np.asarray(getattr(s, name), bool)
-            setattr(s, name, view)
-        self._packed = (f, b)
-        self._views = _state_tuple(s)
-        return self._packed
-
     def _native_step(self, gyr: npt.ArrayLike, acc: npt.ArrayLike, mag: npt.ArrayLike | None,
                      dt_s: float, saturated: npt.ArrayLike | None) -> Array:
         assert _native is not None
         n, s = self.n, self.state
-        packed = self._packed
-        if packed is None or not all(map(operator.is_, _state_tuple(s), self._views)):
-            packed = self._pack()
+        packed = self._packing.packs(s)
         cal = self.mag_calibrated
         if not (type(cal) is np.ndarray and cal.dtype == np.bool_ and cal.shape == (n,)):
             cal = np.ascontiguousarray(np.asarray(cal, bool).reshape(n))

@@ -37,7 +37,6 @@ is lost to rounding.
 from __future__ import annotations
 
 import dataclasses
-import operator
 import struct
 from dataclasses import dataclass
 
@@ -45,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..native import core as _native
+from ._packing import Packing
 from .ekf import GRAVITY_M_S2, EkfParams
 from .fixed import (
     atan2_q30,
@@ -277,10 +277,11 @@ def _initial(acc_q26: I64, mag_q18: I64) -> I64:
     return _from_matrix(np.stack([east, north, up], axis=1))
 
 
-_STATE_WORDS = tuple(f.name for f in dataclasses.fields(FixedState))
-_state_tuple = operator.attrgetter(*_STATE_WORDS)
-_STATE_DTYPES = {name: (np.bool_ if name in ("initialised", "mag_ref_known", "mag_disturbed",
-                                             "at_rest") else np.int64) for name in _STATE_WORDS}
+# The state as the C core reads it (native/python/_core.c fixed_step_packed lays it out alike):
+# the words in this order, each (n, width), then the booleans, n each.
+_PACK_W = (("q", 4), ("bias", 3), ("p", 36), ("acc_lp", 3), ("mag_norm_ref", 1),
+           ("mag_dip_ref", 1), ("mag_disturbed_us", 1), ("rest_us", 1), ("q_carry", 6))
+_PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest")
 
 
 def _counts16(x: npt.ArrayLike, n: int) -> npt.NDArray[np.int16] | None:
@@ -312,6 +313,7 @@ class EkfFixed:
         self.state = FixedState.empty(n)
         self.native = _native is not None if native is None else native and _native is not None
         # the coefficients as the C struct sl_fixed_coef lays them out (24 int64, field order)
+        self._packing = Packing(_PACK_W, _PACK_B, np.int64, n)
         self._coef = struct.pack(f"={len(dataclasses.fields(self.c))}q",
                                  *dataclasses.astuple(self.c))
 
@@ -482,15 +484,8 @@ class EkfFixed:
     def _native_step(self, gyr: npt.NDArray[np.int16], acc: npt.NDArray[np.int16],
                      mag: npt.NDArray[np.int16] | None, dt_us: int) -> None:
         assert _native is not None
-        s = self.state
-        try:
-            _native.fixed_step(self._coef, _state_tuple(s), gyr, acc, mag, dt_us)
-        except (TypeError, ValueError, BufferError):
-            # a state array someone replaced with a view or another dtype: make them all what
-            # the core reads, then step (a second failure is a real error and propagates)
-            for name in _STATE_WORDS:
-                setattr(s, name, np.ascontiguousarray(getattr(s, name), _STATE_DTYPES[name]))
-            _native.fixed_step(self._coef, _state_tuple(s), gyr, acc, mag, dt_us)
+        words, flags = self._packing.packs(self.state)
+        _native.fixed_step_packed(self._coef, words, flags, gyr, acc, mag, dt_us)
 
     def _heading(self, mag: I64, rot: I64, up_s: I64, live: npt.NDArray[np.bool_], dt: int,
                  update: object) -> None:

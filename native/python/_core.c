@@ -520,64 +520,61 @@ static void *take(buffers *bs, PyObject *o, const char *name, const char *kinds,
     return bs->b[bs->n++].buf;
 }
 
-/* The fixed block of a filter: the struct in `raw` (exactly `size` bytes) copied to `out`, and
- * the sensor count from the state tuple's first array (quaternions, n x 4 of `kinds`). */
-static Py_ssize_t filter_setup(Py_buffer *raw, void *out, size_t size, PyObject *st,
-                               const char *kinds)
-{
-    Py_buffer probe;
-    Py_ssize_t n;
-    int ok = raw->len == (Py_ssize_t)size && PyTuple_GET_SIZE(st) == 13;
-    if (ok) memcpy(out, raw->buf, size);
-    PyBuffer_Release(raw);
-    if (!ok) {
-        PyErr_SetString(PyExc_ValueError, "parameters or state of the wrong size");
-        return -1;
-    }
-    if (get_array(PyTuple_GET_ITEM(st, 0), &probe, "q", kinds, 8, -1, 1) < 0) return -1;
-    n = probe.len / 32;
-    PyBuffer_Release(&probe);
-    if (n < 1 || n > MAX_SENSORS_BINDING) {
-        PyErr_SetString(PyExc_ValueError, "sensor count out of range");
-        return -1;
-    }
-    return n;
-}
-
-/* fixed_step(coef_bytes, state_tuple, gyr, acc, mag_or_None, dt_us) */
-static PyObject *py_fixed_step(PyObject *self, PyObject *args)
+/* fixed_step_packed(coef_bytes, words, flags, gyr, acc, mag_or_None, dt_us): one step of the
+ * fixed-point filter with its state in two packed buffers (fusion/ekf_fixed.py _PACK_W,
+ * _PACK_B): int64 words q 4n, bias 3n, p 36n, acc_lp 3n, mag_norm_ref n, mag_dip_ref n,
+ * mag_disturbed_us n, rest_us n, q_carry 6n; bools initialised, mag_ref_known, mag_disturbed,
+ * at_rest, n each. */
+static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
 {
     Py_buffer cb;
-    PyObject *st, *g, *a, *m;
+    PyObject *wo, *fo, *g, *a, *m;
     long dt;
     sl_fixed_coef c;
     sl_fixed_state s;
     buffers bs;
     Py_ssize_t n;
+    sl_fx_word *w;
+    uint8_t *f;
     const int16_t *gy, *ac, *mg = NULL;
-    int rc;
+    int rc, ok;
     (void)self;
     bs.n = 0;
-    if (!PyArg_ParseTuple(args, "y*O!OOOl", &cb, &PyTuple_Type, &st, &g, &a, &m, &dt)) return NULL;
-    if ((n = filter_setup(&cb, &c, sizeof c, st, I64)) < 0) return NULL;
-#define T(i, name, kinds, size, cnt) take(&bs, PyTuple_GET_ITEM(st, i), name, kinds, size, cnt, 1)
-    if (!(s.q = T(0, "q", I64, 8, 4 * n)) || !(s.bias = T(1, "bias", I64, 8, 3 * n)) ||
-        !(s.p = T(2, "p", I64, 8, 36 * n)) || !(s.acc_lp = T(3, "acc_lp", I64, 8, 3 * n)) ||
-        !(s.mag_norm_ref = T(4, "mag_norm_ref", I64, 8, n)) ||
-        !(s.mag_dip_ref = T(5, "mag_dip_ref", I64, 8, n)) ||
-        !(s.mag_disturbed_us = T(6, "mag_disturbed_us", I64, 8, n)) ||
-        !(s.rest_us = T(7, "rest_us", I64, 8, n)) || !(s.q_carry = T(8, "q_carry", I64, 8, 6 * n)) ||
-        !(s.initialised = T(9, "initialised", BOOL, 1, n)) ||
-        !(s.mag_ref_known = T(10, "mag_ref_known", BOOL, 1, n)) ||
-        !(s.mag_disturbed = T(11, "mag_disturbed", BOOL, 1, n)) ||
-        !(s.at_rest = T(12, "at_rest", BOOL, 1, n)) ||
+    if (!PyArg_ParseTuple(args, "y*OOOOOl", &cb, &wo, &fo, &g, &a, &m, &dt)) return NULL;
+    ok = cb.len == (Py_ssize_t)sizeof c;
+    if (ok) memcpy(&c, cb.buf, sizeof c);
+    PyBuffer_Release(&cb);
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "coefficients of the wrong size");
+        return NULL;
+    }
+    if (!(f = take(&bs, fo, "flags", BOOL, 1, -1, 1))) return NULL;
+    n = bs.b[0].len / 4;
+    if (n < 1 || n > MAX_SENSORS_BINDING || bs.b[0].len != 4 * n) {
+        release_all(&bs);
+        PyErr_SetString(PyExc_ValueError, "the boolean pack must hold 4 x n, n in 1..1024");
+        return NULL;
+    }
+    if (!(w = take(&bs, wo, "words", I64, 8, 56 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", I16, 2, 3 * n, 0)) || !(ac = take(&bs, a, "acc", I16, 2, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", I16, 2, 3 * n, 0)))) {
         release_all(&bs);
         return NULL;
     }
-#undef T
-    rc = sl_fixed_step(&c, &s, (int)n, gy, ac, mg, (int32_t)(dt > 0x7FFFFFFFL ? 0 : dt));
+    s.q = (sl_fx_word(*)[4])w;
+    s.bias = (sl_fx_word(*)[3])(w + 4 * n);
+    s.p = (sl_fx_word(*)[36])(w + 7 * n);
+    s.acc_lp = (sl_fx_word(*)[3])(w + 43 * n);
+    s.mag_norm_ref = w + 46 * n;
+    s.mag_dip_ref = w + 47 * n;
+    s.mag_disturbed_us = w + 48 * n;
+    s.rest_us = w + 49 * n;
+    s.q_carry = (sl_fx_word(*)[6])(w + 50 * n);
+    s.initialised = f;
+    s.mag_ref_known = f + n;
+    s.mag_disturbed = f + 2 * n;
+    s.at_rest = f + 3 * n;
+    rc = sl_fixed_step(&c, &s, (int)n, gy, ac, mg, (int32_t)(dt > 0x7FFFFFFFL || dt < 0 ? 0 : dt));
     release_all(&bs);
     if (rc < 0) {
         PyErr_Format(PyExc_ValueError, "dt_us must be a whole number of µs in 1..999999, got %ld", dt);
@@ -669,7 +666,8 @@ static PyMethodDef methods[] = {
     {"scan_raw", py_scan_raw, METH_VARARGS, "the decoder's RAW_FRAME hot path"},
     {"encode_frame", py_encode_frame, METH_VARARGS, "one frame on the wire"},
     {"encode_payload", py_encode_payload, METH_VARARGS, "a device -> host payload"},
-    {"fixed_step", py_fixed_step, METH_VARARGS, "one step of the fixed-point filter"},
+    {"fixed_step_packed", py_fixed_step_packed, METH_VARARGS,
+     "one step of the fixed-point filter, its state in two packed buffers"},
     {"ekf_step_packed", py_ekf_step_packed, METH_VARARGS,
      "one step of the float filter, its state in two packed buffers"},
     {"sizes", py_sizes, METH_NOARGS, "sizes of the core's structs"},

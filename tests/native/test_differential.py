@@ -358,3 +358,28 @@ def test_a_filter_with_a_smoother_record_takes_the_python_step() -> None:
     ekf.record = EkfRecord()
     ekf.step(np.zeros((2, 3)), np.tile([0, 0, 9.81], (2, 1)), None, 0.01)
     assert len(ekf.record) == 1
+
+
+@pytest.mark.parametrize("fixed", [False, True], ids=["float", "fixed"])
+def test_a_state_array_replaced_between_steps_is_what_the_c_step_reads(fixed) -> None:
+    """The C core reads the state from two packed buffers whose views the state's arrays are;
+    an array replaced by the caller (not written in place) is packed again, not ignored."""
+    n = 3
+    make = (lambda nat: EkfFixed(n, native=nat)) if fixed else (lambda nat: Ekf(n, native=nat))
+    pure, fast = make(False), make(True)
+    g = np.full((n, 3), 40, np.int16) if fixed else np.full((n, 3), 0.05)
+    a = np.tile(np.array([0, 0, 2048], np.int16), (n, 1)) if fixed else np.tile([0, 0, 9.81], (n, 1))
+    m = np.tile(np.array([20, 140, -270], np.int16), (n, 1)) if fixed else np.tile([0, 20, -40.0],
+                                                                                   (n, 1))
+    step = (lambda f: f.step(g, a, m, 1000)) if fixed else (lambda f: f.step(g, a, m, 1e-3))
+    for f in (pure, fast):
+        step(f)
+        f.state.bias = f.state.bias + (7 if fixed else 1e-3)  # a new array, not a write
+        f.state.q = f.state.q[::-1].copy()
+    for _ in range(3):
+        qa, qb = step(pure), step(fast)
+        if fixed:
+            assert np.array_equal(qa, qb)
+        else:
+            assert np.allclose(qa, qb, rtol=0, atol=1e-12)
+    assert np.allclose(pure.state.bias, fast.state.bias, rtol=0, atol=1e-12)
