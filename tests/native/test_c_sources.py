@@ -140,3 +140,16 @@ def test_libfuzzer_finds_nothing_in_a_short_run(tmp_path) -> None:
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
     assert "Done 60000 runs" in run.stderr
+
+
+@needs_cc
+def test_the_c_examples_of_the_docs_compile(tmp_path) -> None:
+    """Every C block of docs/native.md is a whole translation unit that compiles as a firmware
+    author would paste it (strict flags)."""
+    text = (ROOT / "docs" / "native.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```c\n(.*?)```", text, re.S)
+    assert len(blocks) >= 3, "docs/native.md lost its C examples"
+    for k, code in enumerate(blocks):
+        src = tmp_path / f"example{k}.c"
+        src.write_text(code, encoding="utf-8")
+        _compile([*STRICT, "-c", str(src), "-o", str(tmp_path / f"example{k}.o")], tmp_path)
