@@ -158,6 +158,26 @@ def bench_pymavlink(n_frames: int, repeat: int, native_crc: bool) -> dict[str, f
             "bytes_per_frame": len(stream) / n}
 
 
+def bench_small_reads(stream: bytes, repeat: int) -> dict[str, dict[str, float]]:
+    """µs per frame through ``Decoder.feed`` in reads of k frames, both cores: where the C path,
+    whose per-call cost is higher, starts to win (``Decoder.native_min_pieces``)."""
+    size = len(stream) // (stream.count(b"\x00") // 2)  # every frame has two delimiters
+    out: dict[str, dict[str, float]] = {}
+    for k in (1, 2, 4, 8, 16):
+        reads = [stream[i:i + k * size] for i in range(0, min(len(stream), 4000 * size), k * size)]
+        row = {}
+        for label, native in (("C core", True), ("pure", False)):
+            def run(native: bool = native, reads: list[bytes] = reads) -> int:
+                dec = Decoder(native=native)
+                dec.native_min_pieces = 1  # the C path for every read, to see its cost
+                return sum(len(dec.feed(r)) for r in reads)
+
+            dt, n = best_of(repeat, run)
+            row[label] = dt / n * 1e6
+        out[str(k)] = row
+    return out
+
+
 def main() -> int:
     global CHUNK
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -212,6 +232,12 @@ def main() -> int:
                 entry[f"ratio_frames_vs_pymavlink_{label.split()[0].lower()}"] = ratio
         print(f"suitlink feed / construct: {ours['frames_per_s'] / con['frames_per_s']:.0f}×")
         result[str(size)] = entry
+    small = bench_small_reads(stream, args.repeat)
+    print("\nDecoder.feed in reads of k frames, µs per frame (the C path forced for every read)")
+    print(f"{'k':>4} {'C core':>10} {'pure':>10}")
+    for k, row in small.items():
+        print(f"{k:>4} {row['C core']:>10.2f} {row['pure']:>10.2f}")
+    result["small_reads_us_per_frame"] = small
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(result, fh, indent=2)

@@ -326,7 +326,7 @@ class Router:
         if self._fusion is None:
             self._fusion = EkfFixed(N, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                            info.mag_lsb_ut))
-        c = np.where(present[:, None], counts, 0).astype(np.int64)
+        c = np.where(present[:, None], counts, np.int16(0))  # int16, as the filter reads them
         return self._fusion.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], round(1e6 / info.rate_hz))
 
     def save_truth(self, path: Path) -> int:

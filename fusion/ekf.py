@@ -479,14 +479,12 @@ class Ekf:
         assert _native is not None
         n, s = self.n, self.state
         packed = self._packing.packs(s)
-        cal = self.mag_calibrated
-        if not (type(cal) is np.ndarray and cal.dtype == np.bool_ and cal.shape == (n,)):
-            cal = np.ascontiguousarray(np.asarray(cal, bool).reshape(n))
+        cal = np.ascontiguousarray(np.asarray(self.mag_calibrated, bool).reshape(n))
         _native.ekf_step_packed(
             self._c_params, packed[0], packed[1], _rows(gyr, n), _rows(acc, n),
             None if mag is None else _rows(mag, n), dt_s,
             None if saturated is None else np.ascontiguousarray(np.asarray(saturated, bool).reshape(n)),
-            np.ascontiguousarray(cal))
+            cal)
         return s.q.copy()
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],

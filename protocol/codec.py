@@ -98,7 +98,8 @@ MAX_WIRE = max_encoded_size(MAX_FRAME)
 MIN_WIRE = HEADER_SIZE + CRC_SIZE + 1
 CRC_RESIDUE = 0x2144DF1C
 _CRC = struct.Struct("<I")
-#: pieces from which Decoder.feed takes the C path (measured: benchmarks/decode.py's crossover)
+#: pieces from which Decoder.feed takes the C path (benchmarks/decode.py prints the crossover:
+#: reads of 8 frames and more are faster there, of 4 or fewer on the Python loop)
 _NATIVE_MIN_PIECES = 8
 _RAW_HEAD = struct.Struct("<BBBBHHII")  # header + presence mask
 _RAW_SIZE = RAW_ENTRY.itemsize

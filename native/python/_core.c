@@ -17,16 +17,20 @@
 /* -- buffers ------------------------------------------------------------------------------ */
 
 /* A C-contiguous buffer of `count` items of one of the format characters in `kinds` (each of
- * size `itemsize`); count < 0: any length. */
+ * size `itemsize`); count < 0: any length. kinds NULL: raw bytes of any format (a structured
+ * array), length unchecked. */
 static int get_array(PyObject *obj, Py_buffer *view, const char *name, const char *kinds,
                      Py_ssize_t itemsize, Py_ssize_t count, int writable)
 {
     const char *f;
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    int flags = PyBUF_C_CONTIGUOUS | (kinds ? PyBUF_FORMAT : 0) | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, view, flags) < 0) {
         PyErr_Format(PyExc_TypeError, "%s: needs a C-contiguous%s array", name,
                      writable ? " writable" : "");
         return -1;
+    }
+    if (kinds == NULL) {
+        return 0;
     }
     f = view->format ? view->format : "B";
     while (*f == '@' || *f == '=' || *f == '<') f++;
@@ -49,6 +53,25 @@ static int get_array(PyObject *obj, Py_buffer *view, const char *name, const cha
 #define I64 "qlL"
 #define I16 "h"
 #define BOOL "?bB"
+
+#define MAX_SENSORS_BINDING 1024
+
+typedef struct {
+    Py_buffer b[24];
+    int n;
+} buffers;
+
+static void release_all(buffers *bs)
+{
+    while (bs->n > 0) PyBuffer_Release(&bs->b[--bs->n]);
+}
+
+static void *take(buffers *bs, PyObject *o, const char *name, const char *kinds, Py_ssize_t size,
+                  Py_ssize_t count, int writable)
+{
+    if (get_array(o, &bs->b[bs->n], name, kinds, size, count, writable) < 0) return NULL;
+    return bs->b[bs->n++].buf;
+}
 
 /* -- CRC and COBS --------------------------------------------------------------------------- */
 
@@ -184,90 +207,65 @@ done:
  * other piece (left to the caller) or when the output is full. */
 static PyObject *py_scan_raw(PyObject *self, PyObject *args)
 {
-    PyObject *pieces, *seq_list, *o_entries, *o_seq, *o_time, *o_flags;
+    PyObject *pieces, *o_entries, *o_seq, *o_time, *o_flags;
     Py_ssize_t start, row, n, i, rows, count = 0;
     long newest;
     int slots;
     unsigned long long nbytes = 0;
-    Py_buffer be, bs, bt, bf;
-    uint8_t body[SL_MAX_WIRE];
+    buffers bs;
+    uint8_t *ent, *of, body[SL_MAX_WIRE];
+    uint16_t *os;
+    uint32_t *ot;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OnliOOOOn", &pieces, &start, &newest, &slots, &o_entries,
-                          &o_seq, &o_time, &o_flags, &row))
+    bs.n = 0;
+    if (!PyArg_ParseTuple(args, "O!nliOOOOn", &PyList_Type, &pieces, &start, &newest, &slots,
+                          &o_entries, &o_seq, &o_time, &o_flags, &row))
         return NULL;
     if (slots < 1 || slots > 32) {
         PyErr_SetString(PyExc_ValueError, "slots must be in 1..32");
         return NULL;
     }
-    if (!PyList_Check(pieces)) {
-        PyErr_SetString(PyExc_TypeError, "pieces must be a list of bytes");
+    if (!(ent = take(&bs, o_entries, "entries", NULL, 1, -1, 1)) ||
+        !(os = take(&bs, o_seq, "seq", "H", 2, -1, 1)) ||
+        !(ot = take(&bs, o_time, "time_us", "IL", 4, -1, 1)) ||
+        !(of = take(&bs, o_flags, "flags", "B", 1, -1, 1))) {
+        release_all(&bs);
         return NULL;
     }
-    if (PyObject_GetBuffer(o_entries, &be, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    if (get_array(o_seq, &bs, "seq", "H", 2, -1, 1) < 0) {
-        PyBuffer_Release(&be);
-        return NULL;
-    }
-    if (get_array(o_time, &bt, "time_us", "IL", 4, -1, 1) < 0) {
-        PyBuffer_Release(&be);
-        PyBuffer_Release(&bs);
-        return NULL;
-    }
-    if (get_array(o_flags, &bf, "flags", "B", 1, -1, 1) < 0) {
-        PyBuffer_Release(&be);
-        PyBuffer_Release(&bs);
-        PyBuffer_Release(&bt);
-        return NULL;
-    }
-    rows = bs.len / 2;
-    if (bt.len / 4 < rows) rows = bt.len / 4;
-    if (bf.len < rows) rows = bf.len;
-    if (be.len / (19 * slots) < rows) rows = be.len / (19 * slots);
+    rows = bs.b[1].len / 2;
+    if (bs.b[2].len / 4 < rows) rows = bs.b[2].len / 4;
+    if (bs.b[3].len < rows) rows = bs.b[3].len;
+    if (bs.b[0].len / (19 * slots) < rows) rows = bs.b[0].len / (19 * slots);
     n = PyList_GET_SIZE(pieces);
-    seq_list = pieces;
     {
         const uint32_t full = slots == 32 ? 0xFFFFFFFFu : (((uint32_t)1 << slots) - 1u);
         const size_t want = SL_HEADER_SIZE + 4 + (size_t)slots * SL_RAW_ENTRY_SIZE + SL_CRC_SIZE;
-        uint8_t *ent = (uint8_t *)be.buf;
-        uint16_t *os = (uint16_t *)bs.buf;
-        uint32_t *ot = (uint32_t *)bt.buf;
-        uint8_t *of = (uint8_t *)bf.buf;
         for (i = start; i < n && row < rows; i++) {
-            PyObject *p = PyList_GET_ITEM(seq_list, i);
-            const uint8_t *src;
-            Py_ssize_t len;
-            long m;
-            uint16_t sq;
+            PyObject *p = PyList_GET_ITEM(pieces, i);
+            sl_header h;
             if (!PyBytes_Check(p)) break;
-            len = PyBytes_GET_SIZE(p);
-            if (len == 0) continue;
-            if ((size_t)len < 37 || (size_t)len > SL_MAX_WIRE) break;
-            src = (const uint8_t *)PyBytes_AS_STRING(p);
-            m = sl_cobs_decode(src, (size_t)len, body, sizeof body);
-            if (m < 0 || (size_t)m != want) break;
-            if (body[0] != SL_PROTOCOL_VERSION || body[1] != SL_RAW_FRAME ||
-                (body[2] & SL_FLAG_SEQ_RESET) || sl_get_u16(body + 6) != 0 ||
-                sl_get_u32(body + 12) != full)
+            if (PyBytes_GET_SIZE(p) == 0) continue;
+            /* the decoder's own checks (size, stuffing, CRC, major version), then the hot
+             * path's: a complete, in-order 1.0 RAW_FRAME with no SEQ_RESET and no ref_seq */
+            if (sl_check_run((const uint8_t *)PyBytes_AS_STRING(p), (size_t)PyBytes_GET_SIZE(p),
+                             body, &h) != (long)want ||
+                h.version != SL_PROTOCOL_VERSION || h.msg_type != SL_RAW_FRAME ||
+                (h.flags & SL_FLAG_SEQ_RESET) || h.ref_seq != 0 || sl_get_u32(body + 12) != full)
                 break;
-            if (sl_crc32(0, body, want - SL_CRC_SIZE) != sl_get_u32(body + want - SL_CRC_SIZE)) break;
-            sq = sl_get_u16(body + 4);
             if (newest >= 0) {
-                if (sq != (uint16_t)((newest + 1) & 0xFFFF)) break;
-                newest = sq;
+                if (h.seq != (uint16_t)((newest + 1) & 0xFFFF)) break;
+                newest = h.seq;
             }
             memcpy(ent + (size_t)row * 19u * (size_t)slots, body + 16, 19u * (size_t)slots);
-            os[row] = sq;
-            ot[row] = sl_get_u32(body + 8);
-            of[row] = body[2];
+            os[row] = h.seq;
+            ot[row] = h.time_us;
+            of[row] = h.flags;
             row++;
             count++;
-            nbytes += (unsigned long long)len;
+            nbytes += (unsigned long long)PyBytes_GET_SIZE(p);
         }
     }
-    PyBuffer_Release(&be);
-    PyBuffer_Release(&bs);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bf);
+    release_all(&bs);
     return Py_BuildValue("(nnKl)", i, count, nbytes, newest);
 }
 
@@ -501,23 +499,28 @@ static PyObject *py_encode_payload(PyObject *self, PyObject *args)
 
 /* -- the filters ----------------------------------------------------------------------------- */
 
-#define MAX_SENSORS_BINDING 1024
-
-typedef struct {
-    Py_buffer b[24];
-    int n;
-} buffers;
-
-static void release_all(buffers *bs)
+/* The start both packed steps share: the parameter struct from `raw` (exactly `size` bytes)
+ * into `out`, and the boolean pack of `blocks` blocks taken into bs, whose length gives the
+ * sensor count n (returned; -1 with an exception set). */
+static Py_ssize_t packed_setup(Py_buffer *raw, void *out, size_t size, buffers *bs,
+                               PyObject *bools, Py_ssize_t blocks, uint8_t **b)
 {
-    while (bs->n > 0) PyBuffer_Release(&bs->b[--bs->n]);
-}
-
-static void *take(buffers *bs, PyObject *o, const char *name, const char *kinds, Py_ssize_t size,
-                  Py_ssize_t count, int writable)
-{
-    if (get_array(o, &bs->b[bs->n], name, kinds, size, count, writable) < 0) return NULL;
-    return bs->b[bs->n++].buf;
+    Py_ssize_t n;
+    int ok = raw->len == (Py_ssize_t)size;
+    if (ok) memcpy(out, raw->buf, size);
+    PyBuffer_Release(raw);
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "parameters of the wrong size");
+        return -1;
+    }
+    if (!(*b = take(bs, bools, "bools", BOOL, 1, -1, 1))) return -1;
+    n = bs->b[0].len / blocks;
+    if (n < 1 || n > MAX_SENSORS_BINDING || bs->b[0].len != blocks * n) {
+        release_all(bs);
+        PyErr_Format(PyExc_ValueError, "the boolean pack must hold %zd x n, n in 1..1024", blocks);
+        return -1;
+    }
+    return n;
 }
 
 /* fixed_step_packed(coef_bytes, words, flags, gyr, acc, mag_or_None, dt_us): one step of the
@@ -537,24 +540,11 @@ static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
     sl_fx_word *w;
     uint8_t *f;
     const int16_t *gy, *ac, *mg = NULL;
-    int rc, ok;
+    int rc;
     (void)self;
     bs.n = 0;
     if (!PyArg_ParseTuple(args, "y*OOOOOl", &cb, &wo, &fo, &g, &a, &m, &dt)) return NULL;
-    ok = cb.len == (Py_ssize_t)sizeof c;
-    if (ok) memcpy(&c, cb.buf, sizeof c);
-    PyBuffer_Release(&cb);
-    if (!ok) {
-        PyErr_SetString(PyExc_ValueError, "coefficients of the wrong size");
-        return NULL;
-    }
-    if (!(f = take(&bs, fo, "flags", BOOL, 1, -1, 1))) return NULL;
-    n = bs.b[0].len / 4;
-    if (n < 1 || n > MAX_SENSORS_BINDING || bs.b[0].len != 4 * n) {
-        release_all(&bs);
-        PyErr_SetString(PyExc_ValueError, "the boolean pack must hold 4 x n, n in 1..1024");
-        return NULL;
-    }
+    if ((n = packed_setup(&cb, &c, sizeof c, &bs, fo, 4, &f)) < 0) return NULL;
     if (!(w = take(&bs, wo, "words", I64, 8, 56 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", I16, 2, 3 * n, 0)) || !(ac = take(&bs, a, "acc", I16, 2, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", I16, 2, 3 * n, 0)))) {
@@ -600,24 +590,11 @@ static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
     Py_ssize_t n;
     const double *gy, *ac, *mg = NULL;
     const uint8_t *sa = NULL, *ca;
-    int rc, ok;
+    int rc;
     (void)self;
     bs.n = 0;
     if (!PyArg_ParseTuple(args, "y*OOOOOdOO", &pb, &fo, &bo, &g, &a, &m, &dt, &sat, &cal)) return NULL;
-    ok = pb.len == (Py_ssize_t)sizeof p;
-    if (ok) memcpy(&p, pb.buf, sizeof p);
-    PyBuffer_Release(&pb);
-    if (!ok) {
-        PyErr_SetString(PyExc_ValueError, "parameters of the wrong size");
-        return NULL;
-    }
-    if (!(b = take(&bs, bo, "bools", BOOL, 1, -1, 1))) return NULL;
-    n = bs.b[0].len / 5;
-    if (n < 1 || n > MAX_SENSORS_BINDING || bs.b[0].len != 5 * n) {
-        release_all(&bs);
-        PyErr_SetString(PyExc_ValueError, "the boolean pack must hold 5 x n, n in 1..1024");
-        return NULL;
-    }
+    if ((n = packed_setup(&pb, &p, sizeof p, &bs, bo, 5, &b)) < 0) return NULL;
     if (!(f = take(&bs, fo, "floats", F64, 8, 50 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", F64, 8, 3 * n, 0)) || !(ac = take(&bs, a, "acc", F64, 8, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", F64, 8, 3 * n, 0))) ||
@@ -648,16 +625,6 @@ static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static PyObject *py_sizes(PyObject *self, PyObject *noargs)
-{
-    (void)self;
-    (void)noargs;
-    return Py_BuildValue("{s:n,s:n,s:n,s:I,s:I}", "ekf_params", (Py_ssize_t)sizeof(sl_ekf_params),
-                         "fixed_coef", (Py_ssize_t)sizeof(sl_fixed_coef), "decoder",
-                         (Py_ssize_t)sizeof(sl_decoder), "max_wire", SL_MAX_WIRE, "max_frame",
-                         SL_MAX_FRAME);
-}
-
 static PyMethodDef methods[] = {
     {"crc32", py_crc32, METH_VARARGS, "crc32(data, crc=0): CRC-32/ISO-HDLC, as zlib.crc32"},
     {"cobs_encode", py_cobs_encode, METH_VARARGS, "COBS-encode bytes"},
@@ -670,7 +637,6 @@ static PyMethodDef methods[] = {
      "one step of the fixed-point filter, its state in two packed buffers"},
     {"ekf_step_packed", py_ekf_step_packed, METH_VARARGS,
      "one step of the float filter, its state in two packed buffers"},
-    {"sizes", py_sizes, METH_NOARGS, "sizes of the core's structs"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -237,6 +237,23 @@ static double nan_to_num(double x)
     return x;
 }
 
+/* a sample whose accelerometer can set an orientation: finite and above 0.1 g */
+static int acc_usable(const double a[3]) { return finite3(a) && norm3(a) > 0.1 * G; }
+
+/* sensor i saturated earlier and this sample is quiet enough to take its orientation again
+ * (fusion/ekf.py: reacquire_acc_tol, reacquire_rate_rad_s) */
+static int quiet_again(const sl_ekf_params *p, const sl_ekf_state *s, int i, const double *acc,
+                       const double *gyr, const uint8_t *saturated)
+{
+    const double *a = acc + 3 * i, *g = gyr + 3 * i;
+    double w[3];
+    int j;
+    if (!s->reacquire[i] || saturated[i] || !acc_usable(a)) return 0;
+    for (j = 0; j < 3; j++) w[j] = nan_to_num(g[j]) - s->bias[i][j];
+    return fabs(norm3(a) * (1 / G) - 1.0) < p->reacquire_acc_tol &&
+           norm3(w) < p->reacquire_rate_rad_s;
+}
+
 int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gyr,
                 const double *acc, const double *mag, double dt, const uint8_t *saturated,
                 const uint8_t *mag_calibrated)
@@ -253,48 +270,26 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
     }
     /* the initialisations, whose "no field" choice is made over every sensor started at once */
     for (i = 0; i < n; i++) {
-        const double *a = acc + 3 * i;
-        int ok = finite3(a) && norm3(a) > 0.1 * G;
-        if (!s->initialised[i] && ok && mag != NULL && !finite3(mag + 3 * i)) fresh_no_field = 1;
+        if (!s->initialised[i] && acc_usable(acc + 3 * i) && mag != NULL && !finite3(mag + 3 * i))
+            fresh_no_field = 1;
     }
     for (i = 0; i < n; i++) {
-        const double *a = acc + 3 * i;
-        if (!s->initialised[i] && finite3(a) && norm3(a) > 0.1 * G) {
-            init_sensor(p, s, i, a, mag ? mag + 3 * i : NULL, fresh_no_field);
+        if (!s->initialised[i] && acc_usable(acc + 3 * i)) {
+            init_sensor(p, s, i, acc + 3 * i, mag ? mag + 3 * i : NULL, fresh_no_field);
         }
     }
     if (saturated != NULL) {
-        uint8_t quiet[64];
-        int any_quiet = 0, base;
-        for (base = 0; base < n; base += 64) {
-            int top = n - base < 64 ? n - base : 64;
-            for (l = 0; l < top; l++) {
-                const double *a = acc + 3 * (base + l), *g = gyr + 3 * (base + l);
-                double w[3], an;
-                int k = base + l, ok = finite3(a);
-                an = ok ? norm3(a) : 0.0;
-                ok = ok && an > 0.1 * G;
-                for (j = 0; j < 3; j++) w[j] = nan_to_num(g[j]) - s->bias[k][j];
-                quiet[l] = (uint8_t)(s->reacquire[k] && !saturated[k] && ok &&
-                                     fabs(an * inv_g - 1.0) < p->reacquire_acc_tol &&
-                                     norm3(w) < p->reacquire_rate_rad_s);
-                if (quiet[l] && mag != NULL && !finite3(mag + 3 * k)) again_no_field = 1;
-                any_quiet |= quiet[l];
-            }
-        }
-        (void)any_quiet;
+        /* re-acquisitions: the "no field" choice is made over every sensor re-acquired at once,
+         * so the quiet ones are found first (each from its state before any re-start) */
         for (i = 0; i < n; i++) {
-            const double *a = acc + 3 * i, *g = gyr + 3 * i;
-            double w[3], an, keep[3];
-            int ok = finite3(a), q;
-            an = ok ? norm3(a) : 0.0;
-            ok = ok && an > 0.1 * G;
-            for (j = 0; j < 3; j++) w[j] = nan_to_num(g[j]) - s->bias[i][j];
-            q = s->reacquire[i] && !saturated[i] && ok &&
-                fabs(an * inv_g - 1.0) < p->reacquire_acc_tol && norm3(w) < p->reacquire_rate_rad_s;
-            if (q) {
+            if (mag != NULL && !finite3(mag + 3 * i) && quiet_again(p, s, i, acc, gyr, saturated))
+                again_no_field = 1;
+        }
+        for (i = 0; i < n; i++) {
+            if (quiet_again(p, s, i, acc, gyr, saturated)) {
+                double keep[3];
                 memcpy(keep, s->bias[i], sizeof keep);
-                init_sensor(p, s, i, a, mag ? mag + 3 * i : NULL, again_no_field);
+                init_sensor(p, s, i, acc + 3 * i, mag ? mag + 3 * i : NULL, again_no_field);
                 memcpy(s->bias[i], keep, sizeof keep);
                 s->reacquire[i] = 0;
             }

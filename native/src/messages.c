@@ -66,15 +66,22 @@ static int entries_in(uint32_t mask)
     return c;
 }
 
-int sl_raw_decode(const uint8_t *p, size_t len, uint32_t *mask, sl_raw_entry *out)
+/* A stream frame's mask, and its entry count if the payload is exactly that long (else -1). */
+static int stream_entries(const uint8_t *p, size_t len, size_t entry_size, uint32_t *mask)
 {
-    int n, i, k;
+    int n;
     if (len < 4) {
         return -1;
     }
     *mask = sl_get_u32(p);
     n = entries_in(*mask);
-    if (len != 4 + (size_t)n * SL_RAW_ENTRY_SIZE) {
+    return len == 4 + (size_t)n * entry_size ? n : -1;
+}
+
+int sl_raw_decode(const uint8_t *p, size_t len, uint32_t *mask, sl_raw_entry *out)
+{
+    int n = stream_entries(p, len, SL_RAW_ENTRY_SIZE, mask), i, k;
+    if (n < 0) {
         return -1;
     }
     p += 4;
@@ -91,13 +98,8 @@ int sl_raw_decode(const uint8_t *p, size_t len, uint32_t *mask, sl_raw_entry *ou
 
 int sl_orientation_decode(const uint8_t *p, size_t len, uint32_t *mask, sl_orientation_entry *out)
 {
-    int n, i, k;
-    if (len < 4) {
-        return -1;
-    }
-    *mask = sl_get_u32(p);
-    n = entries_in(*mask);
-    if (len != 4 + (size_t)n * SL_ORIENTATION_ENTRY_SIZE) {
+    int n = stream_entries(p, len, SL_ORIENTATION_ENTRY_SIZE, mask), i, k;
+    if (n < 0) {
         return -1;
     }
     p += 4;
