@@ -174,6 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--clock-start", type=int, default=0, metavar="US",
                     help="the router's clock at boot, µs (e.g. 4294000000 to see the 2^32 wrap "
                          "after about a second)")
+    em.add_argument("--firmware", nargs="?", const="build", metavar="ELF",
+                    help="run the reference router firmware (C, Cortex-M3) under QEMU instead "
+                         "of the Python router: built from firmware/ (once per change) or the "
+                         "image given; the sensors, motions, faults and truth stay the same "
+                         "(docs/firmware.md)")
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=output_file, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
@@ -374,7 +379,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
                            truth=args.truth, duration=args.duration, mode=args.mode,
                            site=args.site, misbehave=args.misbehave,
-                           clock_start=args.clock_start)
+                           clock_start=args.clock_start, firmware=args.firmware)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

@@ -2,7 +2,8 @@
 
 The first line printed says where to connect (``pty: /dev/pts/N`` or ``tcp: socket://H:P``);
 a summary of what was sent and injected is printed when it stops (duration reached, SIGINT or
-SIGTERM). ``--truth FILE.npz`` saves the ground truth of every sample sent.
+SIGTERM). ``--truth FILE.npz`` saves the ground truth of every sample sent. ``--firmware`` runs
+the C router firmware under QEMU in place of the Python router, behind the same endpoint.
 """
 
 from __future__ import annotations
@@ -15,10 +16,12 @@ from pathlib import Path
 from types import FrameType
 
 from .emulator.faults import FaultError, FaultPlan
+from .emulator.firmware import FirmwareRouter
 from .emulator.motion import MotionError
 from .emulator.router import Router, RouterConfig, default_device_info
 from .emulator.runner import motion_source, serve
 from .emulator.sensors import Site
+from .firmware import FirmwareError, build, image_size
 from .formats.bvh import BvhError
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint, TcpEndpoint
@@ -54,7 +57,7 @@ def _parse_site(text: str) -> Site:
 def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
                 duration: float | None, mode: str, site: str | None = None,
-                misbehave: str = "", clock_start: int = 0) -> int:
+                misbehave: str = "", clock_start: int = 0, firmware: str | None = None) -> int:
     try:
         if not 0 <= clock_start < 1 << 32:
             raise MotionError(f"--clock-start {clock_start}: must be in 0..2^32-1 µs")
@@ -64,10 +67,18 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         where = _parse_site(site) if site else Site()
         source = motion_source(motion, bvh_map)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
-        router = Router(source, RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode],
-                                             site=where, record_truth=truth is not None,
-                                             misbehave=misbehave,
-                                             clock_start_us=clock_start), plan)
+        config = RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode], site=where,
+                              record_truth=truth is not None, misbehave=misbehave,
+                              clock_start_us=clock_start)
+        router: Router | FirmwareRouter
+        if firmware is not None:
+            if usb is not None:
+                raise LinkError("--usb serves the Python router's USB cable; the firmware's "
+                                "link is its UART: use --pty or --tcp")
+            image = build() if firmware == "build" else Path(firmware)
+            router = FirmwareRouter(image, source, config, plan)
+        else:
+            router = Router(source, config, plan)
         endpoint: PtyEndpoint | TcpEndpoint
         if tcp is not None:
             endpoint = TcpEndpoint(*_parse_tcp(tcp))
@@ -78,7 +89,11 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         else:
             endpoint = PtyEndpoint()
             print(f"pty: {endpoint.path}", flush=True)
-    except (BvhError, MotionError, FaultError, LinkError, ValueError) as e:
+        if isinstance(router, FirmwareRouter):
+            size = image_size(router.image)
+            print(f"firmware: {router.image} ({size.text} B code, {size.ram} B RAM), under QEMU "
+                  "mps2-an385", file=sys.stderr, flush=True)
+    except (BvhError, MotionError, FaultError, LinkError, FirmwareError, ValueError) as e:
         print(f"suitlink emulate: {e}", file=sys.stderr)
         return 2
     stop = threading.Event()
@@ -89,9 +104,21 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     with endpoint:
-        report = serve(router, endpoint, duration_s=duration, stop=stop)
+        if isinstance(router, FirmwareRouter):
+            try:
+                with router:
+                    report = router.serve(endpoint, duration_s=duration, stop=stop)
+            except FirmwareError as e:
+                print(f"suitlink emulate: {e}", file=sys.stderr)
+                return 1
+        else:
+            report = serve(router, endpoint, duration_s=duration, stop=stop)
     summary = {"seconds": round(report.seconds, 3), "bytes_out": report.bytes_out,
                "bytes_in": report.bytes_in, "faults": router.counters.as_dict()}
+    if isinstance(router, FirmwareRouter):
+        r = router.radio
+        summary["firmware"] = {"boots": router.boots, "samples_taken": r.taken,
+                               "stale_periods": r.stale, "cost": vars(r.cost)}
     if truth is not None:
         summary["truth_samples"] = router.save_truth(truth)
         summary["truth"] = str(truth)

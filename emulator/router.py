@@ -14,6 +14,7 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -46,7 +47,8 @@ from .misbehave import Misbehaviour
 from .motion import MotionClip
 from .sensors import Ranges, SensorErrors, Site, Suit
 
-__all__ = ["Router", "RouterConfig", "default_device_info"]
+__all__ = ["Router", "RouterConfig", "default_device_info", "sensor_health", "truth_row",
+           "write_truth"]
 
 N = 17
 MAGNET_UT = np.array([60.0, -35.0, 45.0])  # about 85 µT, beside the sensor
@@ -221,12 +223,8 @@ class Router:
 
     def _send_status(self, now: int, ref: int | None) -> None:
         self._last_status_us = now
-        hours = now / 3.6e9
-        sensors = tuple(
-            SensorStatus(i, max(0, int(100 - 15 * hours)), int(-52 - 3 * np.sin(i + now / 7e6)),
-                         int(3050 + 400 * (1 - np.exp(-now / 6e8)) + 10 * i),
-                         int(self._radio_lost[i]))
-            for i in range(N) if not self._dropped_prev[i])
+        sensors = tuple(SensorStatus(i, *sensor_health(i, now), int(self._radio_lost[i]))
+                        for i in range(N) if not self._dropped_prev[i])
         self.session.send(Status(now // 1000 & 0xFFFFFFFF, 0, sensors), now, ref_seq=ref)
 
     def _finish_calibration(self, cal: _Calibration, now: int) -> None:
@@ -242,7 +240,8 @@ class Router:
                 if g.shape[0] < 10 or g.std(axis=0).max() > 40:  # moved: σ above ~2.4 °/s
                     failed |= 1 << i
                     continue
-                self._gyro_offset[i] = np.round(g.mean(axis=0)).astype(np.int64)
+                # the samples were taken with the stored offset applied: add what remains
+                self._gyro_offset[i] += np.round(g.mean(axis=0)).astype(np.int64)
                 worst = max(worst, float(g.std(axis=0).max()) / 40)
                 ok |= 1 << i
             else:
@@ -311,14 +310,7 @@ class Router:
             self.session.send(OrientationFrame.from_slots(self._fuse(counts16, present), status,
                                                           present), t_us)
         if self.config.record_truth:
-            tr = self.truth
-            tr["time_us"].append(t_us)
-            tr["seq"].append(seq)
-            tr["q_sensor"].append(sample.q_sensor)
-            tr["q_segment"].append(sample.q_segment)
-            tr["root_m"].append(sample.root_m)
-            tr["present"].append(present)
-            tr["saturated"].append(sample.saturated)
+            truth_row(self.truth, t_us, seq, sample, present)
 
     def _fuse(self, counts: npt.NDArray[np.int16], present: npt.NDArray[np.bool_]) -> \
             npt.NDArray[np.int64]:
@@ -331,20 +323,57 @@ class Router:
 
     def save_truth(self, path: Path) -> int:
         """Write the ground truth of every sample sent; returns the number of samples."""
-        tr = self.truth
-        n = len(tr["time_us"])
-        np.savez_compressed(
-            path,
-            time_us=np.array(tr["time_us"], np.int64).reshape(n),
-            seq=np.array(tr["seq"], np.int64).reshape(n),
-            q_sensor=np.array(tr["q_sensor"]).reshape(n, N, 4),
-            q_segment=np.array(tr["q_segment"]).reshape(n, len(SEGMENTS), 4),
-            root_m=np.array(tr["root_m"]).reshape(n, 3),
-            present=np.array(tr["present"], bool).reshape(n, N),
-            saturated=np.array(tr["saturated"], bool).reshape(n, N),
-            mount=self.suit.mount,
-            rate_hz=np.array(self.session.info.rate_hz),
-            segments=np.array(SEGMENTS),
-            sensors=np.array(SENSOR_NAMES),
-        )
-        return n
+        return write_truth(path, self.truth, self.suit.mount, self.session.info.rate_hz)
+
+
+def sensor_health(sensor: int, now_us: int) -> tuple[int, int, int]:
+    """What a sensor reports of itself at device time ``now_us``: battery %, RSSI dBm and
+    temperature in 0.01 °C (slow, plausible curves: a battery that lasts about 6.7 hours, a
+    signal that wavers, a board that warms up)."""
+    hours = now_us / 3.6e9
+    return (max(0, int(100 - 15 * hours)), int(-52 - 3 * np.sin(sensor + now_us / 7e6)),
+            int(3050 + 400 * (1 - np.exp(-now_us / 6e8)) + 10 * sensor))
+
+
+class _TruthSample(Protocol):
+    @property
+    def q_sensor(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def q_segment(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def root_m(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def saturated(self) -> npt.NDArray[np.bool_]: ...
+
+
+def truth_row(tr: dict[str, list[object]], t_us: int, seq: int, sample: _TruthSample,
+              present: npt.NDArray[np.bool_]) -> None:
+    """Append the truth of one sample sent at device time ``t_us`` in stream frame ``seq``."""
+    tr["time_us"].append(t_us)
+    tr["seq"].append(seq)
+    tr["q_sensor"].append(sample.q_sensor)
+    tr["q_segment"].append(sample.q_segment)
+    tr["root_m"].append(sample.root_m)
+    tr["present"].append(present)
+    tr["saturated"].append(sample.saturated)
+
+
+def write_truth(path: Path, tr: dict[str, list[object]], mount: npt.NDArray[np.float64],
+                rate_hz: int) -> int:
+    """Save the ground truth of the samples sent (docs/emulator.md); returns their number."""
+    n = len(tr["time_us"])
+    np.savez_compressed(
+        path,
+        time_us=np.array(tr["time_us"], np.int64).reshape(n),
+        seq=np.array(tr["seq"], np.int64).reshape(n),
+        q_sensor=np.array(tr["q_sensor"]).reshape(n, N, 4),
+        q_segment=np.array(tr["q_segment"]).reshape(n, len(SEGMENTS), 4),
+        root_m=np.array(tr["root_m"]).reshape(n, 3),
+        present=np.array(tr["present"], bool).reshape(n, N),
+        saturated=np.array(tr["saturated"], bool).reshape(n, N),
+        mount=mount,
+        rate_hz=np.array(rate_hz),
+        segments=np.array(SEGMENTS),
+        sensors=np.array(SENSOR_NAMES),
+    )
+    return n

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from .catalogue import (
+    MESSAGES,
     Ack,
     Calibrate,
     CalibrationResult,
@@ -195,6 +196,10 @@ class DeviceSession:
             self._nack(msg.msg_type, NackCode.UNKNOWN_MESSAGE, ref, now_us)
             return
         if isinstance(msg, Malformed):
+            if MESSAGES[msg.msg_type].DIRECTION is Direction.DEVICE_TO_HOST:
+                # not a request, whatever its payload: the spec's answer to any such type
+                self._nack(msg.msg_type, NackCode.UNKNOWN_MESSAGE, ref, now_us)
+                return
             err = msg.error
             code = NackCode.BAD_LENGTH if err.bad_length else NackCode.BAD_PARAMETER
             self._nack(msg.msg_type, code, ref, now_us, err.field_index)

@@ -1,7 +1,9 @@
-"""The dependency rule of the house plan, checked on the source: native imports nothing of the
-project; protocol, transport and fusion nothing else but native; formats only those and fusion
-(its quaternion helpers); emulator and host import only those, never each other; no generic
-top-level name is installed. (native/tools holds build scripts, not the package.)"""
+"""The dependency rule of the house plan, checked on the source: native and firmware (the router
+firmware's build, whose C uses native's sources) import nothing of the project; protocol,
+transport and fusion nothing else but native; formats only those and fusion (its quaternion
+helpers); emulator and host import only those (the emulator also firmware, to run it), never
+each other; no generic top-level name is installed. (native/tools holds build scripts, not the
+package.)"""
 
 from __future__ import annotations
 
@@ -11,14 +13,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ["native", "protocol", "transport", "fusion", "formats", "emulator", "host"]
+ROOMS = ["native", "firmware", "protocol", "transport", "fusion", "formats", "emulator", "host"]
 ALLOWED = {
     "native": set(),
+    "firmware": set(),
     "protocol": {"native"},
     "transport": {"native"},
     "fusion": {"native"},
     "formats": {"fusion", "native"},
-    "emulator": {"protocol", "transport", "fusion", "formats", "native"},
+    "emulator": {"protocol", "transport", "fusion", "formats", "native", "firmware"},
     "host": {"protocol", "transport", "fusion", "formats", "native"},
 }
 

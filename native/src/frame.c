@@ -131,6 +131,17 @@ void sl_decoder_feed(sl_decoder *d, const uint8_t *data, size_t n, sl_frame_fn f
     }
 }
 
+void sl_header_pack(const sl_header *h, uint8_t *out)
+{
+    out[0] = h->version;
+    out[1] = h->msg_type;
+    out[2] = h->flags;
+    out[3] = 0;
+    sl_put_u16(out + 4, h->seq);
+    sl_put_u16(out + 6, h->ref_seq);
+    sl_put_u32(out + 8, h->time_us);
+}
+
 size_t sl_frame_encode(const sl_header *h, const uint8_t *payload, size_t len, uint8_t *out)
 {
     uint8_t head[SL_HEADER_SIZE], crc[SL_CRC_SIZE];
@@ -140,13 +151,7 @@ size_t sl_frame_encode(const sl_header *h, const uint8_t *payload, size_t len, u
     if (len > SL_MAX_PAYLOAD) {
         return 0;
     }
-    head[0] = h->version;
-    head[1] = h->msg_type;
-    head[2] = h->flags;
-    head[3] = 0;
-    sl_put_u16(head + 4, h->seq);
-    sl_put_u16(head + 6, h->ref_seq);
-    sl_put_u32(head + 8, h->time_us);
+    sl_header_pack(h, head);
     c = sl_crc32(0, head, sizeof head);
     c = sl_crc32(c, payload, len);
     sl_put_u32(crc, c);

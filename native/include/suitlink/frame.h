@@ -95,6 +95,9 @@ void sl_decoder_feed(sl_decoder *d, const uint8_t *data, size_t n, sl_frame_fn f
 #define SL_RUN_OVERSIZE (-4) /* longer than SL_MAX_WIRE */
 long sl_check_run(const uint8_t *run, size_t n, uint8_t *body, sl_header *h);
 
+/* The 12 header bytes of h, little-endian, into out (reserved byte zero). */
+void sl_header_pack(const sl_header *h, uint8_t *out);
+
 /* Encode one frame into out (at least SL_MAX_ENCODED bytes): both delimiters, stuffed header,
  * payload and CRC. Returns the length, or 0 if the payload exceeds SL_MAX_PAYLOAD. */
 size_t sl_frame_encode(const sl_header *h, const uint8_t *payload, size_t len, uint8_t *out);
