@@ -1,0 +1,277 @@
+"""The router firmware on its target: built for the Cortex-M3 with every warning an error, run
+under QEMU (mps2-an385), and talked to by what talks to the Python router — `suitlink
+conformance`, `suitlink host`, our decoder — with the Python sensor model on its radio.
+
+Skipped, saying why, where Debian's gcc-arm-none-eabi or qemu-system-arm is missing
+(`.ci/run` installs both)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
+from suitlink.emulator.firmware import FirmwareRouter, ReplayRadio, SensorRadio
+from suitlink.emulator.motion import build_script
+from suitlink.emulator.router import RouterConfig
+from suitlink.emulator.sensors import Suit
+from suitlink.firmware import FirmwareError, build, image_size, missing_tools
+from suitlink.fusion.ekf_fixed import EkfFixed
+from suitlink.fusion.vectors import load_vectors
+from suitlink.native import core
+from suitlink.protocol import Decoder, encode
+from suitlink.protocol.catalogue import (
+    Heartbeat,
+    Hello,
+    OrientationFrame,
+    RawFrame,
+    SetOutputMode,
+    StartStream,
+)
+
+_WHY = missing_tools()
+pytestmark = [pytest.mark.realtime,
+              pytest.mark.skipif(_WHY is not None, reason=f"the firmware cannot run: {_WHY}"),
+              pytest.mark.xdist_group("qemu")]  # one QEMU at a time: real-time verdicts
+
+N = 17
+BVH = Path(__file__).resolve().parents[1] / "data" / "cmu_131_01_walk.bvh"
+
+
+@pytest.fixture(scope="module")
+def image() -> Path:
+    return build()
+
+
+def test_the_image_builds_with_every_warning_an_error_and_fits_a_small_mcu(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    elf = build(tmp_path)
+    size = image_size(elf)
+    # docs/firmware.md: under 64 KiB of flash and 48 KiB of RAM (the stack's 8 KiB included)
+    assert 16_000 < size.flash < 64 * 1024 and 20_000 < size.ram < 48 * 1024, size
+    # a warning is an error: the same sources with one unused variable do not build
+    extra = tmp_path / "unused.h"
+    extra.write_text("static int fw_unused_for_the_test;\n")
+    with pytest.raises(FirmwareError, match="fw_unused_for_the_test"):
+        build(tmp_path / "broken", extra_cflags=f"-include {extra}")
+
+
+class Host:
+    """A minimal host on the firmware's UART: requests out, every frame decoded."""
+
+    def __init__(self, fr: FirmwareRouter) -> None:
+        self.fr, self.seq, self.t0 = fr, 0, time.monotonic()
+        self.decoder = Decoder(keep_unknown=True, keep_invalid=True, track_sequence=False)
+        self.frames: list = []  # type: ignore[type-arg]
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def send(self, msg: object) -> None:
+        self.fr.receive(encode(msg, seq=self.seq, flags=2 if self.seq == 0 else 0),  # type: ignore[arg-type]
+                        self.now())
+        self.seq += 1
+
+    def run(self, seconds: float, until=None) -> None:  # type: ignore[no-untyped-def]
+        end = self.now() + seconds
+        beat = 0.0
+        while self.now() < end:
+            if self.now() - beat > 0.5:
+                beat = self.now()
+                self.send(Heartbeat())
+            self.frames += self.decoder.feed(self.fr.pump(self.now(), 0.001))
+            if until is not None and until(self):
+                return
+            time.sleep(0.001)
+
+
+def _stream(fr: FirmwareRouter, mode: int, until) -> Host:  # type: ignore[no-untyped-def]
+    h = Host(fr)
+    fr.start(h.now())
+    h.run(1.0, lambda h: fr.radio.epoch >= 1)  # booted and took the bench's settings
+    h.send(Hello(0x10))
+    h.send(SetOutputMode(mode))
+    h.send(StartStream())
+    h.run(30.0, until)
+    return h
+
+
+def _walk_counts(n: int) -> np.ndarray:
+    clip = bvh_motion(parse_bvh(BVH.read_text(), str(BVH)), JointMap.cmu()).resample(100.0)
+    suit = Suit(clip, seed=2)
+    return np.stack([suit.sample(k).counts for k in range(n)])
+
+
+def test_the_firmwares_quaternions_are_the_fixed_twins_bit_for_bit_on_a_bvh_take(image) -> None:  # type: ignore[no-untyped-def]
+    counts = _walk_counts(300)
+    radio = ReplayRadio(RouterConfig(), counts)
+    with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
+        h = _stream(fr, 3, lambda h: sum(isinstance(f.message, OrientationFrame)
+                                         for f in h.frames) >= 300)
+    raw = [f.message for f in h.frames if isinstance(f.message, RawFrame)]
+    ori = [f.message for f in h.frames if isinstance(f.message, OrientationFrame)]
+    assert len(ori) >= 300 and len(raw) >= 300
+    twins = [EkfFixed(N, native=False)] + ([EkfFixed(N, native=True)] if core else [])
+    for k in range(300):
+        c = raw[k].to_slots()[0].astype(np.int16)
+        np.testing.assert_array_equal(c, counts[k])  # the samples went through unchanged
+        for twin in twins:
+            q = twin.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], 10_000)
+            np.testing.assert_array_equal(ori[k].entries["quat"], q, err_msg=f"period {k}")
+    # the firmware reported every sample it took, at the frame's time and sequence number
+    taken = {i: (t, s) for i, t, s, flags in radio.log if flags & 1}
+    t_raw = [(f.time_us, f.seq) for f in h.frames if isinstance(f.message, RawFrame)]
+    assert [taken[i] for i in range(300)] == t_raw[:300]
+
+
+@pytest.mark.parametrize("with_mag", [True, False])
+def test_the_shipped_filter_vectors_on_the_target(image, with_mag: bool) -> None:  # type: ignore[no-untyped-def]
+    scenarios = [s for s in load_vectors()["scenarios"]
+                 if (s["steps"][0]["in"]["mag"] is not None) == with_mag]
+    steps = len(scenarios[0]["steps"])
+    counts = np.zeros((steps, N, 9), np.int16)
+    present = np.zeros((steps, N), bool)
+    slot = 0
+    slots = []
+    for sc in scenarios:  # the scenarios side by side, each in slots of its own
+        n = sc["sensors"]
+        for k, st in enumerate(sc["steps"]):
+            counts[k, slot:slot + n, 0:3] = st["in"]["acc"]
+            counts[k, slot:slot + n, 3:6] = st["in"]["gyr"]
+            if with_mag:
+                counts[k, slot:slot + n, 6:9] = st["in"]["mag"]
+            present[k, slot:slot + n] = True
+        slots.append((sc, slot, n))
+        slot += n
+    radio = ReplayRadio(RouterConfig(), counts, present, dt_us=scenarios[0]["dt_us"],
+                        mag=with_mag)
+    with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
+        h = _stream(fr, 2, lambda h: sum(isinstance(f.message, OrientationFrame)
+                                         for f in h.frames) >= steps)
+    ori = [f.message for f in h.frames if isinstance(f.message, OrientationFrame)]
+    assert len(ori) >= steps
+    for sc, first, n in slots:
+        for k, st in enumerate(sc["steps"]):
+            q = ori[k].to_slots()[0][first:first + n]
+            np.testing.assert_array_equal(q, np.reshape(st["out"]["q"], (n, 4)),
+                                          err_msg=f"{sc['name']} step {k}")
+
+
+def _suitlink(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "suitlink", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _conformance(image: Path, misbehave: str) -> dict:  # type: ignore[type-arg]
+    emu = _suitlink("emulate", "--firmware", str(image), "--misbehave", misbehave)
+    assert emu.stdout is not None
+    path = emu.stdout.readline().split(": ", 1)[1].strip()
+    try:
+        r = subprocess.run([sys.executable, "-m", "suitlink", "conformance", path,
+                            "--stream-seconds", "1.5"], capture_output=True, text=True,
+                           timeout=90, check=False)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu.communicate(timeout=30)
+    failed = [line.split()[1] for line in r.stdout.splitlines() if line.startswith("FAIL")]
+    return {"rc": r.returncode, "failed": failed, "out": r.stdout + r.stderr}
+
+
+def test_conformance_passes_and_each_misbehaviour_fails_its_check_by_name(image) -> None:  # type: ignore[no-untyped-def]
+    cases = {"": None, "bad_crc": "crc_framing", "skip_seq": "sequence",
+             "wrong_nack": "nack_bad_parameter", "late_reply": "reply_latency",
+             "rate_off": "stream_rate"}
+    with ThreadPoolExecutor(2) as pool:
+        results = dict(zip(cases, pool.map(lambda m: _conformance(image, m), cases),
+                           strict=True))
+    clean = results[""]
+    assert clean["rc"] == 0 and clean["failed"] == [], clean["out"]
+    assert "PASS  vectors" in clean["out"] and "PASS  stream_rate" in clean["out"]
+    for kind, check in cases.items():
+        if check is not None:
+            assert results[kind]["rc"] == 1 and check in results[kind]["failed"], \
+                (kind, results[kind]["out"])
+
+
+def test_the_daemon_streams_from_the_firmware_without_losing_a_frame(image) -> None:  # type: ignore[no-untyped-def]
+    # 17 x 240 Hz here; benchmarks/firmware.py runs 100 and 240 Hz for minutes
+    rate = 240
+    emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk")
+    assert emu.stdout is not None
+    path = emu.stdout.readline().split(": ", 1)[1].strip()
+    seconds = 7.0
+    try:
+        host = subprocess.run([sys.executable, "-m", "suitlink", "host", path, "--rate",
+                               str(rate), "--duration", str(seconds), "--status-every", "0"],
+                              capture_output=True, text=True, timeout=90, check=False)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu_out, _ = emu.communicate(timeout=30)
+    assert host.returncode == 0, host.stderr
+    status = json.loads(host.stdout.strip().splitlines()[-1])
+    fw = json.loads(emu_out.strip().splitlines()[-1])["firmware"]
+    d = status["decoder"]
+    assert status["rate_hz"] == rate and status["state"] == "streaming"
+    assert d["seq_lost"] == 0 and d["crc_errors"] == 0 and status["missing_samples"] == 0
+    assert fw["stale_periods"] == 0  # the radio kept up: every period had its sample
+    assert status["frames"] > rate * (seconds - 3)  # the first seconds are the handshake
+
+
+def test_the_daemon_survives_a_qemu_restart(image) -> None:  # type: ignore[no-untyped-def]
+    emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk", "--faults",
+                    "reboot@3.5")
+    assert emu.stdout is not None
+    path = emu.stdout.readline().split(": ", 1)[1].strip()
+    try:
+        host = subprocess.run([sys.executable, "-m", "suitlink", "host", path, "--duration",
+                               "8", "--status-every", "0"], capture_output=True, text=True,
+                              timeout=90, check=False)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        emu_out, _ = emu.communicate(timeout=30)
+    assert host.returncode == 0, host.stderr
+    status = json.loads(host.stdout.strip().splitlines()[-1])
+    summary = json.loads(emu_out.strip().splitlines()[-1])
+    assert summary["faults"]["reboots"] == 1 and summary["firmware"]["boots"] == 2
+    assert status["reboots_seen"] >= 1 and status["state"] == "streaming"
+    assert status["decoder_this_link"]["frames"] > 0
+
+
+class _HangOnce(SensorRadio):
+    """The bench tells the firmware to hang its main loop at the first boot only."""
+
+    def control_packet(self) -> bytes:
+        pkt = bytearray(super().control_packet())
+        if self.boots == 1:
+            pkt[1] |= 0x80
+        return bytes(pkt)
+
+
+def test_the_watchdog_resets_a_stuck_firmware(image) -> None:  # type: ignore[no-untyped-def]
+    cfg = RouterConfig()
+    fr = FirmwareRouter(image, lambda r: build_script("idle:5", r), cfg)
+    fr.radio = _HangOnce(lambda r: build_script("idle:5", r), cfg, fr.faults, fr.counters)
+    with fr:
+        h = Host(fr)
+        fr.start(h.now())
+        h.run(6.0, lambda h: fr.radio.boots >= 2 and fr.radio.epoch >= 1)
+        booted = h.now()
+        h.send(Hello(0x10))
+        h.run(2.0, lambda h: any(f.msg_type == 0x80 for f in h.frames))
+    assert fr.radio.boots == 2 and booted < 5.0  # the 1 s interrupt, then the reset at 2 s
+    assert any(f.msg_type == 0x80 for f in h.frames)  # and it answers again
+    assert fr.boots == 1  # the same QEMU: the board reset itself
+
+
+def test_the_emulate_command_says_what_is_missing(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    r = subprocess.run([sys.executable, "-m", "suitlink", "emulate", "--firmware",
+                        str(tmp_path / "none.elf"), "--duration", "1"],
+                       capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2 and "none.elf: no such firmware image" in r.stderr
