@@ -179,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "of the Python router: built from firmware/ (once per change) or the "
                          "image given; the sensors, motions, faults and truth stay the same "
                          "(docs/firmware.md)")
+    em.add_argument("--qemu", default="", metavar="ARGS",
+                    help="more arguments for QEMU with --firmware, e.g. '-icount shift=0' (count "
+                         "instructions) or '-s -S' (wait for gdb on port 1234)")
     em.add_argument("--seed", type=int, default=0)
     em.add_argument("--truth", type=output_file, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
@@ -379,7 +382,8 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
                            truth=args.truth, duration=args.duration, mode=args.mode,
                            site=args.site, misbehave=args.misbehave,
-                           clock_start=args.clock_start, firmware=args.firmware)
+                           clock_start=args.clock_start, firmware=args.firmware,
+                           qemu_args=args.qemu)
     if args.command == "fuse":
         from .fuse import InputError, run_fuse
 

@@ -9,6 +9,7 @@ the C router firmware under QEMU in place of the Python router, behind the same 
 from __future__ import annotations
 
 import json
+import shlex
 import signal
 import sys
 import threading
@@ -57,7 +58,8 @@ def _parse_site(text: str) -> Site:
 def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motion: str,
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
                 duration: float | None, mode: str, site: str | None = None,
-                misbehave: str = "", clock_start: int = 0, firmware: str | None = None) -> int:
+                misbehave: str = "", clock_start: int = 0, firmware: str | None = None,
+                qemu_args: str = "") -> int:
     try:
         if not 0 <= clock_start < 1 << 32:
             raise MotionError(f"--clock-start {clock_start}: must be in 0..2^32-1 µs")
@@ -71,12 +73,15 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
                               record_truth=truth is not None, misbehave=misbehave,
                               clock_start_us=clock_start)
         router: Router | FirmwareRouter
+        if qemu_args and firmware is None:
+            raise MotionError("--qemu goes with --firmware (the Python router runs no QEMU)")
         if firmware is not None:
             if usb is not None:
                 raise LinkError("--usb serves the Python router's USB cable; the firmware's "
                                 "link is its UART: use --pty or --tcp")
             image = build() if firmware == "build" else Path(firmware)
-            router = FirmwareRouter(image, source, config, plan)
+            router = FirmwareRouter(image, source, config, plan,
+                                    qemu_args=tuple(shlex.split(qemu_args)))
         else:
             router = Router(source, config, plan)
         endpoint: PtyEndpoint | TcpEndpoint

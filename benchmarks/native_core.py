@@ -140,7 +140,10 @@ def cortex_m3(tmp: Path, result: dict[str, object]) -> None:
               "gcc-arm-none-eabi)")
         return
     flags = ["-mcpu=cortex-m3", "-mthumb", "-std=c99", "-Wall", "-Wextra", "-Werror",
-             "-ffreestanding", "-DSL_FIXED_STATE_INT32", f"-I{NATIVE / 'include'}"]
+             "-ffreestanding", "-DSL_FIXED_STATE_INT32", f"-I{NATIVE / 'include'}",
+             # <string.h> and <math.h> for a machine without newlib: the firmware's two
+             # freestanding headers (no C library is linked either way)
+             f"-I{ROOT / 'firmware' / 'board' / 'mps2_an385' / 'libc'}"]
     sizes: dict[str, dict[str, int]] = {}
     for opt in ("-O2", "-Os"):
         for src in FW_CORE:

@@ -39,6 +39,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ..firmware import FirmwareError, qemu
+from ..protocol import Decoder, encode
+from ..protocol.catalogue import Heartbeat, Hello, Message, SetOutputMode, StartStream
+from ..protocol.codec import PROTOCOL_VERSION, Flags, Frame
 from ..protocol.sequence import TimeUnwrapper
 from .faults import FaultCounters, FaultPlan, LinkFaults
 from .misbehave import Misbehaviour
@@ -47,7 +50,8 @@ from .router import MAGNET_UT, RouterConfig, sensor_health, truth_row, write_tru
 from .runner import Endpoint, ServeReport
 from .sensors import Ranges, Suit
 
-__all__ = ["LEAD", "MISBEHAVIOUR_BITS", "Cost", "FirmwareRouter", "Radio", "ReplayRadio", "SensorRadio"]
+__all__ = ["LEAD", "MISBEHAVIOUR_BITS", "Cost", "FirmwareRouter", "LinkProbe", "Radio", "ReplayRadio",
+           "SensorRadio"]
 
 N = 17
 LEAD = 6  #: samples sent ahead of the firmware's scheduler (its queue holds 8)
@@ -62,7 +66,7 @@ _SAMPLES_HEAD = struct.Struct("<BBBBII")
 _ENTRIES = np.dtype([("link", "u1"), ("status", "u1"), ("counts", "<i2", (9,))])
 _CONFIG = struct.Struct("<BBHBHHB")
 _TAKEN = struct.Struct("<BBBBIIH")
-_COST = struct.Struct("<BxxxIIIII")
+_COST = struct.Struct("<BxxxIIIIII")
 _CONTROL = struct.Struct("<BBIIHB")
 
 
@@ -75,6 +79,7 @@ class Cost:
     encode_ticks: int = 0
     frames: int = 0
     tick_hz: int = 0
+    stack_used: int = 0  #: bytes, the stack's high-water mark
 
 
 @dataclass
@@ -268,6 +273,49 @@ class ReplayRadio(Radio):
         link = np.where(self.present[index], LINK_SAMPLE, LINK_LOST).astype(np.uint8)
         return self.packet(index, link, np.zeros(N, np.uint8), self.counts[index], self.dt_us,
                            not self.mag)
+
+
+class LinkProbe:
+    """A minimal host on the firmware's UART (no daemon): requests out, heartbeats twice a
+    second, every frame decoded (without sequence tracking: a held-back reply is seen too). For
+    tests and benchmarks that talk to the firmware directly."""
+
+    def __init__(self, fr: FirmwareRouter, clock: Callable[[], float] = time.monotonic) -> None:
+        self.fr, self.seq, self.clock = fr, 0, clock
+        self.t0 = clock()
+        self.decoder = Decoder(keep_unknown=True, keep_invalid=True, track_sequence=False)
+        self.frames: list[Frame] = []
+
+    def now(self) -> float:
+        return self.clock() - self.t0
+
+    def send(self, msg: Message) -> None:
+        self.fr.receive(encode(msg, seq=self.seq, flags=Flags.SEQ_RESET if self.seq == 0 else 0),
+                        self.now())
+        self.seq += 1
+
+    def run(self, seconds: float, until: Callable[[LinkProbe], bool] | None = None) -> None:
+        """Pump for ``seconds`` or until ``until(self)`` holds."""
+        end = self.now() + seconds
+        beat = -1.0
+        while self.now() < end:
+            if self.now() - beat > 0.5:
+                beat = self.now()
+                self.send(Heartbeat())
+            self.frames += self.decoder.feed(self.fr.pump(self.now(), 0.001))
+            if until is not None and until(self):
+                return
+            select.select(self.fr.fds(), [], [], 0.001)
+
+    def stream(self, mode: int, until: Callable[[LinkProbe], bool], timeout_s: float = 30.0) \
+            -> None:
+        """Boot the board, open a session in output ``mode`` and stream until ``until``."""
+        self.fr.start(self.now())
+        self.run(5.0, lambda p: p.fr.radio.epoch >= 1)  # booted, took the bench's settings
+        self.send(Hello(PROTOCOL_VERSION))
+        self.send(SetOutputMode(mode))
+        self.send(StartStream())
+        self.run(timeout_s, until)
 
 
 class FirmwareRouter:

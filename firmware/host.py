@@ -61,8 +61,8 @@ class _Config(ctypes.Structure):
 
 class _Counters(ctypes.Structure):
     _fields_ = [(name, ctypes.c_uint32) for name in
-                ("tx_dropped", "link_resets", "stale_periods", "radio_bad", "steps",
-                 "fuse_ticks", "encode_ticks", "frames")]
+                ("tx_dropped", "link_resets", "stale_periods", "radio_bad", "overruns", "steps",
+                 "fuse_ticks", "encode_ticks", "frames", "stack_used")]
 
 
 class HostRouter:

@@ -28,6 +28,7 @@ int main(void)
         while ((n = board_radio_read(packet, sizeof packet)) > 0) {
             sl_router_radio(&router, packet, n, now);
         }
+        router.counters.stack_used = board_stack_used();
         next = sl_router_advance(&router, now);
         if (sl_router_take_link_reset(&router)) board_link_reset();
         while ((n = sl_router_tx_peek(&router, &out)) > 0) {

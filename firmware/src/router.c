@@ -14,6 +14,7 @@
 #define FW_MINOR 0u
 #define FW_PATCH 0u
 #define LATE_REPLY_US 300000u
+#define OVERRUN_PERIODS 8u  /* this far behind, the scheduler skips ahead instead of catching up */
 #define GYRO_STILL_VAR 1600 /* counts²: σ above 40 counts (about 2.4 °/s) means the sensor moved */
 
 static const uint16_t RATES[] = {60, 100, 120, 200, 240, 500, 1000};
@@ -250,6 +251,7 @@ static void report_cost(sl_router *r)
     sl_put_u32(p + 12, r->counters.encode_ticks);
     sl_put_u32(p + 16, r->counters.frames);
     sl_put_u32(p + 20, r->config.tick_hz);
+    sl_put_u32(p + 24, r->counters.stack_used);
     radio_put(r, p, FW_COST_SIZE);
 }
 
@@ -941,6 +943,17 @@ uint64_t sl_router_advance(sl_router *r, uint64_t now_us)
     if (!sampling) {
         r->sample_t0_us = now_us + period_us(r);
         r->sample_k = 0;
+    }
+    if (sampling && now_us - r->sample_t0_us >= OVERRUN_PERIODS * period_us(r) &&
+        period_start(r, r->sample_k + OVERRUN_PERIODS) <= now_us) {
+        /* More than OVERRUN_PERIODS behind (the CPU could not keep up, or the board slept
+         * through its alarm): catching up would send a burst of stale data; the periods are
+         * skipped instead, counted, and said. */
+        uint64_t scale = (r->misbehave & FW_MIS_RATE_OFF) ? 1050000u : 1000000u;
+        uint64_t k_now = (now_us - r->sample_t0_us) * r->rate_hz / scale;
+        r->counters.overruns += (uint32_t)(k_now - r->sample_k);
+        r->sample_k = k_now;
+        log_line(r, 2, "fell behind the sample clock: periods skipped");
     }
     while (sampling && period_start(r, r->sample_k) <= now_us) {
         emit(r, period_start(r, r->sample_k));

@@ -11,7 +11,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import numpy as np
 import pytest
 
 from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
-from suitlink.emulator.firmware import FirmwareRouter, ReplayRadio, SensorRadio
+from suitlink.emulator.firmware import FirmwareRouter, LinkProbe, ReplayRadio, SensorRadio
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import RouterConfig
 from suitlink.emulator.sensors import Suit
@@ -27,15 +26,7 @@ from suitlink.firmware import FirmwareError, build, image_size, missing_tools
 from suitlink.fusion.ekf_fixed import EkfFixed
 from suitlink.fusion.vectors import load_vectors
 from suitlink.native import core
-from suitlink.protocol import Decoder, encode
-from suitlink.protocol.catalogue import (
-    Heartbeat,
-    Hello,
-    OrientationFrame,
-    RawFrame,
-    SetOutputMode,
-    StartStream,
-)
+from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame
 
 _WHY = missing_tools()
 pytestmark = [pytest.mark.realtime,
@@ -63,44 +54,10 @@ def test_the_image_builds_with_every_warning_an_error_and_fits_a_small_mcu(tmp_p
         build(tmp_path / "broken", extra_cflags=f"-include {extra}")
 
 
-class Host:
-    """A minimal host on the firmware's UART: requests out, every frame decoded."""
-
-    def __init__(self, fr: FirmwareRouter) -> None:
-        self.fr, self.seq, self.t0 = fr, 0, time.monotonic()
-        self.decoder = Decoder(keep_unknown=True, keep_invalid=True, track_sequence=False)
-        self.frames: list = []  # type: ignore[type-arg]
-
-    def now(self) -> float:
-        return time.monotonic() - self.t0
-
-    def send(self, msg: object) -> None:
-        self.fr.receive(encode(msg, seq=self.seq, flags=2 if self.seq == 0 else 0),  # type: ignore[arg-type]
-                        self.now())
-        self.seq += 1
-
-    def run(self, seconds: float, until=None) -> None:  # type: ignore[no-untyped-def]
-        end = self.now() + seconds
-        beat = 0.0
-        while self.now() < end:
-            if self.now() - beat > 0.5:
-                beat = self.now()
-                self.send(Heartbeat())
-            self.frames += self.decoder.feed(self.fr.pump(self.now(), 0.001))
-            if until is not None and until(self):
-                return
-            time.sleep(0.001)
-
-
-def _stream(fr: FirmwareRouter, mode: int, until) -> Host:  # type: ignore[no-untyped-def]
-    h = Host(fr)
-    fr.start(h.now())
-    h.run(1.0, lambda h: fr.radio.epoch >= 1)  # booted and took the bench's settings
-    h.send(Hello(0x10))
-    h.send(SetOutputMode(mode))
-    h.send(StartStream())
-    h.run(30.0, until)
-    return h
+def _stream(fr: FirmwareRouter, mode: int, until) -> LinkProbe:  # type: ignore[no-untyped-def]
+    probe = LinkProbe(fr)
+    probe.stream(mode, until)
+    return probe
 
 
 def _walk_counts(n: int) -> np.ndarray:
@@ -224,9 +181,10 @@ def test_the_daemon_streams_from_the_firmware_without_losing_a_frame(image) -> N
     assert status["frames"] > rate * (seconds - 3)  # the first seconds are the handshake
 
 
-def test_the_daemon_survives_a_qemu_restart(image) -> None:  # type: ignore[no-untyped-def]
+def test_the_daemon_survives_a_qemu_restart_and_the_truth_follows(image, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    truth = tmp_path / "truth.npz"
     emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk", "--faults",
-                    "reboot@3.5")
+                    "reboot@3.5", "--truth", str(truth))
     assert emu.stdout is not None
     path = emu.stdout.readline().split(": ", 1)[1].strip()
     try:
@@ -242,6 +200,16 @@ def test_the_daemon_survives_a_qemu_restart(image) -> None:  # type: ignore[no-u
     assert summary["faults"]["reboots"] == 1 and summary["firmware"]["boots"] == 2
     assert status["reboots_seen"] >= 1 and status["state"] == "streaming"
     assert status["decoder_this_link"]["frames"] > 0
+    # the ground truth of every sample sent, with the firmware's own times and numbers: one
+    # stream before the reboot, one after (the clock and the counter start again)
+    t = np.load(truth)
+    n = summary["truth_samples"]
+    assert n > 300 and t["q_segment"].shape == (n, 23, 4) and t["present"].all()
+    steps = np.diff(t["time_us"])
+    assert (steps < 0).sum() == 1  # the reboot
+    assert set(steps[steps > 0].tolist()) <= {10_000}  # 100 Hz, on the period grid
+    seq = np.diff(t["seq"])
+    assert (seq[steps > 0] >= 1).all()
 
 
 class _HangOnce(SensorRadio):
@@ -259,7 +227,7 @@ def test_the_watchdog_resets_a_stuck_firmware(image) -> None:  # type: ignore[no
     fr = FirmwareRouter(image, lambda r: build_script("idle:5", r), cfg)
     fr.radio = _HangOnce(lambda r: build_script("idle:5", r), cfg, fr.faults, fr.counters)
     with fr:
-        h = Host(fr)
+        h = LinkProbe(fr)
         fr.start(h.now())
         h.run(6.0, lambda h: fr.radio.boots >= 2 and fr.radio.epoch >= 1)
         booted = h.now()

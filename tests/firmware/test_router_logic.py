@@ -9,8 +9,11 @@ hypothesis can try thousands of inputs in seconds."""
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import struct
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -260,8 +263,11 @@ def test_a_period_without_a_sample_repeats_the_last_one_marked_stale() -> None:
     b = streaming_bench()
     b.run(20, _still)
     queued = b.index - len(b.taken)
-    b.r.advance(b.t + 100_000)  # the radio goes quiet for ten periods
-    got = [f.message for f in b.pump() if isinstance(f.message, RawFrame)]
+    got = []
+    for _ in range(100):  # the radio goes quiet for ten periods
+        b.r.advance(b.t)
+        got += [f.message for f in b.pump() if isinstance(f.message, RawFrame)]
+        b.t += 1000
     stale = [bool(np.all(m.entries["status"] & 0x02)) for m in got]
     assert len(got) >= 10 and stale == [False] * queued + [True] * (len(got) - queued)
     last = got[queued - 1].to_slots()[0]
@@ -291,6 +297,23 @@ def test_a_dropout_is_reported_as_sensor_events_and_loss_counts_in_status() -> N
     status = [f.message for f in got if isinstance(f.message, Status)][-1]
     lost9 = next(s.radio_lost for s in status.sensors if s.sensor == 9)
     assert lost9 >= 9
+
+
+def test_a_router_that_fell_behind_skips_the_periods_and_says_so() -> None:
+    b = streaming_bench()
+    b.run(20, _still)
+    b.t += 30_000  # 3 periods late: it catches up, period by period
+    b.r.advance(b.t)
+    assert 3 <= sum(isinstance(f.message, RawFrame) for f in b.pump()) <= 4
+    b.t += 500_000  # 50 periods late: no burst of stale frames; skipped, counted, said
+    b.r.advance(b.t)
+    got = b.pump()
+    assert sum(isinstance(f.message, RawFrame) for f in got) <= 1
+    assert any(isinstance(f.message, Log) and "fell behind" in f.message.text for f in got)
+    assert b.r.counters()["overruns"] >= 49
+    got = b.run(30, _still)
+    t = [f.time_us for f in got if isinstance(f.message, RawFrame)]
+    assert len(t) >= 28 and set(np.diff(t).tolist()) == {10_000}  # on the period grid again
 
 
 def test_a_silent_host_stops_the_stream_after_five_seconds() -> None:
@@ -513,3 +536,55 @@ def test_the_power_up_settings_come_from_the_bench_only_before_a_session() -> No
     b.ask(SetOutputMode(1))
     (info,) = [f.message for f in b.ask(Hello(0x10))]
     assert (info.rate_hz, info.output_mode) == (60, 1)
+
+
+# -- under the sanitizers ------------------------------------------------------------------
+
+FUZZ = Path(__file__).resolve().parents[2] / "firmware" / "tests" / "fuzz_router.c"
+
+
+def _fuzz_build(tmp_path: Path, router_c: Path | None = None) -> Path:
+    from suitlink.firmware import NATIVE_DIR, SOURCE_DIR
+    from suitlink.firmware.host import CORE
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None
+    exe = tmp_path / "fuzz_router"
+    src = SOURCE_DIR / "src"
+    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
+           "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+           "-DSL_FIXED_STATE_INT32", f"-I{SOURCE_DIR / 'include'}", f"-I{src}",
+           f"-I{NATIVE_DIR / 'include'}", f"-I{NATIVE_DIR / 'src'}", str(FUZZ),
+           str(router_c or src / "router.c"), str(src / "requests.c"),
+           *[str(NATIVE_DIR / "src" / f"{m}.c") for m in CORE], "-o", str(exe)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    if run.returncode != 0 and ("asan" in run.stderr.lower() or "ubsan" in run.stderr.lower()):
+        pytest.skip(f"this compiler has no sanitizer runtime: {run.stderr.strip()[:200]}")
+    assert run.returncode == 0, run.stderr
+    return exe
+
+
+def test_the_router_is_clean_under_the_sanitizers_whatever_it_is_fed(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    exe = _fuzz_build(tmp_path)
+    env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"}
+    for seed in (1, 2):
+        run = subprocess.run([str(exe), "150", str(seed)], capture_output=True, text=True,
+                             timeout=300, env=env, check=False)
+        assert run.returncode == 0 and "runtime error" not in run.stderr, run.stderr[-3000:]
+        assert run.stdout.strip() == "150 scripts"
+
+
+def test_the_router_harness_catches_an_overfull_queue(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The harness can fail: a queue of held replies that takes one more than it holds is
+    caught."""
+    from suitlink.firmware import SOURCE_DIR
+
+    text = (SOURCE_DIR / "src" / "router.c").read_text(encoding="utf-8")
+    bad = "if (r->held_n == FW_HELD ||"
+    assert bad in text
+    broken = tmp_path / "router.c"
+    broken.write_text(text.replace(bad, "if (r->held_n == FW_HELD + 1u ||"), encoding="utf-8")
+    exe = _fuzz_build(tmp_path, broken)
+    run = subprocess.run([str(exe), "150", "1"], capture_output=True, text=True, timeout=300,
+                         check=False)
+    assert run.returncode != 0 and ("check failed" in run.stderr or "runtime error" in run.stderr)

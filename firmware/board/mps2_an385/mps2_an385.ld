@@ -14,6 +14,6 @@ SECTIONS
     .data : { __data_start = .; *(.data*) . = ALIGN(4); __data_end = .; } > RAM AT > FLASH
     __data_load = LOADADDR(.data);
     .bss (NOLOAD) : { __bss_start = .; *(.bss*) *(COMMON) . = ALIGN(4); __bss_end = .; } > RAM
-    .stack (NOLOAD) : { . = ALIGN(8); . += STACK_SIZE; __stack_top = .; } > RAM
+    .stack (NOLOAD) : { . = ALIGN(8); __stack_bottom = .; . += STACK_SIZE; __stack_top = .; } > RAM
     /DISCARD/ : { *(.ARM.exidx*) *(.comment) }
 }

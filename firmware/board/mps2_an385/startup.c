@@ -5,13 +5,23 @@
 #include <stdint.h>
 #include <string.h>
 
-extern uint32_t __data_load, __data_start, __data_end, __bss_start, __bss_end, __stack_top;
+extern uint32_t __data_load, __data_start, __data_end, __bss_start, __bss_end, __stack_bottom,
+    __stack_top;
 int main(void);
 void reset_handler(void);
 void board_uart0_irq(void);
 void board_timer0_irq(void);
 void board_ethernet_irq(void);
 void board_nmi(void);
+
+#define STACK_PAINT 0xA5A5A5A5u
+
+uint32_t board_stack_used(void)
+{
+    const uint32_t *p = &__stack_bottom;
+    while ((uintptr_t)p < (uintptr_t)&__stack_top && *p == STACK_PAINT) p++;
+    return (uint32_t)((uintptr_t)&__stack_top - (uintptr_t)p);
+}
 
 static void hang(void)
 {
@@ -35,6 +45,11 @@ void reset_handler(void)
     uint32_t *src = &__data_load, *dst = &__data_start;
     while (dst < &__data_end) *dst++ = *src++;
     for (dst = &__bss_start; dst < &__bss_end;) *dst++ = 0;
+    /* paint the stack (all but the top 64 bytes, in use right now) so that its high-water mark
+     * can be read later: board_stack_used() */
+    for (dst = &__stack_bottom; (uintptr_t)dst < (uintptr_t)&__stack_top - 64u;) {
+        *dst++ = STACK_PAINT;
+    }
     main();
     hang();
 }

@@ -31,6 +31,9 @@ void board_sleep(uint64_t wake_us);
 /* Hardware watchdog: must be kicked more often than its period (about 1 s) or the board resets. */
 void board_watchdog_kick(void);
 
+/* The deepest the stack has been since power-up, in bytes (0 if the board cannot tell). */
+uint32_t board_stack_used(void);
+
 /* Timer ticks per second of board_ticks(), a free-running counter for the cost counters. */
 uint32_t board_tick_hz(void);
 uint32_t board_ticks(void);

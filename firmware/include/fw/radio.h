@@ -58,7 +58,8 @@ enum fw_misbehaviour {
 #define FW_TAKEN_SIZE 14u
 #define FW_TAKEN_SENT 0x01u
 #define FW_TAKEN_STALE 0x02u
-/* COST: kind, pad[3], steps u32, fuse_ticks u32, encode_ticks u32, frames u32, tick_hz u32 */
-#define FW_COST_SIZE 24u
+/* COST: kind, pad[3], steps u32, fuse_ticks u32, encode_ticks u32, frames u32, tick_hz u32,
+ * stack_used u32 (bytes: the deepest the stack has been) */
+#define FW_COST_SIZE 28u
 
 #endif

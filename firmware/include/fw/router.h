@@ -7,7 +7,7 @@
  * SENSOR_EVENT when a sensor comes or goes, runs the gyro-bias and magnetometer calibrations,
  * applies stored magnetometer calibrations, and recovers from a stuck host link.
  *
- * Memory: one sl_router (about 21 KiB) the board owns; no allocation, no globals. */
+ * Memory: one sl_router (about 23 KiB) the board owns; no allocation, no globals. */
 #ifndef FW_ROUTER_H
 #define FW_ROUTER_H
 #include <stddef.h>
@@ -50,7 +50,9 @@ typedef struct {
     uint32_t link_resets;         /* stuck-link recoveries */
     uint32_t stale_periods;       /* periods without a new radio sample */
     uint32_t radio_bad;           /* radio packets of wrong size or kind */
+    uint32_t overruns;            /* sample periods skipped because the router fell behind */
     uint32_t steps, fuse_ticks, encode_ticks, frames; /* cost counters (board ticks) */
+    uint32_t stack_used;          /* set by the board: the stack's high-water mark, bytes */
 } fw_counters;
 
 typedef struct {
