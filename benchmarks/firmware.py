@@ -8,6 +8,8 @@
   its COST packets; the same operations in the C core alone, measured by
   benchmarks/native_core.py's harness, are the anchor it must match; with what that means for a
   72 MHz part at 100 / 240 / 1000 Hz, and the stack's high-water mark;
+* **the UART's receive rate** under QEMU (firmware/tests/uart_rate.c), the reason the emulated
+  radio is the board's Ethernet controller;
 * **streaming**: `suitlink host` against `suitlink emulate --firmware` at 17 x 100 Hz and
   17 x 240 Hz for ``--seconds`` each (frames, frames lost, stale periods, the daemon's latency),
   beside the same daemon against the Python router in the same run.
@@ -95,6 +97,65 @@ def cost(result: dict[str, object], seconds: float) -> None:
           f"{MHZ * 1e6 / enc:,.0f} Hz); stack high-water mark {c.stack_used} B of 8192")
 
 
+def uart_rate(result: dict[str, object]) -> None:
+    """Bytes per second QEMU delivers into the board's CMSDK UARTs (firmware/tests/uart_rate.c):
+    one UART alone, then four at once."""
+    import socket
+    import threading
+
+    from suitlink.firmware import SOURCE_DIR
+
+    with tempfile.TemporaryDirectory() as d:
+        elf = Path(d) / "uart_rate.elf"
+        subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-O2", "-std=c99",
+                        "-Wall", "-Wextra", "-Werror", "-nostdlib", "-T",
+                        str(SOURCE_DIR / "board" / "mps2_an385" / "mps2_an385.ld"),
+                        str(SOURCE_DIR / "tests" / "uart_rate.c"), "-o", str(elf)], check=True)
+        listeners, args = [], ["qemu-system-arm", "-M", "mps2-an385", "-display", "none",
+                               "-monitor", "none", "-kernel", str(elf), "-serial", "null"]
+        for k in range(4):
+            path = f"{d}/u{k}"
+            ls = socket.socket(socket.AF_UNIX)
+            ls.bind(path)
+            ls.listen(1)
+            listeners.append(ls)
+            args += ["-chardev", f"socket,id=u{k},path={path}", "-serial", f"chardev:u{k}"]
+        qemu = subprocess.Popen(args, stdin=subprocess.DEVNULL)
+        try:
+            conns = [ls.accept()[0] for ls in listeners]
+            time.sleep(0.3)
+            rows = {}
+            n = 60_000
+
+            def push(k: int, got: list[int]) -> None:
+                c = conns[k]
+                c.sendall(b"x" * (n - 1) + b"E")
+                answer = b""
+                while len(answer) < 4:
+                    answer += c.recv(4 - len(answer))
+                got[k] = int.from_bytes(answer, "little")
+            for lanes in (1, 4):
+                got = [0] * lanes
+                t0 = time.perf_counter()
+                threads = [threading.Thread(target=push, args=(k, got)) for k in range(lanes)]
+                for t in threads:
+                    t.start()
+                for t in threads:
+                    t.join()
+                dt = time.perf_counter() - t0
+                if got != [n] * lanes:
+                    raise SystemExit(f"the UART lost bytes: {got}")
+                rows[lanes] = lanes * n / dt
+        finally:
+            qemu.kill()
+            qemu.wait()
+    result["uart_rx_bytes_per_s"] = rows
+    need = 17 * 9 * 2 * 240
+    print(f"\nQEMU's CMSDK UART, receiving (interrupt per byte): {rows[1] / 1e3:.1f} kB/s on one, "
+          f"{rows[4] / 1e3:.1f} kB/s over four at once; 17 sensors' samples at 240 Hz need "
+          f"{need / 1e3:.0f} kB/s (hence the radio on the Ethernet controller)")
+
+
 def _suitlink(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "suitlink", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -156,6 +217,7 @@ def main() -> int:
         return 0
     result: dict[str, object] = {}
     sizes(result)
+    uart_rate(result)
     cost(result, args.cost_seconds)
     print(f"\nStreaming, suitlink host against each router for {args.seconds:.0f} s "
           "(17 sensors, walk)")

@@ -16,7 +16,8 @@ two links, both on unix sockets in a private folder:
 
 Why not a second UART for the radio, as a router with a UART-attached transceiver would have:
 QEMU 7.2's CMSDK UART takes one byte per main-loop iteration (its receive buffer is a single
-byte), measured at 12–14 kB/s here, where 17 sensors at 240 Hz are 80 kB/s. The board layer
+byte): benchmarks/firmware.py measures 19 kB/s on one UART, 61 kB/s over four at once, where 17
+sensors' samples at 240 Hz are 73 kB/s. The board layer
 hides the difference: a port implements ``board_radio_read`` over whatever its radio is on.
 """
 

@@ -2,7 +2,9 @@
 #
 #   make                 build/router.elf and its size
 #   make BUILD=dir       somewhere else (suitlink emulate --firmware builds into its cache)
-#   make run             under QEMU, the host link on a new pty, the radio on two unix sockets
+#   make run             the firmware alone under QEMU, its host link on a new pty (no sensors on
+#                        its radio: every period is STALE; `suitlink emulate --firmware
+#                        build/router.elf` brings the sensor model)
 #
 # Needs Debian's gcc-arm-none-eabi (no libc: the start-up code carries the five functions the
 # firmware calls) and, to run, qemu-system-arm.

@@ -66,26 +66,37 @@ def _walk_counts(n: int) -> np.ndarray:
     return np.stack([suit.sample(k).counts for k in range(n)])
 
 
+def _by_sample(probe: LinkProbe, radio: ReplayRadio, kind: type) -> dict[int, object]:
+    """The stream frames of one kind by the index of the radio sample they carry, from the
+    firmware's TAKEN reports (a period before the first sample arrived is STALE and carries
+    none: a stream may start before the radio has caught up with a new configuration)."""
+    seq_of = {s: i for i, _, s, flags in radio.log if flags & 1 and not flags & 2}
+    offset = 1 if kind is OrientationFrame and any(
+        isinstance(f.message, RawFrame) for f in probe.frames) else 0  # RAW first in BOTH
+    return {seq_of[(f.seq - offset) & 0xFFFF]: f for f in probe.frames
+            if isinstance(f.message, kind) and (f.seq - offset) & 0xFFFF in seq_of}
+
+
 def test_the_firmwares_quaternions_are_the_fixed_twins_bit_for_bit_on_a_bvh_take(image) -> None:  # type: ignore[no-untyped-def]
-    counts = _walk_counts(300)
+    n = 300
+    counts = _walk_counts(n)
     radio = ReplayRadio(RouterConfig(), counts)
     with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
-        h = _stream(fr, 3, lambda h: sum(isinstance(f.message, OrientationFrame)
-                                         for f in h.frames) >= 300)
-    raw = [f.message for f in h.frames if isinstance(f.message, RawFrame)]
-    ori = [f.message for f in h.frames if isinstance(f.message, OrientationFrame)]
-    assert len(ori) >= 300 and len(raw) >= 300
+        h = _stream(fr, 3, lambda h: radio.taken_index >= n - 1 and sum(
+            isinstance(f.message, OrientationFrame) for f in h.frames) >= n)
+    raw, ori = _by_sample(h, radio, RawFrame), _by_sample(h, radio, OrientationFrame)
+    assert sorted(raw) == sorted(ori) == list(range(n))
     twins = [EkfFixed(N, native=False)] + ([EkfFixed(N, native=True)] if core else [])
-    for k in range(300):
-        c = raw[k].to_slots()[0].astype(np.int16)
+    for k in range(n):
+        c = raw[k].message.to_slots()[0].astype(np.int16)  # type: ignore[attr-defined]
         np.testing.assert_array_equal(c, counts[k])  # the samples went through unchanged
         for twin in twins:
             q = twin.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], 10_000)
-            np.testing.assert_array_equal(ori[k].entries["quat"], q, err_msg=f"period {k}")
-    # the firmware reported every sample it took, at the frame's time and sequence number
-    taken = {i: (t, s) for i, t, s, flags in radio.log if flags & 1}
-    t_raw = [(f.time_us, f.seq) for f in h.frames if isinstance(f.message, RawFrame)]
-    assert [taken[i] for i in range(300)] == t_raw[:300]
+            np.testing.assert_array_equal(ori[k].message.entries["quat"], q,  # type: ignore[attr-defined]
+                                          err_msg=f"sample {k}")
+    # the firmware reported each sample at its frame's time
+    times = {i: t for i, t, _, flags in radio.log if flags & 1 and not flags & 2}
+    assert all(raw[k].time_us == times[k] & 0xFFFFFFFF for k in range(n))  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("with_mag", [True, False])
@@ -110,13 +121,13 @@ def test_the_shipped_filter_vectors_on_the_target(image, with_mag: bool) -> None
     radio = ReplayRadio(RouterConfig(), counts, present, dt_us=scenarios[0]["dt_us"],
                         mag=with_mag)
     with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
-        h = _stream(fr, 2, lambda h: sum(isinstance(f.message, OrientationFrame)
-                                         for f in h.frames) >= steps)
-    ori = [f.message for f in h.frames if isinstance(f.message, OrientationFrame)]
-    assert len(ori) >= steps
+        h = _stream(fr, 2, lambda h: radio.taken_index >= steps - 1)
+        h.run(1.0, lambda h: len(_by_sample(h, radio, OrientationFrame)) >= steps)
+    ori = _by_sample(h, radio, OrientationFrame)
+    assert sorted(ori) == list(range(steps))
     for sc, first, n in slots:
         for k, st in enumerate(sc["steps"]):
-            q = ori[k].to_slots()[0][first:first + n]
+            q = ori[k].message.to_slots()[0][first:first + n]  # type: ignore[attr-defined]
             np.testing.assert_array_equal(q, np.reshape(st["out"]["q"], (n, 4)),
                                           err_msg=f"{sc['name']} step {k}")
 
@@ -177,7 +188,9 @@ def test_the_daemon_streams_from_the_firmware_without_losing_a_frame(image) -> N
     d = status["decoder"]
     assert status["rate_hz"] == rate and status["state"] == "streaming"
     assert d["seq_lost"] == 0 and d["crc_errors"] == 0 and status["missing_samples"] == 0
-    assert fw["stale_periods"] == 0  # the radio kept up: every period had its sample
+    # the radio kept up: every period had its sample, but perhaps the first few after the
+    # daemon's SET_RATE (the sensors resample for the new rate while the stream starts)
+    assert fw["stale_periods"] <= 3, fw
     assert status["frames"] > rate * (seconds - 3)  # the first seconds are the handshake
 
 
