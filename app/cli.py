@@ -222,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
+    ho.add_argument("--web", metavar="HOST:PORT",
+                    help="serve the live view (the skeleton, every sensor, calibration) on this "
+                    "address, loopback by default; port 0 takes a free one; prints the page's "
+                    "address with its token (docs/liveview.md)")
     ho.add_argument("--calibrate", choices=("npose", "tpose"),
                     help="a guided calibration in this pose (3 s countdown) as soon as the "
                     "router streams, instead of the automatic one at the first still moment")
@@ -307,6 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     de.add_argument("--faults", default="", help="as for suitlink emulate")
     de.add_argument("--rate", type=_rate, default=100)
+    de.add_argument("--web", default="127.0.0.1:0", metavar="HOST:PORT|none",
+                    help="the live view's address (default: a free loopback port; none: no "
+                    "page)")
     return parser
 
 
@@ -374,7 +381,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.command == "demo":
         from .hosting import run_demo
 
-        return run_demo(args.motion, args.duration, args.faults, args.rate)
+        return run_demo(args.motion, args.duration, args.faults, args.rate, args.web)
     if args.command == "emulate":
         from .emulate import run_emulate
 

@@ -56,7 +56,7 @@ _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
     "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
-    "calibrate": None,
+    "calibrate": None, "web": None,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -90,7 +90,13 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         bvh_names=str(s["bvh_names"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
-        start_calibration=s["calibrate"])
+        start_calibration=s["calibrate"], web=_web(s["web"]))
+
+
+def _web(text: str | None) -> tuple[str, int] | None:
+    if not text or text == "none":
+        return None
+    return parse_address(text, 8751, allow_zero=True)
 
 
 def _calibration_file(value: str | None) -> Path | None:
@@ -126,6 +132,8 @@ def run_host(args: argparse.Namespace) -> int:
         print(f"control: {daemon.control.address_text}", file=sys.stderr, flush=True)
         if daemon.control.token_file is not None:
             print(f"control token: {daemon.control.token_file}", file=sys.stderr, flush=True)
+    if daemon.web is not None:
+        print(f"live view: {daemon.web.url}", file=sys.stderr, flush=True)
     duration, status_every = settings["duration"], float(settings["status_every"])
     start = time.monotonic()
     next_status = status_every
@@ -209,7 +217,8 @@ def _angles(q_local: np.ndarray) -> str:
     return "  ".join(parts)
 
 
-def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int:
+def run_demo(motion: str, duration: float | None, faults: str, rate: int,
+             web: str | None = "127.0.0.1:0") -> int:
     """The emulator on a real pty, the daemon reading it, UDP to a listener: all in one."""
     try:
         source = motion_source(motion)
@@ -217,6 +226,7 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
         router = Router(source, RouterConfig(rate_hz=rate), plan)
         endpoint = PtyEndpoint()
         listener = Listener("127.0.0.1", 0)
+        web_address = _web(web)
     except (MotionError, FaultError, LinkError, OSError, ValueError) as e:
         print(f"suitlink demo: {e}", file=sys.stderr)
         return 2
@@ -224,9 +234,17 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int) -> int
     emu = threading.Thread(target=serve, args=(router, endpoint), kwargs={"stop": stop},
                            name="emulator", daemon=True)
     emu.start()
-    daemon = Daemon(DaemonConfig(endpoint.path, rate_hz=rate, udp=(listener.address,)))
+    try:
+        daemon = Daemon(DaemonConfig(endpoint.path, rate_hz=rate, udp=(listener.address,),
+                                     web=web_address))
+    except OSError as e:
+        stop.set()
+        print(f"suitlink demo: {e}", file=sys.stderr)
+        return 2
     print(f"emulated router on {endpoint.path} ({motion}, {rate} Hz); daemon reading it; "
           f"native UDP to {listener.address[0]}:{listener.address[1]}", flush=True)
+    if daemon.web is not None:
+        print(f"live view: {daemon.web.url}", flush=True)
     start = time.monotonic()
     next_view = 1.0
     try:

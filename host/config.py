@@ -17,6 +17,7 @@ euler_csv = "take.csv"
 poses = "take.npz"
 calibration = "/srv/studio/suitlink-calibration.json"
 control = "127.0.0.1:9751"
+web = "127.0.0.1:8751"
 status_every = 5
 stats_json = "status.json"
 duration = 600
@@ -59,6 +60,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "poses": (str, "pose take file (.npz)"),
     "calibration": (str, "calibration file, or \"none\""),
     "control": (str, "control socket HOST:PORT or unix:PATH"),
+    "web": (str, "the live view's address, HOST:PORT (port 0: a free one)"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),

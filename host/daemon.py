@@ -18,6 +18,7 @@ time. Nothing that arrives from the device or a client, and nothing a listener d
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import deque
@@ -62,6 +63,7 @@ from .pipeline import DeviceInfoError, Pipeline, Pose
 from .poses import PoseTake
 from .reader import CaptureReader, LinkDown, LinkOpened, LinkReader
 from .status import Health, prometheus
+from .web import WebHub, WebListener, WebServer, new_token
 
 __all__ = ["Daemon", "DaemonConfig", "DaemonStats"]
 
@@ -93,6 +95,8 @@ class DaemonConfig:
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
     control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
     control_max_clients: int = 16
+    web: tuple[str, int] | None = None  #: the live view's address (host, port; port 0: any free)
+    web_max_pose_hz: float = 120.0  #: poses a second to each page, at most
     max_backlog: int = 4  #: more stream frames than this in one read: pose only the newest
     link_options: dict[str, Any] = field(default_factory=dict)
 
@@ -164,6 +168,12 @@ class Daemon:
                 capture=capture, on_problem=self.errors.append)
         self.reader: Reader = reader
         self.control = self._make_control(config)
+        self.web: WebServer | None = None
+        self._web_status_at = -1e9
+        if config.web is not None:
+            hub = WebHub(new_token(), max_pose_hz=config.web_max_pose_hz)
+            self.web = WebServer(hub, *config.web, clock=self.clock)
+            self.dispatcher.add(WebListener(hub, lambda: self.pipeline.model))
 
     def _make_control(self, config: DaemonConfig) -> ControlServer | None:
         if config.control is None:
@@ -228,6 +238,8 @@ class Daemon:
         self.health.step(now)
         if self.control is not None:
             self.control.poll(now)
+        if self.web is not None:
+            self._poll_web(now)
         events = self.reader.poll(now, read_timeout_s)
         if events:
             self.handle(events, now, self.clock())
@@ -348,6 +360,23 @@ class Daemon:
             self.calfile["error"] = str(e)
             self.errors.append(f"{now:.2f}s {e}")
 
+    def _poll_web(self, now: float) -> None:
+        """The live view: its pages' requests carried out, the status four times a second."""
+        assert self.web is not None
+        hub = self.web.hub
+        for req in hub.take_requests():
+            reply = self.command(req.line, req.authorised)
+            try:
+                body: Any = json.loads(reply)
+            except ValueError:
+                body = reply  # metrics: text
+            hub.answer(req, {"ok": not (isinstance(body, dict) and "error" in body),
+                             "command": req.line, "reply": body})
+        if now - self._web_status_at >= 0.25:
+            self._web_status_at = now
+            hub.publish_status(json.dumps({"t": "status", "at_s": now, **self.status()},
+                                          default=_jsonable))
+
     # -- what the control language acts on -------------------------------------------------------
 
     def command(self, line: str, authorised: bool = True) -> str:
@@ -434,11 +463,27 @@ class Daemon:
             "calibration_file": self.calfile,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
+            "clock": self._clock_words(),
+            "web": None if self.web is None else {
+                "address": f"{self.web.host}:{self.web.port}", "refused_http":
+                self.web.refused_http, **self.web.hub.stats()},
             "control": None if self.control is None else {
                 "address": self.control.address_text, "clients": self.control.clients,
                 "token_file": str(self.control.token_file) if self.control.token_file else None,
                 **self.control.stats.__dict__},
         }
+
+    def _clock_words(self) -> dict[str, float] | None:
+        """The router's clock against the host's (TIME_SYNC): offset, drift, best round trip."""
+        try:
+            est = self.session.clock.estimate()
+        except AttributeError:  # a capture being replayed has no session clock
+            return None
+        if est is None:
+            return None
+        return {"offset_us": round(est.device_ref_us - est.host_ref_us, 1),
+                "drift_ppm": round(est.drift * 1e6, 2), "round_trip_us": round(est.round_trip_us),
+                "exchanges": est.samples}
 
     def _calibration_words(self) -> str:
         pl = self.pipeline
@@ -496,4 +541,16 @@ class Daemon:
         if self.control is not None:
             self.control.close()
             self.control = None
+        if self.web is not None:
+            self.web.close()
+            self.web = None
         self.dispatcher.close()
+
+
+def _jsonable(x: object) -> object:
+    """numpy scalars and arrays in the status, for json.dumps."""
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)

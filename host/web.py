@@ -1,0 +1,359 @@
+"""The live view: the daemon serves a web page of the suit and streams it poses and status.
+
+Three parts, one module (it owns the socket):
+
+* :class:`WebHub`, the core, without I/O: the newest pose and the newest status, each client's
+  view of them, and the requests the pages sent. The daemon publishes into it and never waits:
+  a client that cannot keep up gets the newest pose when it is ready again and the ones in
+  between are dropped and counted, never queued. Pose messages go to each client at most
+  ``max_pose_hz`` a second; status four times a second. Requests that change the suit's state
+  (calibrations, heading reset) need the page's token; reading needs nothing.
+* :class:`WebServer`: the `websockets` library's threaded server on loopback (by default):
+  the static page (``host/web/``) over HTTP, the messages over a WebSocket at ``/ws``. It
+  refuses a WebSocket whose Origin is not the page's own, and any request whose Host is not the
+  address it serves (a page from elsewhere, or a DNS-rebound name, gets 403).
+* :class:`WebListener`, the daemon's listener that turns a pose into the page's message (joint
+  positions by forward kinematics, rotations, the sensors' presence and status bits).
+
+Messages (JSON, ``"t"`` says which; docs/liveview.md has every field): ``hello`` once, ``pose``,
+``status``, ``reply`` (to a request ``{"id": N, "command": "calibrate npose", "token": T}``).
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import mimetypes
+import secrets
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..fusion.skeleton import (
+    PARENTS,
+    SEGMENTS,
+    SENSOR_NAMES,
+    SENSOR_SEGMENTS,
+    BodyModel,
+    forward_kinematics,
+)
+from .commands import CommandError, parse
+from .pipeline import Pose
+
+__all__ = ["SCHEMA", "STATIC_DIR", "WebHub", "WebListener", "WebServer"]
+
+SCHEMA = 1
+STATIC_DIR = Path(__file__).resolve().with_name("web")
+MAX_REQUEST = 4096
+#: the page loads only its own files (the import map is the one inline script), talks only to
+#: its own socket, and may not be framed by another site
+CSP = ("default-src 'self'; connect-src 'self'; img-src 'self' data:; frame-ancestors 'none'; "
+       "script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'")
+
+
+@dataclass
+class ClientView:
+    """What one page has been sent, and what is waiting for it."""
+
+    ident: int
+    pose_version: int = 0  #: the newest pose this client was sent
+    status_version: int = 0
+    last_pose_s: float = -1e9
+    poses_sent: int = 0
+    poses_dropped: int = 0  #: poses published while this client was busy or rate-limited
+    replies: deque[str] = field(default_factory=lambda: deque(maxlen=32))
+    hello_sent: bool = False
+
+
+@dataclass(frozen=True)
+class PageRequest:
+    client: int
+    ident: Any
+    line: str
+    authorised: bool
+
+
+class WebHub:
+    """The state between the daemon (publishing) and the pages (taking): thread-safe, never
+    blocking the publisher, time passed in by the caller."""
+
+    def __init__(self, token: str, *, max_pose_hz: float = 120.0, max_clients: int = 8,
+                 max_pending: int = 32) -> None:
+        self.token = token
+        self.max_pose_hz = max_pose_hz
+        self.max_clients = max_clients
+        self._cond = threading.Condition()
+        self._pose: str | None = None
+        self._pose_version = 0
+        self._status: str | None = None
+        self._status_version = 0
+        self._clients: dict[int, ClientView] = {}
+        self._next_id = 1
+        self._requests: deque[PageRequest] = deque()
+        self._max_pending = max_pending
+        self.refused_clients = 0
+        self.bad_requests = 0
+
+    # -- the daemon's side ------------------------------------------------------------------------
+
+    def publish_pose(self, message: str) -> None:
+        with self._cond:
+            self._pose = message
+            self._pose_version += 1
+            self._cond.notify_all()
+
+    def publish_status(self, message: str) -> None:
+        with self._cond:
+            self._status = message
+            self._status_version += 1
+            self._cond.notify_all()
+
+    def take_requests(self) -> list[PageRequest]:
+        with self._cond:
+            out = list(self._requests)
+            self._requests.clear()
+            return out
+
+    def answer(self, request: PageRequest, reply: dict[str, Any]) -> None:
+        msg = json.dumps({"t": "reply", "id": request.ident, **reply})
+        with self._cond:
+            c = self._clients.get(request.client)
+            if c is not None:
+                c.replies.append(msg)
+                self._cond.notify_all()
+
+    def stats(self) -> dict[str, Any]:
+        with self._cond:
+            return {"clients": len(self._clients), "refused_clients": self.refused_clients,
+                    "bad_requests": self.bad_requests,
+                    "poses_sent": sum(c.poses_sent for c in self._clients.values()),
+                    "poses_dropped": sum(c.poses_dropped for c in self._clients.values())}
+
+    # -- the pages' side ---------------------------------------------------------------------------
+
+    def connect(self) -> int | None:
+        """A new page; None when there are ``max_clients`` already."""
+        with self._cond:
+            if len(self._clients) >= self.max_clients:
+                self.refused_clients += 1
+                return None
+            ident = self._next_id
+            self._next_id += 1
+            self._clients[ident] = ClientView(ident, pose_version=self._pose_version)
+            return ident
+
+    def disconnect(self, ident: int) -> None:
+        with self._cond:
+            self._clients.pop(ident, None)
+
+    def due(self, ident: int, now_s: float) -> tuple[list[str], float]:
+        """The messages to send this client now, and how long until it may get the next pose
+        (0 when nothing newer is waiting: wait for a publish). Skipped poses are counted."""
+        with self._cond:
+            c = self._clients[ident]
+            out: list[str] = []
+            if not c.hello_sent:
+                c.hello_sent = True
+                out.append(json.dumps({"t": "hello", "schema": SCHEMA,
+                                       "segments": list(SEGMENTS),
+                                       "parents": [int(p) for p in PARENTS],
+                                       "sensors": list(SENSOR_NAMES),
+                                       "sensor_segments": [int(i) for i in SENSOR_SEGMENTS],
+                                       "max_pose_hz": self.max_pose_hz}))
+            while c.replies:
+                out.append(c.replies.popleft())
+            if self._status is not None and c.status_version != self._status_version:
+                c.status_version = self._status_version
+                out.append(self._status)
+            wait = 0.0
+            if self._pose is not None and c.pose_version != self._pose_version:
+                gap = 1.0 / self.max_pose_hz - (now_s - c.last_pose_s)
+                if gap <= 0:
+                    c.poses_dropped += self._pose_version - c.pose_version - 1
+                    c.pose_version = self._pose_version
+                    c.last_pose_s = now_s
+                    c.poses_sent += 1
+                    out.append(self._pose)
+                else:
+                    wait = gap
+            return out, wait
+
+    def wait(self, ident: int, timeout_s: float) -> None:
+        """Sleep until something is published for anyone, or the timeout."""
+        with self._cond:
+            self._cond.wait(timeout_s)
+
+    def receive(self, ident: int, text: str) -> str | None:
+        """A message from a page: a request for the daemon (queued; its reply comes later), or
+        an immediate refusal (returned)."""
+        def refuse(why: str, req_id: Any = None) -> str:
+            self.bad_requests += 1
+            return json.dumps({"t": "reply", "id": req_id, "ok": False, "error": why})
+        if len(text) > MAX_REQUEST:
+            return refuse(f"a request is at most {MAX_REQUEST} bytes")
+        try:
+            msg = json.loads(text)
+        except ValueError:
+            return refuse("not JSON")
+        if not isinstance(msg, dict) or not isinstance(msg.get("command"), str):
+            return refuse('expected {"id": ..., "command": "...", "token": "..."}',
+                          msg.get("id") if isinstance(msg, dict) else None)
+        req_id = msg.get("id")
+        try:
+            cmd = parse(msg["command"])
+        except CommandError as e:
+            return refuse(str(e), req_id)
+        token = msg.get("token")
+        authorised = isinstance(token, str) and hmac.compare_digest(token, self.token)
+        if cmd.changes_state and not authorised:
+            return refuse("this command changes the suit's state: it needs the page's token "
+                          "(the address the daemon printed, #token=...)", req_id)
+        with self._cond:
+            if len(self._requests) >= self._max_pending:
+                return refuse("busy: too many requests waiting", req_id)
+            self._requests.append(PageRequest(ident, req_id, msg["command"], authorised))
+        return None
+
+
+class WebListener:
+    """The daemon's listener for the live view: at most the hub's pose rate, one message each."""
+
+    name = "web"
+
+    def __init__(self, hub: WebHub, model: Callable[[], BodyModel]) -> None:
+        self.hub = hub
+        self._model = model
+        self._last_s = -1e9
+
+    def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool | None:
+        if now_s - self._last_s < 1.0 / self.hub.max_pose_hz:
+            return None  # the page could not show it: not worth the forward kinematics
+        self._last_s = now_s
+        self.hub.publish_pose(pose_message(pose, self._model(), wall_us))
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def pose_message(pose: Pose, model: BodyModel, wall_us: int) -> str:
+    joints = forward_kinematics(pose.q_global, model, pose.root_m)
+    return json.dumps({
+        "t": "pose", "seq": pose.seq, "time_us": pose.device_time_us, "wall_us": wall_us,
+        "calibrated": bool(pose.calibrated), "from_device": bool(pose.from_device),
+        "root": np.round(pose.root_m, 4).tolist(),
+        "joints": np.round(joints, 4).tolist(),
+        "q": np.round(pose.q_global, 5).tolist(),
+        "present": pose.present.astype(int).tolist(),
+        "status": pose.status.astype(int).tolist(),
+    }, separators=(",", ":"))
+
+
+class WebServer:
+    """The page and its WebSocket, on a thread of their own."""
+
+    def __init__(self, hub: WebHub, host: str = "127.0.0.1", port: int = 0, *,
+                 static_dir: Path = STATIC_DIR, clock: Callable[[], float] = time.monotonic) \
+            -> None:
+        from websockets.sync.server import serve
+
+        self.hub = hub
+        self.static_dir = static_dir
+        self.clock = clock
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(16)
+        self.host, self.port = host, sock.getsockname()[1]
+        shown = f"[{host}]" if ":" in host else host
+        self.allowed_hosts = {f"{shown}:{self.port}", f"localhost:{self.port}"}
+        if host in ("127.0.0.1", "::1"):
+            self.allowed_hosts |= {f"127.0.0.1:{self.port}", f"[::1]:{self.port}"}
+        self.refused_http = 0
+        self._server = serve(self._handle, sock=sock, process_request=self._http,
+                             compression=None, max_size=MAX_REQUEST)
+        self._thread = threading.Thread(target=self._server.serve_forever, name="web",
+                                        daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        shown = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{shown}:{self.port}/#token={self.hub.token}"
+
+    def _http(self, connection: Any, request: Any) -> Any:
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        host = request.headers.get("Host", "")
+        if host not in self.allowed_hosts:
+            self.refused_http += 1
+            return connection.respond(403, f"this server answers for {sorted(self.allowed_hosts)}")
+        path = request.path.split("?", 1)[0]
+        if path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin != f"http://{host}":
+                self.refused_http += 1
+                return connection.respond(403, "the live view's socket is for its own page only")
+            return None  # the WebSocket handshake goes on
+        name = "index.html" if path in ("", "/") else path.lstrip("/")
+        file = (self.static_dir / name).resolve()
+        if not file.is_relative_to(self.static_dir) or not file.is_file():
+            return connection.respond(404, f"{path}: not part of the live view")
+        kind = mimetypes.guess_type(file.name)[0] or "application/octet-stream"
+        if file.suffix in (".js", ".mjs"):
+            kind = "text/javascript"
+        body = file.read_bytes()
+        headers = Headers([("Content-Type", f"{kind}; charset=utf-8" if kind.startswith("text")
+                            else kind), ("Content-Length", str(len(body))),
+                           ("Cache-Control", "no-cache"), ("X-Frame-Options", "DENY"),
+                           ("Content-Security-Policy", CSP)])
+        return Response(200, "OK", headers, body)
+
+    def _handle(self, ws: Any) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        ident = self.hub.connect()
+        if ident is None:
+            ws.close(1013, "too many pages open")
+            return
+        try:
+            while True:
+                msgs, wait = self.hub.due(ident, self.clock())
+                for m in msgs:
+                    ws.send(m)  # blocks on a slow page; the hub keeps only the newest pose
+                try:
+                    text = ws.recv(timeout=0)
+                except TimeoutError:
+                    text = None
+                if isinstance(text, str):
+                    refusal = self.hub.receive(ident, text)
+                    if refusal is not None:
+                        ws.send(refusal)
+                    continue
+                if text is not None:  # binary: not a request this server speaks
+                    ws.send(json.dumps({"t": "reply", "id": None, "ok": False,
+                                        "error": "requests are JSON text"}))
+                    continue
+                if not msgs:
+                    self.hub.wait(ident, wait if wait > 0 else 0.05)
+        except ConnectionClosed:
+            return
+        finally:
+            self.hub.disconnect(ident)
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._thread.join(timeout=5)
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(18)

@@ -1,0 +1,138 @@
+// The live view's page: one WebSocket to the daemon, state.js to understand it, view3d.js to
+// draw the skeleton, the DOM for the rest. window.suitlink exposes the state for tests.
+import { applyMessage, createState, linkSummary, sensorRows, skeleton } from "./state.js";
+import { SkeletonView } from "./view3d.js";
+
+const state = createState();
+const token = new URLSearchParams(location.hash.slice(1)).get("token");
+const view = new SkeletonView(document.getElementById("view"));
+let socket = null;
+let nextId = 1;
+const pending = new Map();
+// what the page saw when, for tests and for the curious: per sensor, the daemon's time of the
+// first pose without it and the page's time its row turned red
+const seen = { missingSinceWallMs: {}, redAtMs: {}, backAtMs: {} };
+window.suitlink = { state, view, requests: pending, seen };
+
+function connect() {
+  socket = new WebSocket(`ws://${location.host}/ws`);
+  socket.onopen = () => { state.connected = true; };
+  socket.onclose = () => {
+    state.connected = false;
+    setTimeout(connect, 1000); // the daemon restarted, or the network blinked
+  };
+  socket.onmessage = (ev) => {
+    const msg = JSON.parse(ev.data);
+    applyMessage(state, msg, Date.now());
+    if (msg.t === "pose") {
+      msg.present.forEach((p, i) => {
+        if (!p && seen.missingSinceWallMs[i] == null) seen.missingSinceWallMs[i] = msg.wall_us / 1000;
+      });
+    }
+  };
+}
+
+function send(command) {
+  if (!socket || socket.readyState !== WebSocket.OPEN) {
+    document.getElementById("reply").textContent = "not connected to the daemon";
+    return;
+  }
+  const id = nextId++;
+  pending.set(id, command);
+  socket.send(JSON.stringify({ id, command, token }));
+  document.getElementById("reply").textContent = `${command}: sent`;
+}
+
+for (const b of document.querySelectorAll("button[data-command]")) {
+  b.addEventListener("click", () => send(b.dataset.command));
+}
+
+function fmt(v, digits = 1, unit = "") {
+  return v == null ? "–" : `${Number(v).toFixed(digits)}${unit}`;
+}
+
+function drawChart(canvas, values) {
+  const ctx = canvas.getContext("2d");
+  const w = (canvas.width = canvas.clientWidth), h = (canvas.height = canvas.clientHeight);
+  ctx.clearRect(0, 0, w, h);
+  const pts = values.filter((v) => v != null);
+  if (!pts.length) return;
+  const hi = Math.max(...pts) || 1;
+  ctx.strokeStyle = "#58a6ff";
+  ctx.beginPath();
+  values.forEach((v, i) => {
+    if (v == null) return;
+    const x = (i / Math.max(values.length - 1, 1)) * w, y = h - 2 - (v / hi) * (h - 4);
+    i ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
+  });
+  ctx.stroke();
+  ctx.fillStyle = "#8b949e";
+  ctx.fillText(fmt(pts[pts.length - 1]), w - 40, 10);
+}
+
+let shownReply = null;
+let shownStatus = null;
+
+function refreshPanels() {
+  const link = linkSummary(state);
+  const badge = document.getElementById("link");
+  badge.textContent = link.state;
+  badge.className = `badge ${link.state === "streaming" ? "ok" : state.connected ? "off" : "bad"}`;
+  document.getElementById("calibration").textContent = link.calibration || "";
+  document.getElementById("rates").textContent =
+    `frames ${fmt(link.frameRate)}/s · poses ${fmt(link.poseRate)}/s · lost ${link.lost} · ` +
+    `latency p50 ${fmt(link.latencyP50, 2)} ms p99 ${fmt(link.latencyP99, 2)} ms · ` +
+    `page p99 ${fmt(link.pageLatencyP99, 1)} ms`;
+  document.getElementById("clock").textContent = link.clockOffsetMs == null ? "clock: not synced"
+    : `clock offset ${fmt(link.clockOffsetMs, 3)} ms, drift ${fmt(link.driftPpm, 2)} ppm`;
+  const rows = sensorRows(state);
+  const body = document.querySelector("#sensors tbody");
+  if (body.rows.length !== rows.length) {
+    body.innerHTML = rows.map(() => "<tr>" + "<td></td>".repeat(7) + "</tr>").join("");
+  }
+  rows.forEach((r, i) => {
+    const tr = body.rows[i];
+    if (r.level === "bad" && tr.dataset.level !== "bad" && seen.redAtMs[i] == null) {
+      seen.redAtMs[i] = Date.now();
+    }
+    if (r.level !== "bad" && tr.dataset.level === "bad" && seen.redAtMs[i] != null) {
+      seen.backAtMs[i] = Date.now();
+    }
+    tr.className = r.level;
+    tr.dataset.level = r.level;
+    const cells = [r.name, r.state, fmt(r.battery, 0, " %"), fmt(r.rssi, 0, " dBm"),
+      fmt(r.temperature, 1), r.flags.join(", "), r.mag];
+    cells.forEach((c, k) => { if (tr.cells[k].textContent !== c) tr.cells[k].textContent = c; });
+  });
+  if (state.status !== shownStatus) {
+    shownStatus = state.status;
+    for (const c of document.querySelectorAll("canvas[data-chart]")) {
+      drawChart(c, state.charts[c.dataset.chart]);
+    }
+  }
+  if (state.lastReply !== shownReply) {
+    shownReply = state.lastReply;
+    const r = shownReply;
+    const what = pending.get(r.id) || r.command || "request";
+    const body = r.reply;
+    const text = body && typeof body === "object"
+      ? (body.error || (typeof body.ok === "string" ? body.ok : JSON.stringify(body))) : body;
+    document.getElementById("reply").textContent =
+      `${what}: ${r.ok ? "" : "refused: "}${r.error || text || ""}`;
+  }
+  return rows;
+}
+
+let drawnVersion = -1;
+function frame() {
+  const rows = refreshPanels();
+  if (state.poseVersion !== drawnVersion) {
+    drawnVersion = state.poseVersion;
+    view.update(skeleton(state), rows, state.sensorSegments);
+  }
+  view.render();
+  requestAnimationFrame(frame);
+}
+
+connect();
+requestAnimationFrame(frame);

@@ -1,0 +1,133 @@
+"""The live view in a real browser: headless Chromium (Debian's chromium and chromium-driver,
+driven by selenium) loads the page `suitlink demo` serves and must show the suit: poses arrive
+and move the skeleton, a sensor dropout injected in the emulator turns that sensor red within a
+second, the calibration button reaches the daemon, the console stays clean, and the canvas is
+not blank (a screenshot is saved).
+
+Skipped, saying why, where Chromium, its driver or selenium is missing (`.ci/run` installs
+them)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.realtime, pytest.mark.xdist_group("browser")]
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+try:
+    import selenium  # noqa: F401
+    HAVE_SELENIUM = True
+except ImportError:
+    HAVE_SELENIUM = False
+
+needs_browser = pytest.mark.skipif(
+    CHROMIUM is None or DRIVER is None or not HAVE_SELENIUM,
+    reason="headless Chromium, chromedriver and selenium are needed (Debian: apt-get install "
+           "chromium chromium-driver; pip install selenium); .ci/run installs them")
+
+SCREENSHOT = Path(tempfile.gettempdir()) / "suitlink-liveview.png"
+DROPPED = 6  # RIGHT_HAND's slot
+
+
+def _browser():  # type: ignore[no-untyped-def]
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM  # type: ignore[assignment]
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--window-size=1400,900",
+                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 f"--user-data-dir={tempfile.mkdtemp(prefix='suitlink-chromium-')}"):
+        opts.add_argument(flag)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=Service(DRIVER), options=opts)
+
+
+@needs_browser
+def test_the_page_shows_the_suit_live_in_a_real_browser() -> None:
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "suitlink", "demo", "--duration", "40", "--motion",
+         "npose:4,walk:40", "--faults", f"dropout={DROPPED}:7-9"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert demo.stdout is not None
+    url = None
+    for _ in range(5):
+        line = demo.stdout.readline()
+        if line.startswith("live view: "):
+            url = line.split(": ", 1)[1].strip()
+            break
+    assert url is not None and "#token=" in url
+    driver = _browser()
+    try:
+        driver.get(url)
+        js = driver.execute_script
+
+        def wait_for(cond: str, timeout: float) -> object:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                value = js(f"return {cond};")
+                if value:
+                    return value
+                time.sleep(0.1)
+            raise AssertionError(f"the page never had {cond}")
+
+        wait_for("window.suitlink && window.suitlink.state.poses > 10", 20)
+        first = js("return window.suitlink.view.jointsSeen")
+        time.sleep(1.0)
+        later = js("return window.suitlink.view.jointsSeen")
+        assert first is not None and later is not None and len(later) == 23
+        assert first != later  # the skeleton moves: poses keep arriving and are drawn
+        assert js("return window.suitlink.state.status.state") == "streaming"
+
+        # the dropout: red within a second of the first pose without the sensor, then back
+        wait_for(f"window.suitlink.seen.redAtMs[{DROPPED}]", 15)
+        missing = js(f"return window.suitlink.seen.missingSinceWallMs[{DROPPED}]")
+        red = js(f"return window.suitlink.seen.redAtMs[{DROPPED}]")
+        assert 0 <= red - missing < 1000, (missing, red)
+        row = driver.find_elements("css selector", "#sensors tbody tr")[DROPPED]
+        assert row.get_attribute("data-level") == "bad"
+        wait_for(f"window.suitlink.seen.backAtMs[{DROPPED}]", 10)
+
+        # the calibration button reaches the daemon, which answers
+        driver.find_element("css selector", 'button[data-command="calibrate npose 3"]').click()
+        wait_for("window.suitlink.state.lastReply", 5)
+        reply = js("return window.suitlink.state.lastReply")
+        assert reply["ok"] and reply["command"] == "calibrate npose 3", reply
+        text = driver.find_element("id", "reply").text
+        assert text.startswith("calibrate npose 3:") and "refused" not in text
+
+        # the canvas shows something (not one colour), and a screenshot is kept
+        colours = js("""
+            const c = document.getElementById('view');
+            const t = document.createElement('canvas');
+            t.width = 200; t.height = 150;
+            const g = t.getContext('2d');
+            g.drawImage(c, 0, 0, 200, 150);
+            const d = g.getImageData(0, 0, 200, 150).data;
+            const seen = new Set();
+            for (let i = 0; i < d.length; i += 4) seen.add((d[i] << 16) | (d[i+1] << 8) | d[i+2]);
+            return seen.size;""")
+        assert colours > 20, f"the canvas has {colours} colours: blank"
+        assert js("return window.suitlink.view.frames") > 30
+        driver.save_screenshot(str(SCREENSHOT))
+        assert SCREENSHOT.stat().st_size > 10_000
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert errors == [], errors
+    finally:
+        driver.quit()
+        demo.send_signal(signal.SIGTERM)
+        out, err = demo.communicate(timeout=30)
+    final = json.loads(out.strip().splitlines()[-1])
+    assert final["daemon"]["web"]["refused_http"] == 0, err
