@@ -56,7 +56,7 @@ _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
     "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
-    "calibrate": None, "web": None,
+    "calibrate": None, "web": None, "record_dir": ".",
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -90,7 +90,8 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         bvh_names=str(s["bvh_names"]), capture=_path(s["capture"]),
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
-        start_calibration=s["calibrate"], web=_web(s["web"]))
+        start_calibration=s["calibrate"], web=_web(s["web"]),
+        record_dir=Path(str(s["record_dir"])))
 
 
 def _web(text: str | None) -> tuple[str, int] | None:
@@ -245,6 +246,7 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int,
           f"native UDP to {listener.address[0]}:{listener.address[1]}", flush=True)
     if daemon.web is not None:
         print(f"live view: {daemon.web.url}", flush=True)
+        router.truth_tap = daemon.web_listener.on_truth if daemon.web_listener else None
     start = time.monotonic()
     next_view = 1.0
     try:

@@ -122,6 +122,11 @@ class Router:
         self._mag_calibrated = np.zeros(N, bool)
         self._calibration: _Calibration | None = None
         self._fusion: EkfFixed | None = None
+        #: told the truth of every sample sent, as it is sent: (device µs, seq, the 23 segments'
+        #: orientations, root position), both in the magnetic-field ENU frame of ``--truth``
+        #: (the demo shows it as a ghost in the live view)
+        self.truth_tap: Callable[[int, int, npt.NDArray[np.float64],
+                                  npt.NDArray[np.float64]], None] | None = None
         self.truth: dict[str, list[object]] = {k: [] for k in
                                                ("time_us", "seq", "q_sensor", "q_segment",
                                                 "root_m", "present", "saturated")}
@@ -311,6 +316,8 @@ class Router:
                                                           present), t_us)
         if self.config.record_truth:
             truth_row(self.truth, t_us, seq, sample, present)
+        if self.truth_tap is not None:
+            self.truth_tap(t_us, seq, sample.q_segment, sample.root_m)
 
     def _fuse(self, counts: npt.NDArray[np.int16], present: npt.NDArray[np.bool_]) -> \
             npt.NDArray[np.int64]:

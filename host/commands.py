@@ -13,6 +13,9 @@ command                    changes?  what it does
                                     own, from a fresh start, with the coverage still missing in
                                     ``status``; MS is ignored)
 ``heading-reset``          yes       turn the body to face Unity's forward, tilt untouched
+``record start|stop KIND`` yes       start or stop a recording: KIND ``bvh``, ``capture`` (the raw
+                                    bytes) or ``poses`` (the take file), ``all`` for stop; the
+                                    daemon names the file in its recording folder (``--record-dir``)
 =========================  ========  =====================================================
 
 A command that changes state is refused, saying why, on a connection that has not proved it is
@@ -25,7 +28,7 @@ import json
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-__all__ = ["COMMANDS", "Command", "CommandError", "Controllable", "execute", "parse"]
+__all__ = ["COMMANDS", "RECORDINGS", "Command", "CommandError", "Controllable", "execute", "parse"]
 
 #: verb → (changes state, usage)
 COMMANDS: dict[str, tuple[bool, str]] = {
@@ -34,7 +37,9 @@ COMMANDS: dict[str, tuple[bool, str]] = {
     "help": (False, "help"),
     "calibrate": (True, "calibrate npose|tpose [SECONDS]|gyro [MS]|mag [MS]"),
     "heading-reset": (True, "heading-reset"),
+    "record": (True, "record start bvh|capture|poses, record stop bvh|capture|poses|all"),
 }
+RECORDINGS = ("bvh", "capture", "poses")
 _DEFAULT_MS = {"gyro": 2000, "mag": 15000}
 
 
@@ -48,6 +53,7 @@ class Command:
     kind: str | None = None  #: calibrate's kind
     duration_ms: int | None = None  #: calibrate gyro|mag
     countdown_s: float = 3.0  #: calibrate npose|tpose
+    action: str | None = None  #: record's start or stop
 
     @property
     def changes_state(self) -> bool:
@@ -61,6 +67,11 @@ def parse(line: str) -> Command:
     verb, args = words[0], words[1:]
     if verb not in COMMANDS:
         raise CommandError(f"unknown command {verb!r}; try help")
+    if verb == "record":
+        if len(args) != 2 or args[0] not in ("start", "stop") or \
+                args[1] not in RECORDINGS + (("all",) if args[0] == "stop" else ()):
+            raise CommandError(f"usage: {COMMANDS['record'][1]}")
+        return Command(verb, args[1], action=args[0])
     if verb != "calibrate":
         if args:
             raise CommandError(f"{verb} takes no arguments; usage: {COMMANDS[verb][1]}")
@@ -105,6 +116,8 @@ class Controllable(Protocol):
 
     def heading_reset(self) -> str: ...
 
+    def record(self, action: str, kind: str) -> str: ...
+
 
 def execute(target: Controllable, line: str, authorised: bool = True) -> str:
     """Parse and run one line; the reply is one line (JSON, or text for ``metrics``)."""
@@ -126,6 +139,9 @@ def execute(target: Controllable, line: str, authorised: bool = True) -> str:
                                "changing_state": [v for v, (c, _) in COMMANDS.items() if c]})
         if cmd.verb == "heading-reset":
             return json.dumps({"ok": target.heading_reset()})
+        if cmd.verb == "record":
+            assert cmd.action is not None and cmd.kind is not None
+            return json.dumps({"ok": target.record(cmd.action, cmd.kind)})
         assert cmd.kind is not None
         if cmd.duration_ms is None:
             return json.dumps({"ok": target.calibrate_pose(cmd.kind, cmd.countdown_s)})

@@ -61,6 +61,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "calibration": (str, "calibration file, or \"none\""),
     "control": (str, "control socket HOST:PORT or unix:PATH"),
     "web": (str, "the live view's address, HOST:PORT (port 0: a free one)"),
+    "record_dir": (str, "where recordings started by a command go"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),

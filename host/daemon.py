@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 
 from ..formats.calfile import CalibrationFileError, load_calibrations, save_calibrations
-from ..formats.capture import CaptureWriter
+from ..formats.capture import CONFIG, CaptureError, CaptureWriter
 from ..fusion.skeleton import SENSOR_NAMES, BodyModel
-from ..protocol import OrientationFrame, RawFrame
+from ..protocol import OrientationFrame, RawFrame, encode
 from ..protocol.catalogue import (
     Calibrate,
     CalibrationKind,
@@ -91,6 +91,7 @@ class DaemonConfig:
     capture: Path | None = None
     euler_csv: Path | None = None
     poses: Path | None = None  #: the pose take file (.npz)
+    record_dir: Path = Path(".")  #: where recordings started by a command go
     calibration_file: Path | None = None  #: magnetometer calibrations per router (formats/calfile)
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
     control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
@@ -169,11 +170,13 @@ class Daemon:
         self.reader: Reader = reader
         self.control = self._make_control(config)
         self.web: WebServer | None = None
+        self.web_listener: WebListener | None = None
         self._web_status_at = -1e9
         if config.web is not None:
             hub = WebHub(new_token(), max_pose_hz=config.web_max_pose_hz)
             self.web = WebServer(hub, *config.web, clock=self.clock)
-            self.dispatcher.add(WebListener(hub, lambda: self.pipeline.model))
+            self.web_listener = WebListener(hub, lambda: self.pipeline.model)
+            self.dispatcher.add(self.web_listener)
 
     def _make_control(self, config: DaemonConfig) -> ControlServer | None:
         if config.control is None:
@@ -383,6 +386,77 @@ class Daemon:
         """One control command (see :mod:`.commands`); returns the reply line."""
         return commands.execute(self, line, authorised)
 
+    def record(self, action: str, kind: str) -> str:
+        """Start or stop a recording (``record`` in the control language): the file is named
+        by the daemon, in ``record_dir``, after the wall clock."""
+        if action == "stop":
+            kinds = ("bvh", "capture", "poses") if kind == "all" else (kind,)
+            done = [self._stop_recording(k) for k in kinds]
+            words = [d for d in done if d]
+            if not words:
+                raise ValueError(f"no {kind if kind != 'all' else ''} recording is running"
+                                 .replace("  ", " "))
+            return "; ".join(words)
+        if self._recording(kind) is not None:
+            raise ValueError(f"a {kind} recording is already running: "
+                             f"{self._recording_path(kind)}")
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(self.wall_us() / 1e6))
+        suffix = {"bvh": ".bvh", "capture": ".slcap", "poses": ".npz"}[kind]
+        path = self.config.record_dir / f"take-{stamp}{suffix}"
+        try:
+            self.config.record_dir.mkdir(parents=True, exist_ok=True)
+            if kind == "bvh":
+                self.recorder = BvhRecorder(path, self.pipeline.model, self.config.bvh_fps,
+                                            self.config.bvh_names)
+                if self.session.info is not None:
+                    self.recorder.on_configure(self.session.info.rate_hz)
+                self.dispatcher.add(self.recorder)
+            elif kind == "poses":
+                self.dispatcher.add(PoseTake(path, self.config.height_m))
+            else:
+                if not isinstance(self.reader, LinkReader):
+                    raise ValueError("a capture records a live link; this daemon replays one")
+                self.reader.capture = CaptureWriter(path)
+                if self.session.info is not None:  # what a replay configures from
+                    self.reader.record(self.clock(), encode(self.session.info, seq=0, time_us=0),
+                                       CONFIG)
+        except (OSError, CaptureError) as e:
+            raise ValueError(f"cannot record to {path}: {e}") from None
+        return f"recording {kind} to {path}"
+
+    def _recording(self, kind: str) -> object | None:
+        if kind == "bvh":
+            return self.recorder
+        if kind == "poses":
+            return next((x for x in self.dispatcher.listeners if isinstance(x, PoseTake)), None)
+        return self.reader.capture if isinstance(self.reader, LinkReader) else None
+
+    def _recording_path(self, kind: str) -> str | None:
+        rec = self._recording(kind)
+        if rec is None:
+            return None
+        if isinstance(rec, PoseTake):
+            return rec.name.split(" ", 1)[1]
+        return str(getattr(rec, "path", rec))
+
+    def _stop_recording(self, kind: str) -> str | None:
+        rec = self._recording(kind)
+        if rec is None:
+            return None
+        where = self._recording_path(kind)
+        if kind == "capture":
+            assert isinstance(self.reader, LinkReader) and self.reader.capture is not None
+            records = self.reader.capture.records
+            self.reader.capture.close()
+            self.reader.capture = None
+            return f"capture: {records} records in {where}"
+        self.dispatcher.remove(rec)  # type: ignore[arg-type]
+        if kind == "bvh":
+            frames = self.recorder.frames if self.recorder is not None else 0
+            self.recorder = None
+            return f"BVH: {frames} frames in {where}"
+        return f"poses: take in {where}"
+
     def calibrate_pose(self, kind: str, countdown_s: float = 0.0) -> str:
         return self.pipeline.request_calibration(kind, countdown_s)
 
@@ -455,6 +529,7 @@ class Daemon:
             "latency": self.stats.latency_percentiles(),
             "health": health.as_dict() if health is not None else None,
             "bvh_frames": self.recorder.frames if self.recorder is not None else None,
+            "recordings": {k: self._recording_path(k) for k in ("bvh", "capture", "poses")},
             "recent_errors": list(self.errors)[-5:],
             "calibration": self.calibration,
             "pose_calibration": self.pipeline.quality,

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..fusion.quaternion import mul as q_mul
 from ..fusion.skeleton import (
     PARENTS,
     SEGMENTS,
@@ -65,6 +66,7 @@ class ClientView:
     ident: int
     pose_version: int = 0  #: the newest pose this client was sent
     status_version: int = 0
+    truth_version: int = 0
     last_pose_s: float = -1e9
     poses_sent: int = 0
     poses_dropped: int = 0  #: poses published while this client was busy or rate-limited
@@ -90,8 +92,11 @@ class WebHub:
         self.max_pose_hz = max_pose_hz
         self.max_clients = max_clients
         self._cond = threading.Condition()
-        self._pose: str | None = None
+        self._pose: str | Callable[[], str] | None = None
         self._pose_version = 0
+        self._encoded: tuple[int, str] = (0, "")  #: the newest pose, encoded once for all pages
+        self._truth: Callable[[], str] | None = None  #: the emulator's truth, when it is known
+        self._truth_version = 0
         self._status: str | None = None
         self._status_version = 0
         self._clients: dict[int, ClientView] = {}
@@ -103,11 +108,20 @@ class WebHub:
 
     # -- the daemon's side ------------------------------------------------------------------------
 
-    def publish_pose(self, message: str) -> None:
+    def publish_pose(self, message: str | Callable[[], str]) -> None:
+        """The newest pose: its message, or a function that makes it (called on a page's
+        thread, once, when a page first needs this pose: the daemon's thread never encodes)."""
         with self._cond:
             self._pose = message
             self._pose_version += 1
             self._cond.notify_all()
+
+    def publish_truth(self, message: Callable[[], str]) -> None:
+        """The emulator's ground truth of the newest sample (a function making the message, as
+        for poses); pages get it with their next pose."""
+        with self._cond:
+            self._truth = message
+            self._truth_version += 1
 
     def publish_status(self, message: str) -> None:
         with self._cond:
@@ -173,6 +187,8 @@ class WebHub:
                 c.status_version = self._status_version
                 out.append(self._status)
             wait = 0.0
+            source: tuple[int, str | Callable[[], str]] | None = None
+            truth: Callable[[], str] | None = None
             if self._pose is not None and c.pose_version != self._pose_version:
                 gap = 1.0 / self.max_pose_hz - (now_s - c.last_pose_s)
                 if gap <= 0:
@@ -180,10 +196,29 @@ class WebHub:
                     c.pose_version = self._pose_version
                     c.last_pose_s = now_s
                     c.poses_sent += 1
-                    out.append(self._pose)
+                    source = (self._pose_version, self._pose)
+                    if self._truth is not None and c.truth_version != self._truth_version:
+                        c.truth_version = self._truth_version
+                        truth = self._truth
                 else:
                     wait = gap
-            return out, wait
+        if source is not None:
+            out.append(self._encode(*source))
+            if truth is not None:
+                out.append(truth())
+        return out, wait
+
+    def _encode(self, version: int, source: str | Callable[[], str]) -> str:
+        if isinstance(source, str):
+            return source
+        with self._cond:
+            if self._encoded[0] == version:
+                return self._encoded[1]
+        message = source()  # outside the lock: the publisher never waits for it
+        with self._cond:
+            if version >= self._encoded[0]:
+                self._encoded = (version, message)
+        return message
 
     def wait(self, ident: int, timeout_s: float) -> None:
         """Sleep until something is published for anyone, or the timeout."""
@@ -231,16 +266,37 @@ class WebListener:
         self.hub = hub
         self._model = model
         self._last_s = -1e9
+        self._last_pose: Pose | None = None
 
     def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool | None:
         if now_s - self._last_s < 1.0 / self.hub.max_pose_hz:
             return None  # the page could not show it: not worth the forward kinematics
         self._last_s = now_s
-        self.hub.publish_pose(pose_message(pose, self._model(), wall_us))
+        self._last_pose = pose
+        model = self._model()
+        self.hub.publish_pose(lambda: pose_message(pose, model, wall_us))
         return None
+
+    def on_truth(self, time_us: int, seq: int, q_segment: np.ndarray, root_m: np.ndarray) -> None:
+        """The emulator's truth of a sample (Router.truth_tap), from the emulator's thread: the
+        ghost is drawn in the newest pose's output frame (its heading reset) with the pose's
+        pelvis, so it shows the orientation error, not the translation's."""
+        pose = self._last_pose
+        if pose is None:
+            return
+        model = self._model()
+        self.hub.publish_truth(lambda: truth_message(seq, time_us, q_segment, pose, model))
 
     def close(self) -> None:
         return None
+
+
+def truth_message(seq: int, time_us: int, q_segment: np.ndarray, pose: Pose,
+                  model: BodyModel) -> str:
+    q = q_mul(pose.world, q_segment)  # magnetic ENU -> the pose's output frame
+    joints = forward_kinematics(q, model, pose.root_m)
+    return json.dumps({"t": "truth", "seq": seq, "time_us": time_us,
+                       "joints": np.round(joints, 4).tolist()}, separators=(",", ":"))
 
 
 def pose_message(pose: Pose, model: BodyModel, wall_us: int) -> str:

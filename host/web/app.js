@@ -43,6 +43,11 @@ function send(command) {
   document.getElementById("reply").textContent = `${command}: sent`;
 }
 
+document.getElementById("ghost").addEventListener("change", (ev) => {
+  view.showGhost = ev.target.checked;
+  if (view.ghost) view.ghost.visible = view.showGhost;
+});
+
 for (const b of document.querySelectorAll("button[data-command]")) {
   b.addEventListener("click", () => send(b.dataset.command));
 }
@@ -80,15 +85,19 @@ function refreshPanels() {
   badge.className = `badge ${link.state === "streaming" ? "ok" : state.connected ? "off" : "bad"}`;
   document.getElementById("calibration").textContent = link.calibration || "";
   document.getElementById("rates").textContent =
-    `frames ${fmt(link.frameRate)}/s · poses ${fmt(link.poseRate)}/s · lost ${link.lost} · ` +
+    `frames ${fmt(link.frameRate)}/s · poses ${fmt(link.poseRate)}/s · ` +
+    `datagrams ${fmt(link.datagramRate)}/s · lost ${link.lost} · ` +
     `latency p50 ${fmt(link.latencyP50, 2)} ms p99 ${fmt(link.latencyP99, 2)} ms · ` +
     `page p99 ${fmt(link.pageLatencyP99, 1)} ms`;
+  const rec = Object.entries((state.status && state.status.recordings) || {})
+    .filter(([, path]) => path).map(([kind, path]) => `${kind} → ${path}`);
+  document.getElementById("recordings").textContent = rec.length ? rec.join("; ") : "not recording";
   document.getElementById("clock").textContent = link.clockOffsetMs == null ? "clock: not synced"
     : `clock offset ${fmt(link.clockOffsetMs, 3)} ms, drift ${fmt(link.driftPpm, 2)} ppm`;
   const rows = sensorRows(state);
   const body = document.querySelector("#sensors tbody");
   if (body.rows.length !== rows.length) {
-    body.innerHTML = rows.map(() => "<tr>" + "<td></td>".repeat(7) + "</tr>").join("");
+    body.innerHTML = rows.map(() => "<tr>" + "<td></td>".repeat(8) + "</tr>").join("");
   }
   rows.forEach((r, i) => {
     const tr = body.rows[i];
@@ -101,7 +110,7 @@ function refreshPanels() {
     tr.className = r.level;
     tr.dataset.level = r.level;
     const cells = [r.name, r.state, fmt(r.battery, 0, " %"), fmt(r.rssi, 0, " dBm"),
-      fmt(r.temperature, 1), r.flags.join(", "), r.mag];
+      fmt(r.temperature, 1), r.flags.join(", "), r.gyro, r.mag];
     cells.forEach((c, k) => { if (tr.cells[k].textContent !== c) tr.cells[k].textContent = c; });
   });
   if (state.status !== shownStatus) {
@@ -129,6 +138,10 @@ function frame() {
   if (state.poseVersion !== drawnVersion) {
     drawnVersion = state.poseVersion;
     view.update(skeleton(state), rows, state.sensorSegments);
+    if (state.truth) {
+      view.updateGhost(skeleton(state, "truth"));
+      document.getElementById("ghost-control").hidden = false;
+    }
   }
   view.render();
   requestAnimationFrame(frame);

@@ -16,12 +16,14 @@ export function createState() {
     sensors: [],
     sensorSegments: [],
     pose: null, // the newest pose message
+    truth: null, // the emulator's ground truth of the newest sample (the demo), if any
     poses: 0, // poses received
     poseVersion: 0,
     latencyMs: [], // wall-clock latency daemon -> page, newest last
     status: null,
     charts: { frameRate: [], poseRate: [], latencyP99: [], lost: [] },
-    rates: { frame: null, pose: null },
+    rates: { frame: null, pose: null, datagram: null },
+    gyro: null, // per sensor: the router's gyro-bias calibration, as the page last heard of it
     lastReply: null,
     connected: false,
   };
@@ -57,8 +59,21 @@ export function applyMessage(state, msg, nowMs) {
         const dt = msg.at_s - prev.at_s;
         health.frame_rate_hz ??= (msg.frames - prev.frames) / dt;
         health.pose_rate_hz ??= (msg.poses - prev.poses) / dt;
+        const sent = (st) => (st.outputs || []).reduce((a, o) => a + (o.sent || 0), 0);
+        health.datagram_rate_hz = (sent(msg) - sent(prev)) / dt;
       }
-      state.rates = { frame: health.frame_rate_hz ?? null, pose: health.pose_rate_hz ?? null };
+      state.rates = { frame: health.frame_rate_hz ?? null, pose: health.pose_rate_hz ?? null,
+        datagram: health.datagram_rate_hz ?? null };
+      const cal = msg.calibration || {};
+      if (/gyro/i.test(cal.kind || "")) {
+        const n = (msg.sensors || []).length || 17;
+        state.gyro = Array.from({ length: n }, (_, i) => {
+          if (cal.state === "running") return "running";
+          if (cal.ok_mask >> i & 1) return "calibrated";
+          if (cal.failed_mask >> i & 1) return "failed: moved";
+          return state.gyro ? state.gyro[i] : "not calibrated";
+        });
+      }
       const lat = msg.latency || {};
       const dec = msg.decoder || {};
       push(state.charts.frameRate, health.frame_rate_hz ?? null);
@@ -67,6 +82,9 @@ export function applyMessage(state, msg, nowMs) {
       push(state.charts.lost, dec.seq_lost ?? null);
       break;
     }
+    case "truth":
+      state.truth = msg;
+      break;
     case "reply":
       state.lastReply = msg;
       break;
@@ -118,17 +136,19 @@ export function sensorRows(state) {
       rssi: h.rssi_dbm ?? null,
       temperature: h.temperature_c ?? null,
       flags,
+      gyro: state.gyro ? state.gyro[i] : "not calibrated",
       mag: mag.calibrated ? `calibrated (${mag.source || "?"})`
         : mag.coverage != null ? `${Math.round(mag.coverage * 100)} % covered` : "not calibrated",
     };
   });
 }
 
-// Joint positions of the newest pose in three.js axes (x east, y up, z south: ENU's north is
-// three's -z), and the bones as (parent, child) index pairs.
-export function skeleton(state) {
-  if (!state.pose) return null;
-  const joints = state.pose.joints.map(([e, n, u]) => [e, u, -n]);
+// Joint positions of the newest pose (or of the emulator's truth) in three.js axes (x east,
+// y up, z south: ENU's north is three's -z), and the bones as (parent, child) index pairs.
+export function skeleton(state, which = "pose") {
+  const msg = which === "truth" ? state.truth : state.pose;
+  if (!msg) return null;
+  const joints = msg.joints.map(([e, n, u]) => [e, u, -n]);
   const bones = [];
   state.parents.forEach((p, i) => {
     if (p >= 0) bones.push([p, i]);
@@ -148,6 +168,7 @@ export function linkSummary(state) {
     calibration: st.calibration_state,
     frameRate: state.rates.frame,
     poseRate: state.rates.pose,
+    datagramRate: state.rates.datagram,
     lost: dec.seq_lost ?? 0,
     crcErrors: dec.crc_errors ?? 0,
     latencyP50: lat.p50_us != null ? lat.p50_us / 1000 : null,

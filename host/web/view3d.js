@@ -5,10 +5,23 @@ import { OrbitControls } from "./vendor/OrbitControls.js";
 
 const COLOURS = { ok: 0x3fb950, warn: 0xd29922, bad: 0xf85149, off: 0x8b949e };
 
+// Each bone is a line from its parent's joint to its child's.
+function fillBones(geometry, skel) {
+  const pos = geometry.attributes.position.array;
+  skel.bones.forEach(([p, c], k) => {
+    pos.set(skel.joints[p], k * 6);
+    pos.set(skel.joints[c], k * 6 + 3);
+  });
+  geometry.attributes.position.needsUpdate = true;
+  geometry.computeBoundingSphere();
+}
+
 export class SkeletonView {
   constructor(canvas) {
-    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    // no antialiasing, one pixel per CSS pixel: a laptop's integrated GPU (or a software
+    // renderer) draws a frame in a few ms, and the page keeps up with 60-120 poses a second
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: false, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(1);
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0x0d1117);
     this.camera = new THREE.PerspectiveCamera(45, 1, 0.05, 100);
@@ -20,9 +33,12 @@ export class SkeletonView {
     this.scene.add(new THREE.AxesHelper(0.3));
     this.scene.add(new THREE.HemisphereLight(0xffffff, 0x222222, 2.0));
     this.bones = null;
+    this.ghost = null; // the ground truth's bones, when the daemon runs against the emulator
+    this.showGhost = true;
+    this.ghostSeen = null;
     this.joints = [];
     this.sensorMarks = [];
-    this.frames = 0; // frames rendered (the page's frame rate)
+    this.frames = 0; // frames drawn (the page's frame rate)
     this.jointsSeen = null; // the joint positions last drawn, for tests: they must change
     this.followed = null; // the pelvis position the camera follows
   }
@@ -50,13 +66,7 @@ export class SkeletonView {
   update(skel, rows, sensorSegments) {
     if (!skel) return;
     if (!this.bones) this.build(skel.joints.length, sensorSegments);
-    const pos = this.bones.geometry.attributes.position.array;
-    skel.bones.forEach(([p, c], k) => {
-      pos.set(skel.joints[p], k * 6);
-      pos.set(skel.joints[c], k * 6 + 3);
-    });
-    this.bones.geometry.attributes.position.needsUpdate = true;
-    this.bones.geometry.computeBoundingSphere();
+    fillBones(this.bones.geometry, skel);
     skel.joints.forEach((j, i) => this.joints[i].position.set(j[0], j[1], j[2]));
     this.sensorMarks.forEach((m, s) => {
       // half way down the sensor's segment, as the suit's straps sit
@@ -82,6 +92,21 @@ export class SkeletonView {
     }
     this.followed = [root[0], root[1], root[2]];
     this.jointsSeen = skel.joints;
+  }
+
+  // Draw a frame (every animation frame: the camera moves smoothly between poses too).
+  updateGhost(skel) {
+    if (!skel) return;
+    if (!this.ghost) {
+      const g = new THREE.BufferGeometry();
+      g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(skel.bones.length * 6), 3));
+      this.ghost = new THREE.LineSegments(g, new THREE.LineBasicMaterial({
+        color: 0x58a6ff, transparent: true, opacity: 0.55 }));
+      this.scene.add(this.ghost);
+    }
+    fillBones(this.ghost.geometry, skel);
+    this.ghost.visible = this.showGhost;
+    this.ghostSeen = skel.joints;
   }
 
   render() {

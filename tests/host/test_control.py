@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -299,3 +300,38 @@ def test_ctl_starts_without_numpy_and_names_an_unreachable_daemon() -> None:
                        check=False)
     assert r.stdout.split() == ["False", "2"], r
     assert r.stderr.startswith("suitlink ctl: 127.0.0.1:1: ") and "Traceback" not in r.stderr
+
+
+def test_recordings_start_and_stop_by_command_and_read_back(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from suitlink.formats.bvh import parse_bvh
+    from suitlink.formats.capture import CONFIG, ROUTER, read_capture
+    from suitlink.formats.take import load_take
+
+    router = Router(lambda r: build_script("npose:3,walk:20", r), RouterConfig(rate_hz=100))
+    cable = SimulatedCable(router)
+    clock = [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", record_dir=tmp_path / "takes"),
+                    clock=lambda: clock[0], link_factory=cable.factory,
+                    wall_us=lambda: 1_800_000_000_000_000 + int(clock[0] * 1e6))
+    run_simulated(daemon, cable, clock, 2.0)
+    assert "no bvh recording" in json.loads(daemon.command("record stop bvh"))["error"]
+    for kind in ("bvh", "capture", "poses"):
+        assert "recording" in json.loads(daemon.command(f"record start {kind}"))["ok"]
+    again = json.loads(daemon.command("record start bvh"))
+    assert "already running" in again["error"]
+    paths = daemon.status()["recordings"]
+    assert all(paths[k] is not None and str(tmp_path) in paths[k] for k in paths)
+    run_simulated(daemon, cable, clock, 2.0, start=clock[0])
+    stopped = json.loads(daemon.command("record stop all"))["ok"]
+    assert "BVH: " in stopped and "capture: " in stopped and "poses: " in stopped
+    assert daemon.status()["recordings"] == {"bvh": None, "capture": None, "poses": None}
+    # each file reads back in its own format: about 2 s of a 100 Hz stream
+    bvh = parse_bvh(Path(paths["bvh"]).read_text(), paths["bvh"])
+    assert 150 <= bvh.data.shape[0] <= 210
+    cap = read_capture(Path(paths["capture"]))
+    kinds = [kind for _, kind, _ in cap.chunks]
+    assert kinds[0] == CONFIG and kinds.count(ROUTER) > 50  # a replay can configure from it
+    take = load_take(Path(paths["poses"]))
+    assert 150 <= len(take["seq"]) <= 210
+    assert "usage" in json.loads(daemon.command("record start video"))["error"]
+    daemon.close()

@@ -247,3 +247,56 @@ def test_the_pages_state_logic_under_node() -> None:
                          capture_output=True, text=True, timeout=120, check=False)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "# fail 0" in run.stdout and "# pass 0" not in run.stdout
+
+
+def test_a_pose_is_encoded_on_a_pages_thread_once_for_all_pages() -> None:
+    hub = WebHub(TOKEN)
+    a, b = hub.connect(), hub.connect()
+    assert a is not None and b is not None
+    hub.due(a, 0)
+    hub.due(b, 0)
+    calls = []
+
+    def encode() -> str:
+        calls.append(1)
+        return _pose(5)
+    hub.publish_pose(encode)
+    assert calls == []  # the publisher did not encode
+    (m1,), _ = hub.due(a, 1.0)
+    (m2,), _ = hub.due(b, 1.0)
+    assert m1 == m2 == _pose(5) and calls == [1]
+
+
+def test_the_emulators_truth_rides_with_the_next_pose() -> None:
+    hub = WebHub(TOKEN, max_pose_hz=100)
+    c = hub.connect()
+    assert c is not None
+    hub.due(c, 0)
+    hub.publish_truth(lambda: json.dumps({"t": "truth", "seq": 1}))
+    assert hub.due(c, 0.5)[0] == []  # no pose yet: nothing to go with
+    hub.publish_pose(_pose(1))
+    msgs, _ = hub.due(c, 1.0)
+    assert _kinds(msgs) == ["pose", "truth"]
+    hub.publish_pose(_pose(2))
+    msgs, _ = hub.due(c, 2.0)
+    assert _kinds(msgs) == ["pose"]  # the same truth is not sent twice
+
+
+def test_the_truth_is_drawn_in_the_poses_frame_at_its_pelvis() -> None:
+    import numpy as np
+
+    from suitlink.fusion.quaternion import from_axis_angle
+    from suitlink.fusion.skeleton import BodyModel, forward_kinematics
+    from suitlink.host.pipeline import Pose
+    from suitlink.host.web import truth_message
+
+    model = BodyModel.from_height(1.75)
+    q = np.tile([1.0, 0, 0, 0], (23, 1))
+    world = from_axis_angle([0, 0, 1], np.pi / 2)  # the heading reset turned the world 90°
+    pose = Pose(1, 0, None, 0.0, q, q, np.array([1.0, 2.0, 0.9]), True, False,
+                np.ones(17, bool), np.zeros(17, np.uint8), world=world)
+    msg = json.loads(truth_message(1, 0, q, pose, model))
+    joints = np.array(msg["joints"])
+    np.testing.assert_allclose(joints[0], [1.0, 2.0, 0.9])
+    want = forward_kinematics(np.tile(world, (23, 1)), model, pose.root_m)
+    np.testing.assert_allclose(joints, want, atol=1e-4)

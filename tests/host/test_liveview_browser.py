@@ -10,7 +10,6 @@ them)."""
 from __future__ import annotations
 
 import json
-import shutil
 import signal
 import subprocess
 import sys
@@ -20,47 +19,26 @@ from pathlib import Path
 
 import pytest
 
+from support.browser import browser, missing
+
 pytestmark = [pytest.mark.realtime, pytest.mark.xdist_group("browser")]
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-DRIVER = shutil.which("chromedriver")
-try:
-    import selenium  # noqa: F401
-    HAVE_SELENIUM = True
-except ImportError:
-    HAVE_SELENIUM = False
-
+MISSING = missing()
 needs_browser = pytest.mark.skipif(
-    CHROMIUM is None or DRIVER is None or not HAVE_SELENIUM,
-    reason="headless Chromium, chromedriver and selenium are needed (Debian: apt-get install "
-           "chromium chromium-driver; pip install selenium); .ci/run installs them")
+    bool(MISSING), reason=f"headless Chromium, chromedriver and selenium are needed, missing: "
+    f"{', '.join(MISSING)} (Debian: apt-get install chromium chromium-driver; pip install "
+    "selenium); .ci/run installs them")
 
 SCREENSHOT = Path(tempfile.gettempdir()) / "suitlink-liveview.png"
 DROPPED = 6  # RIGHT_HAND's slot
 
 
-def _browser():  # type: ignore[no-untyped-def]
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM  # type: ignore[assignment]
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                 "--no-first-run", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--window-size=1400,900",
-                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                 f"--user-data-dir={tempfile.mkdtemp(prefix='suitlink-chromium-')}"):
-        opts.add_argument(flag)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    return webdriver.Chrome(service=Service(DRIVER), options=opts)
-
-
 @needs_browser
-def test_the_page_shows_the_suit_live_in_a_real_browser() -> None:
+def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # type: ignore[no-untyped-def]
     demo = subprocess.Popen(
         [sys.executable, "-m", "suitlink", "demo", "--duration", "40", "--motion",
          "npose:4,walk:40", "--faults", f"dropout={DROPPED}:7-9"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     assert demo.stdout is not None
     url = None
     for _ in range(5):
@@ -69,7 +47,7 @@ def test_the_page_shows_the_suit_live_in_a_real_browser() -> None:
             url = line.split(": ", 1)[1].strip()
             break
     assert url is not None and "#token=" in url
-    driver = _browser()
+    driver = browser(console=True)
     try:
         driver.get(url)
         js = driver.execute_script
@@ -90,6 +68,10 @@ def test_the_page_shows_the_suit_live_in_a_real_browser() -> None:
         assert first is not None and later is not None and len(later) == 23
         assert first != later  # the skeleton moves: poses keep arriving and are drawn
         assert js("return window.suitlink.state.status.state") == "streaming"
+        # the demo runs the emulator: its ground truth is drawn as a ghost beside the skeleton
+        ghost = wait_for("window.suitlink.view.ghostSeen", 5)
+        assert isinstance(ghost, list) and len(ghost) == 23
+        assert driver.find_element("id", "ghost-control").is_displayed()
 
         # the dropout: red within a second of the first pose without the sensor, then back
         wait_for(f"window.suitlink.seen.redAtMs[{DROPPED}]", 15)
@@ -107,6 +89,25 @@ def test_the_page_shows_the_suit_live_in_a_real_browser() -> None:
         assert reply["ok"] and reply["command"] == "calibrate npose 3", reply
         text = driver.find_element("id", "reply").text
         assert text.startswith("calibrate npose 3:") and "refused" not in text
+
+        # a recording started and stopped from the page: the daemon names the file, writes it
+        def click_and_reply(command: str) -> str:
+            before = js("return window.suitlink.state.lastReply")
+            driver.find_element("css selector", f'button[data-command="{command}"]').click()
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                r = js("return window.suitlink.state.lastReply")
+                if r != before and r.get("command") == command:
+                    return str(r["reply"]["ok"]) if r["ok"] else f"refused: {r}"
+                time.sleep(0.1)
+            raise AssertionError(f"no reply to {command}")
+        assert click_and_reply("record start bvh").startswith("recording bvh to ")
+        wait_for("window.suitlink.state.status.recordings.bvh", 3)
+        assert "bvh → " in driver.find_element("id", "recordings").text
+        time.sleep(1.0)
+        assert click_and_reply("record stop all").startswith("BVH: ")
+        (bvh,) = tmp_path.glob("take-*.bvh")
+        assert bvh.read_text().startswith("HIERARCHY")
 
         # the canvas shows something (not one colour), and a screenshot is kept
         colours = js("""

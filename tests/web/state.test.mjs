@@ -92,9 +92,36 @@ test("replies are kept and unknown messages ignored", () => {
 
 test("without the daemon's health figures, the rates come from the counters", () => {
   const s = createState();
-  applyMessage(s, { t: "status", at_s: 1.0, frames: 100, poses: 90, health: null }, 0);
-  applyMessage(s, { t: "status", at_s: 1.5, frames: 150, poses: 130, health: null }, 0);
+  applyMessage(s, { t: "status", at_s: 1.0, frames: 100, poses: 90, health: null,
+    outputs: [{ sent: 10 }, { sent: 5 }] }, 0);
+  applyMessage(s, { t: "status", at_s: 1.5, frames: 150, poses: 130, health: null,
+    outputs: [{ sent: 40 }, { sent: 35 }] }, 0);
   assert.equal(s.rates.frame, 100);
   assert.equal(s.rates.pose, 80);
+  assert.equal(s.rates.datagram, 120);
   assert.equal(linkSummary(s).frameRate, 100);
+});
+
+test("the router's gyro-bias calibration, per sensor, is remembered", () => {
+  const s = hello(createState());
+  applyMessage(s, pose(1), 0);
+  assert.equal(sensorRows(s)[0].gyro, "not calibrated");
+  const sensors = Array(17).fill("ok");
+  applyMessage(s, { t: "status", sensors, calibration: { kind: "gyro", state: "running" } }, 0);
+  assert.equal(sensorRows(s)[3].gyro, "running");
+  applyMessage(s, { t: "status", sensors,
+    calibration: { kind: "gyro", state: "done", ok_mask: 0b1011, failed_mask: 0b0100 } }, 0);
+  const rows = sensorRows(s);
+  assert.deepEqual(rows.slice(0, 4).map((r) => r.gyro),
+    ["calibrated", "calibrated", "failed: moved", "calibrated"]);
+  applyMessage(s, { t: "status", sensors, calibration: { kind: "mag", state: "running" } }, 0);
+  assert.equal(sensorRows(s)[2].gyro, "failed: moved"); // a later magnetometer run keeps it
+});
+
+test("the emulator's truth is a second skeleton", () => {
+  const s = hello(createState());
+  applyMessage(s, { t: "truth", seq: 4, joints: SEGMENTS.map((_, i) => [i, 0, 1]) }, 0);
+  assert.equal(skeleton(s), null); // no pose yet
+  const ghost = skeleton(s, "truth");
+  assert.deepEqual(ghost.joints[3], [3, 1, -0]);
 });
