@@ -222,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
+    ho.add_argument("--lsl", nargs="?", const="suit", metavar="ACTOR",
+                    help="stream every pose to Lab Streaming Layer as a MoCap outlet for this "
+                    "actor (default 'suit'); needs pip install 'suitlink[lsl]' (docs/outputs.md)")
     ho.add_argument("--record-dir", metavar="DIR",
                     help="where recordings started by a command (record start bvh|capture|poses, "
                     "from suitlink ctl or the live view) go (default: the current folder)")

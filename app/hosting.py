@@ -56,7 +56,7 @@ _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
     "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
-    "calibrate": None, "web": None, "record_dir": ".",
+    "calibrate": None, "web": None, "record_dir": ".", "lsl": None,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -91,7 +91,7 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
         start_calibration=s["calibrate"], web=_web(s["web"]),
-        record_dir=Path(str(s["record_dir"])))
+        record_dir=Path(str(s["record_dir"])), lsl_actor=s["lsl"])
 
 
 def _web(text: str | None) -> tuple[str, int] | None:
@@ -120,10 +120,12 @@ def _control(text: str | None) -> tuple[str, int] | str | None:
 
 
 def run_host(args: argparse.Namespace) -> int:
+    from .host.lsl import LslUnavailable
+
     try:
         settings = host_settings(args)
         daemon = Daemon(_daemon_config(settings))
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, LslUnavailable) as e:
         print(f"suitlink host: {e}", file=sys.stderr)
         return 2
     stop = _stop_on_signals()

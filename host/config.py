@@ -62,6 +62,7 @@ KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
     "control": (str, "control socket HOST:PORT or unix:PATH"),
     "web": (str, "the live view's address, HOST:PORT (port 0: a free one)"),
     "record_dir": (str, "where recordings started by a command go"),
+    "lsl": (str, "stream poses to Lab Streaming Layer for this actor"),
     "status_every": ((int, float), "seconds between status lines"),
     "stats_json": (str, "final status file"),
     "duration": ((int, float), "seconds to run"),

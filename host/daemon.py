@@ -98,6 +98,7 @@ class DaemonConfig:
     control_max_clients: int = 16
     web: tuple[str, int] | None = None  #: the live view's address (host, port; port 0: any free)
     web_max_pose_hz: float = 120.0  #: poses a second to each page, at most
+    lsl_actor: str | None = None  #: an LSL outlet (type MoCap) for this actor, or none
     max_backlog: int = 4  #: more stream frames than this in one read: pose only the newest
     link_options: dict[str, Any] = field(default_factory=dict)
 
@@ -158,6 +159,10 @@ class Daemon:
             listeners.append(EulerCsv(config.euler_csv))
         if config.poses is not None:
             listeners.append(PoseTake(config.poses, config.height_m))
+        if config.lsl_actor is not None:
+            from .lsl import LslOutlet  # pylsl is optional: only a daemon that asks imports it
+
+            listeners.append(LslOutlet(config.lsl_actor))
         self.dispatcher = Dispatcher(listeners)
         if reader is None:
             capture = CaptureWriter(config.capture) if config.capture is not None else None
@@ -278,6 +283,10 @@ class Daemon:
                 self.errors.append(f"{now:.2f}s {e}")
             else:
                 self.dispatcher.configure(ev.info.rate_hz, now)
+                for x in self.dispatcher.listeners:  # the outputs that name the router (LSL)
+                    on_device = getattr(x, "on_device", None)
+                    if callable(on_device):
+                        on_device(ev.info.serial, ev.info.rate_hz)
                 self._load_calibrations(ev.info.serial, now)
                 if self.config.start_calibration and not self._start_calibration_asked:
                     self._start_calibration_asked = True
