@@ -222,9 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     ho.add_argument("--control", metavar="HOST:PORT|unix:PATH",
                     help="local control socket: a loopback port (commands that change state "
                     "need the token the daemon writes) or a Unix socket (mode 0600)")
-    ho.add_argument("--lsl", nargs="?", const="suit", metavar="ACTOR",
-                    help="stream every pose to Lab Streaming Layer as a MoCap outlet for this "
-                    "actor (default 'suit'); needs pip install 'suitlink[lsl]' (docs/outputs.md)")
+    ho.add_argument("--lsl", nargs="?", const="", metavar="ACTOR",
+                    help="stream every pose to Lab Streaming Layer as a MoCap outlet (for the "
+                    "actor, --actor's by default); needs pip install 'suitlink[lsl]' "
+                    "(docs/outputs.md)")
+    ho.add_argument("--actor", metavar="NAME",
+                    help="who wears the suit (default 'suit'): in the status, the metrics' "
+                    "labels, recordings' names and the LSL stream; suitlink studio sets it")
+    ho.add_argument("--actor-id", type=int, metavar="N",
+                    help="the actor's number 0..255 (default 0): in native datagrams (version 2 "
+                    "when not 0) and MXTP's character id, for a receiver with several avatars")
     ho.add_argument("--record-dir", metavar="DIR",
                     help="where recordings started by a command (record start bvh|capture|poses, "
                     "from suitlink ctl or the live view) go (default: the current folder)")
@@ -311,6 +318,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bones to plot (default: left shoulder and left thigh, as the paper)")
     an.add_argument("--json", type=output_file, help="write the report here")
 
+    stu = sub.add_parser("studio", help="several suits: one supervised daemon per suit",
+                         description="Read a studio file ([studio] defaults, one [[suit]] per "
+                         "suit with its actor and url, any suitlink host key) and run one "
+                         "daemon process per suit: restarted alone when it fails, pinned to a "
+                         "core of its own where there are several, status per actor.")
+    stu.add_argument("file", type=Path, metavar="STUDIO.toml")
+    stu.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
+    stu.add_argument("--stats-json", type=output_file,
+                     help="write every suit's status here (labelled by actor) when it stops")
+    stu.add_argument("--run-dir", type=Path,
+                     help="where the daemons' configs, logs and control sockets go (default: "
+                     "a new private folder)")
     de = sub.add_parser("demo", help="emulator, daemon and a UDP listener together, no hardware")
     de.add_argument("--motion", default="npose:3,walk:20,turn:4,squat:6,arms:6,idle:10",
                     help="as for suitlink emulate")
@@ -384,6 +403,10 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         from .hosting import run_reprocess
 
         return run_reprocess(args.capture, args.output, args.height, args.bvh_names)
+    if args.command == "studio":
+        from .hosting import run_studio
+
+        return run_studio(args.file, args.duration, args.stats_json, args.run_dir)
     if args.command == "demo":
         from .hosting import run_demo
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -56,7 +57,8 @@ _HOST_DEFAULTS: dict[str, Any] = {
     "udp": [], "vmc": [], "mxtp": [], "udp_rate": 60.0, "rate": 100, "mode": "raw",
     "record": None, "bvh_fps": None, "bvh_names": "xsens", "capture": None, "euler_csv": None,
     "poses": None, "control": None, "vmc_rest": "npose", "calibration": None,
-    "calibrate": None, "web": None, "record_dir": ".", "lsl": None,
+    "calibrate": None, "web": None, "record_dir": ".", "lsl": None, "actor": "suit",
+    "actor_id": 0,
     "duration": None, "stats_json": None, "status_every": 5.0, "url": None, "height": 1.75,
 }
 
@@ -91,7 +93,15 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
         start_calibration=s["calibrate"], web=_web(s["web"]),
-        record_dir=Path(str(s["record_dir"])), lsl_actor=s["lsl"])
+        record_dir=Path(str(s["record_dir"])),
+        lsl_actor=None if s["lsl"] is None else (s["lsl"] or str(s["actor"])),
+        actor=str(s["actor"]), actor_id=_actor_id(s["actor_id"]))
+
+
+def _actor_id(value: object) -> int:
+    if not isinstance(value, int) or not 0 <= value <= 255:
+        raise ValueError(f"actor_id {value!r}: must be 0..255")
+    return value
 
 
 def _web(text: str | None) -> tuple[str, int] | None:
@@ -359,3 +369,46 @@ def run_conformance_cli(url: str, json_path: Path | None, stream_s: float) -> in
     if json_path is not None:
         json_path.write_text(json.dumps(report.as_dict(), indent=1))
     return 0 if report.passed else 1
+
+
+def run_studio(path: Path, duration: float | None, stats_json: Path | None,
+               run_dir: Path | None) -> int:
+    """Supervise one daemon per suit until the duration, SIGINT or SIGTERM."""
+    import tempfile
+
+    from .host.studio import Studio, StudioError, load_studio, status_line
+
+    try:
+        studio_cfg, suits = load_studio(path)
+    except StudioError as e:
+        print(f"suitlink studio: {e}", file=sys.stderr)
+        return 2
+    folder = run_dir or Path(tempfile.mkdtemp(prefix="suitlink-studio-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
+    start = time.monotonic()
+    studio = Studio(suits, folder, clock=lambda: time.monotonic() - start)
+    status_every = float(studio_cfg.get("status_every", 5.0))
+    print(f"studio: {len(suits)} suits ({', '.join(s.actor for s in suits)}); daemons' "
+          f"configs, logs and control sockets in {folder}", flush=True)
+    stop = _stop_on_signals()
+    next_status = status_every
+    try:
+        while not stop.is_set():
+            now = time.monotonic() - start
+            if duration is not None and now >= duration:
+                break
+            for line in studio.poll():
+                print(f"{now:6.1f}s {line}", file=sys.stderr, flush=True)
+            if status_every and now >= next_status:
+                next_status += status_every
+                for actor, entry in studio.ask_status().items():
+                    print(f"{now:6.1f}s {status_line(actor, entry)}", flush=True)
+            stop.wait(0.1)
+        final = studio.ask_status()
+    finally:
+        studio.stop()
+    print(json.dumps({"suits": final}, default=str), flush=True)
+    if stats_json is not None:
+        stats_json.write_text(json.dumps({"suits": final}, indent=1, default=str))
+    return 0

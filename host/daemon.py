@@ -99,6 +99,8 @@ class DaemonConfig:
     web: tuple[str, int] | None = None  #: the live view's address (host, port; port 0: any free)
     web_max_pose_hz: float = 120.0  #: poses a second to each page, at most
     lsl_actor: str | None = None  #: an LSL outlet (type MoCap) for this actor, or none
+    actor: str = "suit"  #: who wears the suit: in the status, the metrics, recordings' names
+    actor_id: int = 0  #: the studio's number for the actor, in native and MXTP datagrams
     max_backlog: int = 4  #: more stream frames than this in one read: pose only the newest
     link_options: dict[str, Any] = field(default_factory=dict)
 
@@ -194,7 +196,7 @@ class Daemon:
     def _make_outputs(self, config: DaemonConfig) -> list[UdpOutput]:
         vmc = "vmc-tpose" if config.vmc_rest == "tpose" else "vmc"
         return make_outputs({"native": config.udp, vmc: config.vmc, "mxtp": config.mxtp},
-                            config.udp_rate_hz, self.pipeline.model)
+                            config.udp_rate_hz, self.pipeline.model, config.actor_id)
 
     @property
     def outputs(self) -> list[UdpOutput]:
@@ -411,7 +413,7 @@ class Daemon:
                              f"{self._recording_path(kind)}")
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(self.wall_us() / 1e6))
         suffix = {"bvh": ".bvh", "capture": ".slcap", "poses": ".npz"}[kind]
-        path = self.config.record_dir / f"take-{stamp}{suffix}"
+        path = self.config.record_dir / f"take-{self.config.actor}-{stamp}{suffix}"
         try:
             self.config.record_dir.mkdir(parents=True, exist_ok=True)
             if kind == "bvh":
@@ -547,6 +549,7 @@ class Daemon:
             "calibration_file": self.calfile,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
+            "actor": self.config.actor, "actor_id": self.config.actor_id,
             "clock": self._clock_words(),
             "web": None if self.web is None else {
                 "address": f"{self.web.host}:{self.web.port}", "refused_http":

@@ -26,12 +26,12 @@ SEGMENT = struct.Struct(">i3f4f")
 N_SEG = len(SEGMENTS)
 
 
-def encode(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes:
+def encode(pose: Pose, seq: int, wall_us: int, model: BodyModel, actor: int = 0) -> bytes:
     pos_cm = forward_kinematics(pose.q_global, model, pose.root_m) * 100.0
     body = b"".join(SEGMENT.pack(i + 1, *pos_cm[i].tolist(), *pose.q_global[i].tolist())
                     for i in range(N_SEG))
     time_ms = (pose.device_time_us // 1000) & 0xFFFFFFFF
-    head = HEADER.pack(b"MXTP02", seq & 0xFFFFFFFF, 0x80, N_SEG, time_ms, 0, N_SEG, 0, 0,
+    head = HEADER.pack(b"MXTP02", seq & 0xFFFFFFFF, 0x80, N_SEG, time_ms, actor & 0xFF, N_SEG, 0, 0,
                        b"\x00\x00", len(body))
     return head + body
 

@@ -22,12 +22,12 @@ from .pipeline import Pose
 Encoder = Callable[[Pose, int, int, BodyModel], bytes]
 
 
-def encode_native(pose: Pose, seq: int, wall_us: int, model: BodyModel) -> bytes:
+def encode_native(pose: Pose, seq: int, wall_us: int, model: BodyModel, actor: int = 0) -> bytes:
     root, rot = pose.unity()
     flags = (native.FLAG_CALIBRATED if pose.calibrated else 0) | \
         (native.FLAG_FROM_DEVICE if pose.from_device else 0) | \
         (native.FLAG_SENSOR_MISSING if not pose.present.all() else 0)
-    return native.encode(seq, pose.device_time_us, wall_us, flags, root, rot)
+    return native.encode(seq, pose.device_time_us, wall_us, flags, root, rot, actor)
 
 
 FORMATS: dict[str, tuple[Encoder, int]] = {
@@ -51,11 +51,13 @@ class UdpOutput:
     """Datagrams of one format (native, vmc, mxtp) to one or more destinations."""
 
     def __init__(self, destinations: list[tuple[str, int]], rate_hz: float = 60.0,
-                 fmt: str = "native", model: BodyModel | None = None) -> None:
+                 fmt: str = "native", model: BodyModel | None = None, actor: int = 0) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"unknown output format {fmt!r}; choose from {', '.join(FORMATS)}")
         self.format = fmt
         self.encoder = FORMATS[fmt][0]
+        if actor and fmt in ("native", "mxtp"):  # the formats with a field for it
+            self.encoder = partial(self.encoder, actor=actor)  # type: ignore[call-arg]
         self.model = model or BodyModel.from_height(1.75)
         if not destinations:
             raise ValueError("an output needs at least one destination")
@@ -103,7 +105,8 @@ class UdpOutput:
 
 
 def make_outputs(destinations: dict[str, tuple[tuple[str, int], ...]], rate_hz: float,
-                 model: BodyModel) -> list[UdpOutput]:
-    """One output per format that has destinations (``{"native": (...), "vmc": ..., ...}``)."""
-    return [UdpOutput(list(dests), rate_hz, fmt, model)
+                 model: BodyModel, actor: int = 0) -> list[UdpOutput]:
+    """One output per format that has destinations (``{"native": (...), "vmc": ..., ...}``);
+    ``actor`` (a studio's actor id) goes into the formats that carry one (native, MXTP)."""
+    return [UdpOutput(list(dests), rate_hz, fmt, model, actor)
             for fmt, dests in destinations.items() if dests]

@@ -163,4 +163,9 @@ def prometheus(st: dict[str, Any]) -> str:
         lines.append(f'suitlink_send_errors_total{{format="{o["format"]}"}} {o["send_errors"]}')
     for k, v in st["latency"].items():
         lines.append(f'suitlink_latency_us{{quantile="{k}"}} {v:.1f}')
+    actor = st.get("actor")
+    if actor:  # every series labelled with who wears the suit: a studio scrapes them all
+        label = f'actor="{actor}"'
+        lines = [f"{ln[:ln.index('{') + 1]}{label},{ln[ln.index('{') + 1:]}" if "{" in ln
+                 else ln.replace(" ", f"{{{label}}} ", 1) for ln in lines]
     return "\n".join(lines)

@@ -68,7 +68,9 @@ def test_commands_over_the_control_socket() -> None:
     pelvis = daemon.last_pose.q_global[0] if daemon.last_pose else None
     assert pelvis is not None and abs(np.degrees(heading_of(pelvis)) - 90) < 2.0
     metrics = ask(client, daemon, cable, clock, "metrics")
-    assert "suitlink_streaming 1" in metrics and "suitlink_frames_total" in metrics
+    # every series carries the actor (a studio scrapes several daemons)
+    assert 'suitlink_streaming{actor="suit"} 1' in metrics
+    assert 'suitlink_frames_total{actor="suit"}' in metrics
     assert "error" in json.loads(ask(client, daemon, cable, clock, "calibrate gyro 5"))
     client.close()
     daemon.close()

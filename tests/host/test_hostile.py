@@ -308,14 +308,14 @@ def test_a_daemon_that_falls_behind_says_so() -> None:
     st = daemon.status()
     line = status_line(clock[0], st)
     assert health["behind"] and "falling behind" in line and "loop stalled for 0.15 s" in line
-    assert "suitlink_behind 1" in daemon.metrics()
+    assert 'suitlink_behind{actor="suit"} 1' in daemon.metrics()
     # and a loop that keeps up says nothing
     run(daemon, router, clock, 1.0, dt=0.002, each=udp.drain)
     daemon.check_health(clock[0])
     run(daemon, router, clock, 1.0, dt=0.002, each=udp.drain)
     health = daemon.check_health(clock[0])
     assert health["warnings"] == [], health
-    assert "suitlink_behind 0" in daemon.metrics() and " | " not in status_line(clock[0],
+    assert 'suitlink_behind{actor="suit"} 0' in daemon.metrics() and " | " not in status_line(clock[0],
                                                                              daemon.status())
     daemon.close()
     udp.close()

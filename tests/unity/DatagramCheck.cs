@@ -23,7 +23,8 @@ static class DatagramCheck
                     d.Sequence.ToString(inv), d.DeviceTimeUs.ToString(inv), d.HostTimeUs.ToString(inv),
                     d.Flags.ToString(inv) }
                     .Concat(d.Root.Select(v => v.ToString("R", inv)))
-                    .Concat(d.Rotations.Select(v => v.ToString("R", inv)))));
+                    .Concat(d.Rotations.Select(v => v.ToString("R", inv)))
+                    .Concat(new[] { d.Actor.ToString(inv) })));
             }
             catch (DatagramException e)
             {

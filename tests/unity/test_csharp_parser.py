@@ -48,19 +48,24 @@ def test_decodes_what_the_daemon_encodes(checker: Path, tmp_path: Path) -> None:
         root = rng.uniform(-3, 3, 3)
         seq, dev, host, flags = int(rng.integers(0, 2**32)), int(rng.integers(0, 2**50)), \
             int(rng.integers(0, 2**62)), int(rng.integers(0, 8))
-        data = native.encode(seq, dev, host, flags, root, q)
+        actor = int(rng.integers(0, 256)) if k % 2 else 0  # version 2 and version 1
+        data = native.encode(seq, dev, host, flags, root, q, actor)
+        assert data[4] == (2 if actor else 1)
         f = tmp_path / f"d{k}.bin"
         f.write_bytes(data)
         files.append(f)
         d = native.decode(data)
-        expect.append((d.seq, d.device_time_us, d.host_time_us, d.flags, d.root, d.rotations_xyzw))
+        assert d.actor == actor
+        expect.append((d.seq, d.device_time_us, d.host_time_us, d.flags, d.root, d.rotations_xyzw,
+                       actor))
     lines = run(checker, files)
     assert len(lines) == len(expect)
-    for line, (seq, dev, host, flags, root, rot) in zip(lines, expect, strict=True):
+    for line, (seq, dev, host, flags, root, rot, actor) in zip(lines, expect, strict=True):
         v = line.split()
         assert (int(v[0]), int(v[1]), int(v[2]), int(v[3])) == (seq, dev, host, flags)
         np.testing.assert_array_equal(np.array(v[4:7], np.float32), root)
-        np.testing.assert_array_equal(np.array(v[7:], np.float32).reshape(23, 4), rot)
+        np.testing.assert_array_equal(np.array(v[7:99], np.float32).reshape(23, 4), rot)
+        assert int(v[99]) == actor
 
 
 def test_refuses_what_the_daemon_would_refuse(checker: Path, tmp_path: Path) -> None:

@@ -14,6 +14,8 @@ namespace Suitlink
         public const int SegmentCount = 23;
         public const int Size = 412;
         public const byte Version = 1;
+        /// Version 2: byte 7 names the actor (suitlink studio's actor id); otherwise as version 1.
+        public const byte VersionActor = 2;
         public const byte FlagCalibrated = 1, FlagFromDevice = 2, FlagSensorMissing = 4;
 
         /// Segment names in datagram order (Xsens MVN's).
@@ -29,6 +31,7 @@ namespace Suitlink
         public ulong DeviceTimeUs;
         public ulong HostTimeUs;
         public byte Flags;
+        public byte Actor;  // 0 for a single suit (version 1)
         public readonly float[] Root = new float[3];            // Unity metres x, y, z
         public readonly float[] Rotations = new float[SegmentCount * 4];  // x, y, z, w each
 
@@ -74,12 +77,14 @@ namespace Suitlink
                 throw new DatagramException("bad magic");
             uint crc = U32(data, Size - 4);
             if (Crc32(data, 0, Size - 4) != crc) throw new DatagramException("CRC mismatch");
-            if (data[4] != Version) throw new DatagramException($"version {data[4]} is not understood");
-            int count = data[6] | data[7] << 8;
+            if (data[4] != Version && data[4] != VersionActor)
+                throw new DatagramException($"version {data[4]} is not understood");
+            int count = data[4] == VersionActor ? data[6] : data[6] | data[7] << 8;
             if (count != SegmentCount) throw new DatagramException($"{count} segments, expected {SegmentCount}");
             var d = new NativeDatagram
             {
                 Flags = data[5],
+                Actor = data[4] == VersionActor ? data[7] : (byte)0,
                 Sequence = U32(data, 8),
                 DeviceTimeUs = U64(data, 12),
                 HostTimeUs = U64(data, 20),

@@ -21,6 +21,8 @@ namespace Suitlink
     {
         [Tooltip("UDP port the daemon sends to (suitlink host --udp HOST:PORT)")]
         public int port = 9750;
+        [Tooltip("The actor this avatar shows (suitlink studio's actor id, 1, 2, ...); -1: whoever sends. Several avatars can listen on one port, one actor each")]
+        public int actor = -1;
         [Tooltip("0: none; otherwise the fraction of the way to the new pose each frame")]
         [Range(0f, 1f)] public float smoothing = 0f;
         [Tooltip("Move the hips with the root position (scaled by the avatar's hips height)")]
@@ -119,6 +121,7 @@ namespace Suitlink
                 try
                 {
                     var d = NativeDatagram.Parse(data, data.Length);
+                    if (actor >= 0 && d.Actor != actor) continue;  // another avatar's
                     lock (gate) { stats.Count(d); latest = d; }
                 }
                 catch (DatagramException e)
