@@ -336,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     de.add_argument("--faults", default="", help="as for suitlink emulate")
     de.add_argument("--rate", type=_rate, default=100)
+    de.add_argument("--suits", type=int, default=1, metavar="N",
+                    help="N emulated suits, a daemon process each under the studio's "
+                    "supervisor (docs/studio.md); default 1")
     de.add_argument("--web", default="127.0.0.1:0", metavar="HOST:PORT|none",
                     help="the live view's address (default: a free loopback port; none: no "
                     "page)")
@@ -410,7 +413,10 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.command == "demo":
         from .hosting import run_demo
 
-        return run_demo(args.motion, args.duration, args.faults, args.rate, args.web)
+        if not 1 <= args.suits <= 16:
+            parser.error("--suits must be 1..16")
+        return run_demo(args.motion, args.duration, args.faults, args.rate, args.web,
+                        args.suits)
     if args.command == "emulate":
         from .emulate import run_emulate
 

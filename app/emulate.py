@@ -118,7 +118,8 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
                 return 1
         else:
             report = serve(router, endpoint, duration_s=duration, stop=stop)
-    summary = {"seconds": round(report.seconds, 3), "bytes_out": report.bytes_out,
+    summary = {"seconds": round(report.seconds, 3), "started_monotonic_s": report.start,
+               "bytes_out": report.bytes_out,
                "bytes_in": report.bytes_in, "faults": router.counters.as_dict()}
     if isinstance(router, FirmwareRouter):
         r = router.radio

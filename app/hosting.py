@@ -231,8 +231,10 @@ def _angles(q_local: np.ndarray) -> str:
 
 
 def run_demo(motion: str, duration: float | None, faults: str, rate: int,
-             web: str | None = "127.0.0.1:0") -> int:
+             web: str | None = "127.0.0.1:0", suits: int = 1) -> int:
     """The emulator on a real pty, the daemon reading it, UDP to a listener: all in one."""
+    if suits > 1:
+        return _run_demo_studio(motion, duration, faults, rate, web, suits)
     try:
         source = motion_source(motion)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
@@ -412,3 +414,85 @@ def run_studio(path: Path, duration: float | None, stats_json: Path | None,
     if stats_json is not None:
         stats_json.write_text(json.dumps({"suits": final}, indent=1, default=str))
     return 0
+
+
+def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int,
+                     web: str | None, n: int) -> int:
+    """``demo --suits N``: N emulated routers (threads here, each on its own pty, its own serial
+    and seed), one daemon process per suit under the studio's supervisor, every suit's native
+    datagrams to one listener (the actor id tells them apart)."""
+    import tempfile
+
+    from .host.studio import Studio, Suit, status_line
+
+    try:
+        source = motion_source(motion)
+        plan = FaultPlan.parse(faults) if faults else FaultPlan()
+        endpoints = [PtyEndpoint() for _ in range(n)]
+        routers = [Router(source, RouterConfig(rate_hz=rate, seed=k, serial=0x5117 + k),
+                          plan if k == 0 else FaultPlan()) for k in range(n)]
+        listener = Listener("127.0.0.1", 0)
+        web_address = _web(web)
+    except (MotionError, FaultError, LinkError, OSError, ValueError) as e:
+        print(f"suitlink demo: {e}", file=sys.stderr)
+        return 2
+    stop = _stop_on_signals()
+    threads = [threading.Thread(target=serve, args=(r, ep), kwargs={"stop": stop},
+                                name=f"emulator {k}", daemon=True)
+               for k, (r, ep) in enumerate(zip(routers, endpoints, strict=True))]
+    for t in threads:
+        t.start()
+    folder = Path(tempfile.mkdtemp(prefix="suitlink-demo-"))
+    suits = []
+    for k, ep in enumerate(endpoints):
+        settings: dict[str, Any] = {
+            "url": ep.path, "rate": rate, "calibration": "none", "actor": f"actor{k + 1}",
+            "actor_id": k + 1, "udp": [f"{listener.address[0]}:{listener.address[1]}"],
+            "record_dir": str(folder / f"actor{k + 1}")}
+        if web_address is not None:
+            settings["web"] = f"{web_address[0]}:0"
+        suits.append(Suit(f"actor{k + 1}", k + 1, settings))
+    start = time.monotonic()
+    studio = Studio(suits, folder, clock=lambda: time.monotonic() - start)
+    print(f"{n} emulated routers ({motion}, {rate} Hz) on "
+          f"{', '.join(ep.path for ep in endpoints)}; a daemon per suit (logs in {folder}); "
+          f"native UDP to {listener.address[0]}:{listener.address[1]}", flush=True)
+    shown: set[str] = set()
+    next_view = 1.0
+    try:
+        while not stop.is_set():
+            now = time.monotonic() - start
+            if duration is not None and now >= duration:
+                break
+            for line in studio.poll():
+                print(f"{now:5.1f}s {line}", file=sys.stderr, flush=True)
+            listener.poll(0.05)
+            for s in suits:  # each daemon's live view, once it says where
+                if s.actor not in shown:
+                    for line in _log_lines(folder / f"{s.actor}.log"):
+                        if line.startswith("live view: "):
+                            print(f"{s.actor} {line}", flush=True)
+                            shown.add(s.actor)
+            if now >= next_view:
+                next_view += 1.0
+                for actor, entry in studio.ask_status(0.2).items():
+                    print(f"{now:5.1f}s {status_line(actor, entry)}", flush=True)
+        final = studio.ask_status()
+    finally:
+        studio.stop()
+        stop.set()
+        for t in threads:
+            t.join(timeout=5)
+        for ep in endpoints:
+            ep.close()
+        udp = listener.stats.summary()
+        listener.close()
+    print(json.dumps({"suits": final, "udp": udp}, default=str), flush=True)
+    return 0 if all((e.get("status") or {}).get("poses", 0) > 0 for e in final.values()) else 1
+
+
+def _log_lines(path: Path) -> list[str]:
+    try:
+        return path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return []

@@ -29,7 +29,9 @@ class Endpoint(Protocol):
 
 
 class ServeReport:
-    def __init__(self, seconds: float, iterations: int, bytes_in: int, bytes_out: int) -> None:
+    def __init__(self, seconds: float, iterations: int, bytes_in: int, bytes_out: int,
+                 start: float = 0.0) -> None:
+        self.start = start  #: the clock's reading when serving began: the router's boot
         self.seconds = seconds
         self.iterations = iterations
         self.bytes_in = bytes_in
@@ -58,7 +60,7 @@ def serve(router: Router, endpoint: Endpoint, *, duration_s: float | None = None
             endpoint.write(out)
             bytes_out += len(out)
         iterations += 1
-    return ServeReport(now, iterations, bytes_in, bytes_out)
+    return ServeReport(now, iterations, bytes_in, bytes_out, start)
 
 
 def motion_source(spec: str, bvh_map: Path | None = None) -> Callable[[float], MotionClip]:

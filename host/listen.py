@@ -1,7 +1,8 @@
 """``suitlink listen``: receive what the daemon sends, check it, and count rate, loss, latency.
 
 The tool to see that Unity will get what it should: every native datagram is decoded and
-verified (size, magic, CRC, version); sequence gaps are losses; latency is the receive time
+verified (size, magic, CRC, version); sequence gaps are losses (per actor, when several suits
+send to one port); latency is the receive time
 minus the send time stamped in the datagram (both on this machine's clock).
 """
 
@@ -59,7 +60,8 @@ class Listener:
         self.address = self.sock.getsockname()
         self.stats = ListenStats()
         self.last: native.NativeDatagram | None = None
-        self._next_seq: int | None = None
+        self._next_seq: dict[int, int] = {}  #: per actor (native, MXTP): each counts its own
+        self.actors: set[int] = set()
 
     def poll(self, timeout_s: float = 0.0) -> int:
         """Take every datagram waiting (after up to ``timeout_s`` for the first)."""
@@ -77,7 +79,7 @@ class Listener:
     def feed(self, data: bytes, now_s: float, wall_us: int) -> None:
         st = self.stats
         try:
-            seq, flags, sent_us = self._decode(data)
+            seq, flags, sent_us, actor = self._decode(data)
         except ValueError as e:  # NativeError is a ValueError too
             st.invalid += 1
             st.last_error = str(e)
@@ -85,29 +87,31 @@ class Listener:
         st.received += 1
         st.first_s = now_s if st.first_s is None else st.first_s
         st.last_s = now_s
+        self.actors.add(actor)
         if seq is not None:
-            if self._next_seq is not None:
-                gap = (seq - self._next_seq) & 0xFFFFFFFF
+            expected = self._next_seq.get(actor)
+            if expected is not None:
+                gap = (seq - expected) & 0xFFFFFFFF
                 if gap < 0x80000000:
                     st.lost += gap
                 else:
                     st.reordered += 1
-            self._next_seq = (seq + 1) & 0xFFFFFFFF
+            self._next_seq[actor] = (seq + 1) & 0xFFFFFFFF
         st.calibrated += bool(flags & native.FLAG_CALIBRATED)
         if sent_us is not None:
             st.latency_us.append(wall_us - sent_us)
 
-    def _decode(self, data: bytes) -> tuple[int | None, int, int | None]:
-        """(sequence or None, flags, send time µs or None); ValueError if invalid."""
+    def _decode(self, data: bytes) -> tuple[int | None, int, int | None, int]:
+        """(sequence or None, flags, send time µs or None, actor); ValueError if invalid."""
         if self.format == "native":
             d = native.decode(data)
             self.last = d
-            return d.seq, d.flags, d.host_time_us
+            return d.seq, d.flags, d.host_time_us, d.actor
         if self.format == "mxtp":
             head, _, quat = mxtp.decode(data)
             if not np.allclose(np.linalg.norm(quat, axis=1), 1, atol=1e-4):
                 raise ValueError("MXTP quaternion not of unit length")
-            return int(head["sample"]), native.FLAG_CALIBRATED, None
+            return int(head["sample"]), native.FLAG_CALIBRATED, None, int(head["character"])
         msgs = vmc.parse_bundle(data)
         names = [m[1][0] for m in msgs if m[0] == "/VMC/Ext/Bone/Pos"]
         if len(names) != len(vmc.BONES) or msgs[0][0] != "/VMC/Ext/T":
@@ -115,7 +119,7 @@ class Listener:
         for addr, args in msgs:
             if addr == "/VMC/Ext/Bone/Pos":
                 self.bones[str(args[0])] = [float(a) for a in args[1:]]  # type: ignore[arg-type]
-        return None, native.FLAG_CALIBRATED, None
+        return None, native.FLAG_CALIBRATED, None, 0
 
     def close(self) -> None:
         self.sock.close()

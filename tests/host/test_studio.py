@@ -204,3 +204,19 @@ def test_the_actor_is_in_the_metrics_and_the_datagrams() -> None:
 
     head, _, _ = mxtp.decode(mxtp.encode(pose, 1, 0, BodyModel.from_height(1.75), actor=3))
     assert head["character"] == 3
+
+
+@pytest.mark.realtime
+def test_the_demo_runs_several_suits_each_with_its_actor() -> None:
+    r = subprocess.run([sys.executable, "-m", "suitlink", "demo", "--suits", "2", "--duration",
+                        "6", "--web", "none"], capture_output=True, text=True, timeout=90,
+                       check=False)
+    assert r.returncode == 0, r.stderr
+    final = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(final["suits"]) == {"actor1", "actor2"}
+    for actor, entry in final["suits"].items():
+        st = entry["status"]
+        assert st["actor"] == actor and st["actor_id"] == entry["id"]
+        assert st["state"] == "streaming" and st["decoder"]["seq_lost"] == 0
+    assert final["udp"]["received"] > 100 and final["udp"]["invalid"] == 0
+    assert final["udp"]["lost"] == 0  # two actors on one port: each counted on its own
