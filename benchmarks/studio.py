@@ -1,8 +1,9 @@
 """How many suits one machine sustains, and the LSL path beside the native UDP path.
 
 For 1, 2, 3 suits (``--suits``), each a `suitlink emulate` at 17 x 240 Hz and a daemon under
-`suitlink studio` with every output on (native UDP, VMC and MXTP to local sockets, LSL, a BVH
-and a pose-take recording, the live view's server): per suit, frames, frames lost, poses
+`suitlink studio` with every output on (native UDP, VMC and MXTP to local sockets at 60
+datagrams a second, the rate an avatar is drawn at; LSL at the full sample rate; a BVH and a
+pose-take recording; the live view's server): per suit, frames, frames lost, poses
 skipped (the daemon posing only the newest of a backlog) and the daemon's latency p99. A count
 of suits is sustained when every suit lost nothing and skipped nothing.
 
@@ -66,7 +67,7 @@ lsl = true
 udp = ["127.0.0.1:{native_port}"]
 vmc = ["127.0.0.1:{vmc_port}"]
 mxtp = ["127.0.0.1:{mxtp_port}"]
-udp_rate = {RATE}
+udp_rate = 60
 web = "127.0.0.1:0"
 record_dir = "{work / 'takes'}"
 {suits}''')
@@ -86,6 +87,14 @@ record_dir = "{work / 'takes'}"
         for k in range(n):  # start the recordings: every output on
             for kind in ("bvh", "poses"):
                 _ctl(work / "run" / f"actor{k}.sock", f"record start {kind}")
+        for sock in sinks:  # what queued while the recordings were started is not measured
+            try:
+                while sock.recv(4096):
+                    pass
+            except BlockingIOError:
+                pass
+        if inlet is not None:
+            inlet.pull_chunk(timeout=0.0, max_samples=100000)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if inlet is not None:

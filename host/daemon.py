@@ -250,7 +250,11 @@ class Daemon:
             self.control.poll(now)
         if self.web is not None:
             self._poll_web(now)
-        events = self.reader.poll(now, read_timeout_s)
+        origin = self.clock() - now  # the daemon's clock on the caller's scale
+        if isinstance(self.reader, LinkReader):
+            events = self.reader.poll(now, read_timeout_s, clock=lambda: self.clock() - origin)
+        else:
+            events = self.reader.poll(now, read_timeout_s)
         if events:
             self.handle(events, now, self.clock())
 

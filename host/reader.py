@@ -105,8 +105,14 @@ class LinkReader:
 
     # -- the one entry point ---------------------------------------------------------------------
 
-    def poll(self, now: float, read_timeout_s: float = 0.005) -> list[HostEvent]:
-        """(Re)connect if due, write what the session has to send, read, run the session."""
+    def poll(self, now: float, read_timeout_s: float = 0.005,
+             clock: Callable[[], float] | None = None) -> list[HostEvent]:
+        """(Re)connect if due, write what the session has to send, read, run the session.
+
+        ``clock`` (on ``now``'s scale) reads the time again once the read returns: the bytes
+        arrived then, not when the wait began, and TIME_SYNC's t4 must say so (an early t4
+        shortens the round trip seen, and the best round trips, which the clock fit keeps, would
+        be the most wrong)."""
         events: list[HostEvent] = []
         if self.link is None:
             if now < self._retry_at:
@@ -122,6 +128,8 @@ class LinkReader:
             data = link.read(65536, timeout_s=read_timeout_s)
         except LinkError as e:
             return [*events, self._lost(now, f"link error: {e}")]
+        if clock is not None and data:
+            now = clock()
         self.record(now, data, ROUTER)
         got = self.session.receive_data(data, now) + self.session.tick(now)
         for ev in got:
