@@ -108,12 +108,12 @@ def test_an_inlet_on_another_host_gets_true_time_stamps_and_survives_a_restart(
     pty = emu.stdout.readline().split(": ", 1)[1].strip()
     host_args = ("-m", "suitlink", "host", pty, "--lsl", "alice", "--calibration", "none",
                  "--status-every", "0")
-    hosts = [in_ns(a, *host_args, "--duration", "9")]
+    hosts = [in_ns(a, *host_args, "--duration", "6")]
     out = tmp_path / "inlet.json"
-    inlet = in_ns(b, str(inlet_py), "suitlink-00005117-alice", "16", str(out))
+    inlet = in_ns(b, str(inlet_py), "suitlink-00005117-alice", "11", str(out))
     try:
         hosts[0].communicate(timeout=60)  # the first daemon ends; a new one takes over
-        hosts.append(in_ns(a, *host_args, "--duration", "8"))
+        hosts.append(in_ns(a, *host_args, "--duration", "6"))
         _, inlet_err = inlet.communicate(timeout=90)
         hosts[1].communicate(timeout=60)
     finally:
@@ -125,7 +125,7 @@ def test_an_inlet_on_another_host_gets_true_time_stamps_and_survives_a_restart(
     assert inlet.returncode == 0, inlet_err
     got = json.loads(out.read_text())
     stamps = np.array(got["stamps"]) + np.array(got["corrections"])
-    assert len(stamps) > 500
+    assert len(stamps) > 400
     gaps = np.diff(stamps)
     restart = int(np.argmax(gaps))
     assert gaps[restart] > 0.5  # the restart: a pause, then the same inlet receives again

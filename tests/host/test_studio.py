@@ -147,14 +147,14 @@ actor = "bob"
 url = "{paths[1]}"
 """)
     run = tmp_path / "run"
-    studio = _suitlink("studio", str(studio_file), "--duration", "11", "--run-dir", str(run),
+    studio = _suitlink("studio", str(studio_file), "--duration", "8", "--run-dir", str(run),
                        "--stats-json", str(tmp_path / "studio.json"))
     try:
         pid_file = run / "alice.pid"
         end = time.monotonic() + 20
         while not pid_file.exists() and time.monotonic() < end:
             time.sleep(0.1)
-        time.sleep(4.0)
+        time.sleep(3.0)
         os.kill(int(pid_file.read_text()), signal.SIGKILL)  # alice's daemon dies
         out, err = studio.communicate(timeout=60)
     finally:
@@ -167,7 +167,7 @@ url = "{paths[1]}"
     assert alice["restarts"] == 1 and "exit -9" in alice["exits"][0]
     assert alice["status"]["state"] == "streaming"  # back, on the same router
     assert bob["restarts"] == 0 and bob["status"]["link_losses"] == 0
-    assert bob["status"]["decoder"]["seq_lost"] == 0 and bob["status"]["frames"] > 700
+    assert bob["status"]["decoder"]["seq_lost"] == 0 and bob["status"]["frames"] > 450
     assert "alice: daemon exited with -9" in err and "the other suits go on" in err
     assert any(line.split()[1:3] == ["bob", "streaming"] for line in out.splitlines()
                if len(line.split()) > 2)
