@@ -169,9 +169,12 @@ def test_conformance_passes_and_each_misbehaviour_fails_its_check_by_name(image)
 
 
 def test_the_daemon_streams_from_the_firmware_without_losing_a_frame(image) -> None:  # type: ignore[no-untyped-def]
-    # 17 x 240 Hz here; benchmarks/firmware.py runs 100 and 240 Hz for minutes
+    # 17 x 240 Hz here; benchmarks/firmware.py runs 100 and 240 Hz for minutes on a pty. Here
+    # the link is TCP: a pty's few kilobytes of buffer lose bytes whenever the daemon is held
+    # up for 50 ms, which the rest of the suite running beside this test can do
     rate = 240
-    emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk")
+    emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk", "--tcp",
+                    "127.0.0.1:0")
     assert emu.stdout is not None
     path = emu.stdout.readline().split(": ", 1)[1].strip()
     seconds = 7.0
