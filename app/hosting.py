@@ -9,6 +9,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,7 @@ from .transport import LinkError, PtyEndpoint
 
 if TYPE_CHECKING:
     from .host.dispatch import Listener as PoseListener
+    from .host.studio import Studio
 
 __all__ = ["run_demo", "run_host", "run_listen", "run_replay"]
 
@@ -378,7 +380,7 @@ def run_studio(path: Path, duration: float | None, stats_json: Path | None,
     """Supervise one daemon per suit until the duration, SIGINT or SIGTERM."""
     import tempfile
 
-    from .host.studio import Studio, StudioError, load_studio, status_line
+    from .host.studio import Studio, StudioError, load_studio
 
     try:
         studio_cfg, suits = load_studio(path)
@@ -394,20 +396,8 @@ def run_studio(path: Path, duration: float | None, stats_json: Path | None,
     print(f"studio: {len(suits)} suits ({', '.join(s.actor for s in suits)}); daemons' "
           f"configs, logs and control sockets in {folder}", flush=True)
     stop = _stop_on_signals()
-    next_status = status_every
     try:
-        while not stop.is_set():
-            now = time.monotonic() - start
-            if duration is not None and now >= duration:
-                break
-            for line in studio.poll():
-                print(f"{now:6.1f}s {line}", file=sys.stderr, flush=True)
-            if status_every and now >= next_status:
-                next_status += status_every
-                for actor, entry in studio.ask_status().items():
-                    print(f"{now:6.1f}s {status_line(actor, entry)}", flush=True)
-            stop.wait(0.1)
-        final = studio.ask_status()
+        final = _supervise(studio, stop, start, duration, status_every, lambda: stop.wait(0.1))
     finally:
         studio.stop()
     print(json.dumps({"suits": final}, default=str), flush=True)
@@ -423,7 +413,7 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
     datagrams to one listener (the actor id tells them apart)."""
     import tempfile
 
-    from .host.studio import Studio, Suit, status_line
+    from .host.studio import Studio, Suit
 
     try:
         source = motion_source(motion)
@@ -458,26 +448,17 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
           f"{', '.join(ep.path for ep in endpoints)}; a daemon per suit (logs in {folder}); "
           f"native UDP to {listener.address[0]}:{listener.address[1]}", flush=True)
     shown: set[str] = set()
-    next_view = 1.0
+
+    def live_views() -> None:  # each daemon's live view, once its log says where
+        for s in suits:
+            if s.actor not in shown:
+                for line in _log_lines(folder / f"{s.actor}.log"):
+                    if line.startswith("live view: "):
+                        print(f"{s.actor} {line}", flush=True)
+                        shown.add(s.actor)
     try:
-        while not stop.is_set():
-            now = time.monotonic() - start
-            if duration is not None and now >= duration:
-                break
-            for line in studio.poll():
-                print(f"{now:5.1f}s {line}", file=sys.stderr, flush=True)
-            listener.poll(0.05)
-            for s in suits:  # each daemon's live view, once it says where
-                if s.actor not in shown:
-                    for line in _log_lines(folder / f"{s.actor}.log"):
-                        if line.startswith("live view: "):
-                            print(f"{s.actor} {line}", flush=True)
-                            shown.add(s.actor)
-            if now >= next_view:
-                next_view += 1.0
-                for actor, entry in studio.ask_status(0.2).items():
-                    print(f"{now:5.1f}s {status_line(actor, entry)}", flush=True)
-        final = studio.ask_status()
+        final = _supervise(studio, stop, start, duration, 1.0, lambda: listener.poll(0.05),
+                           live_views)
     finally:
         studio.stop()
         stop.set()
@@ -489,6 +470,31 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
         listener.close()
     print(json.dumps({"suits": final, "udp": udp}, default=str), flush=True)
     return 0 if all((e.get("status") or {}).get("poses", 0) > 0 for e in final.values()) else 1
+
+
+def _supervise(studio: Studio, stop: threading.Event, start: float, duration: float | None,
+               status_every: float, wait: Callable[[], object],
+               on_status: Callable[[], None] | None = None) -> dict[str, Any]:
+    """The studio's loop (``suitlink studio``, ``demo --suits``): start and restart daemons,
+    a status line per actor every ``status_every`` s, ``wait`` between turns; returns the
+    final status of every suit."""
+    from .host.studio import status_line
+
+    next_status = status_every
+    while not stop.is_set():
+        now = time.monotonic() - start
+        if duration is not None and now >= duration:
+            break
+        for line in studio.poll():
+            print(f"{now:6.1f}s {line}", file=sys.stderr, flush=True)
+        if status_every and now >= next_status:
+            next_status += status_every
+            if on_status is not None:
+                on_status()
+            for actor, entry in studio.ask_status(0.5).items():
+                print(f"{now:6.1f}s {status_line(actor, entry)}", flush=True)
+        wait()
+    return studio.ask_status()
 
 
 def _log_lines(path: Path) -> list[str]:

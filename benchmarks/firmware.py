@@ -45,11 +45,16 @@ def sizes(result: dict[str, object]) -> None:
             size = image_size(build(Path(d) / f"b{k}", extra_cflags=flags))
             rows[name] = {"text": size.text, "data": size.data, "bss": size.bss,
                           "flash": size.flash, "ram": size.ram}
+    nm = subprocess.run(["arm-none-eabi-nm", "-S", "-t", "d", str(build())], capture_output=True,
+                        text=True, check=True).stdout.split()
+    router_b = int(nm[nm.index("router") - 2]) if "router" in nm else None  # the sl_router
     result["size"] = rows
+    result["router_struct_bytes"] = router_b
     print("Image size (arm-none-eabi-size; RAM includes the 8 KiB stack)")
     print(f"{'build':18s}{'flash B':>10s}{'RAM B':>10s}")
     for name, r in rows.items():
         print(f"{name:18s}{r['flash']:>10,}{r['ram']:>10,}")
+    print(f"of the RAM, the router's state (sl_router): {router_b:,} B")
 
 
 def cost(result: dict[str, object], seconds: float) -> None:

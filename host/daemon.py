@@ -392,8 +392,7 @@ class Daemon:
                              "command": req.line, "reply": body})
         if now - self._web_status_at >= 0.25:
             self._web_status_at = now
-            hub.publish_status(json.dumps({"t": "status", "at_s": now, **self.status()},
-                                          default=_jsonable))
+            hub.publish_status(json.dumps({"t": "status", "at_s": now, **self.status()}))
 
     # -- what the control language acts on -------------------------------------------------------
 
@@ -637,11 +636,3 @@ class Daemon:
             self.web = None
         self.dispatcher.close()
 
-
-def _jsonable(x: object) -> object:
-    """numpy scalars and arrays in the status, for json.dumps."""
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)

@@ -220,7 +220,7 @@ class WebHub:
                 self._encoded = (version, message)
         return message
 
-    def wait(self, ident: int, timeout_s: float) -> None:
+    def wait(self, timeout_s: float) -> None:
         """Sleep until something is published for anyone, or the timeout."""
         with self._cond:
             self._cond.wait(timeout_s)
@@ -400,7 +400,7 @@ class WebServer:
                                         "error": "requests are JSON text"}))
                     continue
                 if not msgs:
-                    self.hub.wait(ident, wait if wait > 0 else 0.05)
+                    self.hub.wait(wait if wait > 0 else 0.05)
         except ConnectionClosed:
             return
         finally:

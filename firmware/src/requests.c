@@ -84,12 +84,6 @@ int fw_is_request(uint8_t type)
     return type >= SL_HELLO && type <= SL_GET_STATUS;
 }
 
-int fw_is_known(uint8_t type)
-{
-    return fw_is_request(type) || (type >= SL_DEVICE_INFO && type <= SL_CALIBRATION_RESULT) ||
-           type == SL_RAW_FRAME || type == SL_ORIENTATION_FRAME;
-}
-
 fw_verdict fw_parse_request(uint8_t type, const uint8_t *p, size_t n, int allow_trailing,
                             fw_request *req)
 {

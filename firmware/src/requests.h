@@ -35,8 +35,6 @@ typedef struct {
 
 /* A request type (host to device, HEARTBEAT included). */
 int fw_is_request(uint8_t type);
-/* Any type the catalogue defines. */
-int fw_is_known(uint8_t type);
 fw_verdict fw_parse_request(uint8_t type, const uint8_t *payload, size_t n, int allow_trailing,
                             fw_request *req);
 

@@ -389,7 +389,7 @@ static void handle(sl_router *r, const sl_header *h, const uint8_t *payload, siz
     fw_request q;
     fw_verdict v;
     if (h->flags & SL_FLAG_RESPONSE) return; /* replies from the host are not requests */
-    if (!fw_is_known(t) || !fw_is_request(t)) {
+    if (!fw_is_request(t)) { /* unknown, or a device-to-host type: not a request */
         nack(r, t, SL_NACK_UNKNOWN_MESSAGE, ref, 255);
         return;
     }

@@ -82,8 +82,8 @@ def test_the_firmwares_quaternions_are_the_fixed_twins_bit_for_bit_on_a_bvh_take
     counts = _walk_counts(n)
     radio = ReplayRadio(RouterConfig(), counts)
     with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
-        h = _stream(fr, 3, lambda h: radio.taken_index >= n - 1 and sum(
-            isinstance(f.message, OrientationFrame) for f in h.frames) >= n)
+        h = _stream(fr, 3, lambda h: radio.taken_index >= n - 1 and
+                    len(_by_sample(h, radio, OrientationFrame)) >= n)
     raw, ori = _by_sample(h, radio, RawFrame), _by_sample(h, radio, OrientationFrame)
     assert sorted(raw) == sorted(ori) == list(range(n))
     twins = [EkfFixed(N, native=False)] + ([EkfFixed(N, native=True)] if core else [])

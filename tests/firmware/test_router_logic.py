@@ -115,15 +115,18 @@ class Bench:
                 self.taken.append(p)
         return self.decoder.feed(out)
 
-    def run(self, periods: int, make, step_us: int = 1000) -> list:  # type: ignore[no-untyped-def,type-arg]
+    def run(self, periods: int, make, step_us: int = 1000, dt_us: int = 0,  # type: ignore[no-untyped-def]
+            no_mag: bool = False) -> list:  # type: ignore[type-arg]
         """Feed ``make(index)`` -> (counts, link, status) ahead of the scheduler for about
-        ``periods`` periods, advancing the clock by ``step_us``."""
+        ``periods`` periods, advancing the clock by ``step_us``; ``dt_us`` and ``no_mag`` go in
+        every SAMPLES packet (the sensors' own period, no magnetometer reading)."""
         got = []
         end = self.t + periods * 1_000_000 // self.rate
         while self.t < end:
             while self.index - len(self.taken) < 4:
                 counts, link, status = make(self.index)
-                self.r.radio(samples(self.epoch, self.index, counts, link, status), self.t)
+                self.r.radio(samples(self.epoch, self.index, counts, link, status, dt_us,
+                                     no_mag), self.t)
                 self.index += 1
             if self.t - self.last_heartbeat >= 500_000:  # a host keeps the session alive
                 self.last_heartbeat = self.t
@@ -371,20 +374,7 @@ def test_the_shipped_filter_vectors_through_the_router() -> None:
         mags = [s["in"]["mag"] is not None for s in steps]
         assert len(set(mags)) == 1
         # the scenario's period and magnetometer presence travel in the SAMPLES packet
-        index = 0
-        got = []
-        while index < len(steps):
-            while index - len(b.taken) < 4 and index < len(steps):
-                c, link, _ = make(index)
-                b.r.radio(samples(b.epoch, index, c, link, None, sc["dt_us"], not mags[0]), b.t)
-                index += 1
-            b.r.advance(b.t)
-            got += b.pump()
-            b.t += 1000
-        for _ in range(100):
-            b.r.advance(b.t)
-            got += b.pump()
-            b.t += 1000
+        got = b.run(len(steps) + 10, make, dt_us=sc["dt_us"], no_mag=not mags[0])
         ori = [f.message for f in got if isinstance(f.message, OrientationFrame)]
         assert len(ori) >= len(steps), sc["name"]
         for k, step in enumerate(steps):

@@ -159,7 +159,9 @@ def test_the_page_and_its_files_are_served_and_nothing_else(server) -> None:  # 
     assert headers["X-Frame-Options"] == "DENY"
     code, headers, body = _get(base + "/vendor/three.module.js")
     assert code == 200 and headers["Content-Type"].startswith("text/javascript")
-    assert b"REVISION" in (STATIC_DIR / "vendor" / "three.core.js").read_bytes()
+    assert body == (STATIC_DIR / "vendor" / "three.module.js").read_bytes()
+    code, _, body = _get(base + "/vendor/three.core.js")  # what three.module.js imports
+    assert code == 200 and b"REVISION" in body
     assert _get(base + "/../daemon.py")[0] == 404
     assert _get(base + "/nothing.js")[0] == 404
     # a DNS-rebound name pointing at loopback is not this server
