@@ -27,11 +27,13 @@ from .host.daemon import Daemon, DaemonConfig
 from .host.listen import Listener
 from .host.outputs import FORMATS, make_outputs, parse_address
 from .host.status import status_line
+from .host.web import WEB_TOKEN_ENV
 from .protocol.catalogue import OutputMode
 from .transport import LinkError, PtyEndpoint
 
 if TYPE_CHECKING:
     from .host.dispatch import Listener as PoseListener
+    from .host.floor import Floor
     from .host.studio import Studio
 
 __all__ = ["run_demo", "run_host", "run_listen", "run_replay"]
@@ -95,6 +97,7 @@ def _daemon_config(s: dict[str, Any]) -> DaemonConfig:
         euler_csv=_path(s["euler_csv"]), poses=_path(s["poses"]), control=_control(s["control"]),
         height_m=float(s["height"]), calibration_file=_calibration_file(s["calibration"]),
         start_calibration=s["calibrate"], web=_web(s["web"]),
+        web_token=os.environ.get(WEB_TOKEN_ENV) or None,
         record_dir=Path(str(s["record_dir"])),
         lsl_actor=None if s["lsl"] is None else (s["lsl"] or str(s["actor"])),
         actor=str(s["actor"]), actor_id=_actor_id(s["actor_id"]))
@@ -397,13 +400,32 @@ def run_studio(path: Path, duration: float | None, stats_json: Path | None,
           f"configs, logs and control sockets in {folder}", flush=True)
     stop = _stop_on_signals()
     try:
+        floor = _open_floor(studio, studio_cfg.get("web"))
+    except (OSError, ValueError) as e:
+        print(f"suitlink studio: the floor's live view: {e}", file=sys.stderr)
+        return 2
+    try:
         final = _supervise(studio, stop, start, duration, status_every, lambda: stop.wait(0.1))
     finally:
         studio.stop()
-    print(json.dumps({"suits": final}, default=str), flush=True)
+        floor_stats = floor.stats() if floor is not None else None
+        if floor is not None:
+            floor.close()
+    report = {"suits": final, "floor": floor_stats}
+    print(json.dumps(report, default=str), flush=True)
     if stats_json is not None:
-        stats_json.write_text(json.dumps({"suits": final}, indent=1, default=str))
+        stats_json.write_text(json.dumps(report, indent=1, default=str))
     return 0
+
+
+def _open_floor(studio: Studio, web: str | None) -> Floor | None:
+    """Every actor on one page, when the studio has a ``web`` address; says where."""
+    address = _web(web)
+    if address is None:
+        return None
+    floor = studio.floor(*address)
+    print(f"live view: {floor.url}", flush=True)
+    return floor
 
 
 def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int,
@@ -413,6 +435,7 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
     datagrams to one listener (the actor id tells them apart)."""
     import tempfile
 
+    from .host.floor import SPACING_M
     from .host.studio import Studio, Suit
 
     try:
@@ -440,27 +463,24 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
             "actor_id": k + 1, "udp": [f"{listener.address[0]}:{listener.address[1]}"],
             "record_dir": str(folder / f"actor{k + 1}")}
         if web_address is not None:
-            settings["web"] = f"{web_address[0]}:0"
-        suits.append(Suit(f"actor{k + 1}", k + 1, settings))
+            settings["web"] = "127.0.0.1:0"  # the floor relays it
+        suits.append(Suit(f"actor{k + 1}", k + 1, settings, floor=(SPACING_M * k, 0.0)))
     start = time.monotonic()
     studio = Studio(suits, folder, clock=lambda: time.monotonic() - start)
     print(f"{n} emulated routers ({motion}, {rate} Hz) on "
           f"{', '.join(ep.path for ep in endpoints)}; a daemon per suit (logs in {folder}); "
           f"native UDP to {listener.address[0]}:{listener.address[1]}", flush=True)
-    shown: set[str] = set()
-
-    def live_views() -> None:  # each daemon's live view, once its log says where
-        for s in suits:
-            if s.actor not in shown:
-                for line in _log_lines(folder / f"{s.actor}.log"):
-                    if line.startswith("live view: "):
-                        print(f"{s.actor} {line}", flush=True)
-                        shown.add(s.actor)
     try:
-        final = _supervise(studio, stop, start, duration, 1.0, lambda: listener.poll(0.05),
-                           live_views)
+        floor = _open_floor(studio, web)
+    except (OSError, ValueError) as e:
+        print(f"suitlink demo: the floor's live view: {e}", file=sys.stderr)
+        floor = None
+    try:
+        final = _supervise(studio, stop, start, duration, 1.0, lambda: listener.poll(0.05))
     finally:
         studio.stop()
+        if floor is not None:
+            floor.close()
         stop.set()
         for t in threads:
             t.join(timeout=5)
@@ -473,8 +493,7 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
 
 
 def _supervise(studio: Studio, stop: threading.Event, start: float, duration: float | None,
-               status_every: float, wait: Callable[[], object],
-               on_status: Callable[[], None] | None = None) -> dict[str, Any]:
+               status_every: float, wait: Callable[[], object]) -> dict[str, Any]:
     """The studio's loop (``suitlink studio``, ``demo --suits``): start and restart daemons,
     a status line per actor every ``status_every`` s, ``wait`` between turns; returns the
     final status of every suit."""
@@ -489,16 +508,7 @@ def _supervise(studio: Studio, stop: threading.Event, start: float, duration: fl
             print(f"{now:6.1f}s {line}", file=sys.stderr, flush=True)
         if status_every and now >= next_status:
             next_status += status_every
-            if on_status is not None:
-                on_status()
             for actor, entry in studio.ask_status(0.5).items():
                 print(f"{now:6.1f}s {status_line(actor, entry)}", flush=True)
         wait()
     return studio.ask_status()
-
-
-def _log_lines(path: Path) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError:
-        return []

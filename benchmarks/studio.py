@@ -3,7 +3,8 @@
 For 1, 2, 3 suits (``--suits``), each a `suitlink emulate` at 17 x 240 Hz and a daemon under
 `suitlink studio` with every output on (native UDP, VMC and MXTP to local sockets at 60
 datagrams a second, the rate an avatar is drawn at; LSL at the full sample rate; a BVH and a
-pose-take recording; the live view's server): per suit, frames, frames lost, poses
+pose-take recording; each daemon's live view relayed onto the studio's floor, which a page
+client reads): per suit, frames, frames lost, poses
 skipped (the daemon posing only the newest of a backlog) and the daemon's latency p99. A count
 of suits is sustained when every suit lost nothing and skipped nothing.
 
@@ -12,6 +13,8 @@ here: LSL's clock at the pull minus the sample's stamp, i.e. from the sample ins
 time-stamp error against the emulator's ground truth (each truth sample's instant on the host's
 monotonic clock, which LSL's clock is on Linux), and the native UDP path's latency over the same
 span (receipt minus the sample instant of the datagram's device time, by the same mapping).
+And the floor's page: poses a second per actor and the latency from a daemon's dispatch to the
+page, through the relay.
 
     python benchmarks/studio.py [--seconds 30] [--suits 1,2,3] [--json FILE]
 """
@@ -25,6 +28,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -74,8 +78,9 @@ record_dir = "{work / 'takes'}"
     stats = work / "studio.json"
     studio = subprocess.Popen([sys.executable, "-m", "suitlink", "studio", str(studio_file),
                                "--duration", str(seconds + 8), "--run-dir", str(work / "run"),
-                               "--stats-json", str(stats)], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE, text=True)
+                               "--stats-json", str(stats)], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
+    page = FloorPage(studio)
     lsl_lat: list[float] = []
     lsl_stamps: list[float] = []
     udp_lat: list[tuple[float, int]] = []  #: (receipt, the pose's device time)
@@ -95,6 +100,7 @@ record_dir = "{work / 'takes'}"
                 pass
         if inlet is not None:
             inlet.pull_chunk(timeout=0.0, max_samples=100000)
+        page.measure = True
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if inlet is not None:
@@ -116,8 +122,10 @@ record_dir = "{work / 'takes'}"
                         pass
                 except BlockingIOError:
                     pass
+        page.measure = False
         studio.wait(timeout=60)
     finally:
+        page.close()
         if studio.poll() is None:
             studio.send_signal(signal.SIGTERM)
             studio.wait(timeout=30)
@@ -145,12 +153,69 @@ record_dir = "{work / 'takes'}"
         row["lsl_latency_p99_ms"] = float(np.percentile(lsl_lat, 99)) * 1e3
         row["lsl_stamp_error"] = _stamp_error(np.array(lsl_stamps), work / "truth0.npz",
                                               summaries[0])
+    row["floor"] = page.summary(seconds)
     if udp_lat:  # from the sample instant (the truth's clock mapping) to receipt, as for LSL
         got = np.array(udp_lat)
         lat = got[:, 0] - (summaries[0]["started_monotonic_s"] + got[:, 1] / 1e6)
         row["udp_latency_p50_ms"] = float(np.percentile(lat, 50)) * 1e3
         row["udp_latency_p99_ms"] = float(np.percentile(lat, 99)) * 1e3
     return row
+
+
+class FloorPage:
+    """The studio's floor read as a page reads it (a WebSocket client on a thread of its own):
+    poses a second per actor and the latency from the daemon's dispatch to the page."""
+
+    def __init__(self, studio: subprocess.Popen[str]) -> None:
+        assert studio.stdout is not None
+        self.stdout = studio.stdout
+        self.measure = False
+        self.poses: dict[str, int] = {}
+        self.latency_ms: list[float] = []
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from websockets.exceptions import WebSocketException
+        from websockets.sync.client import connect
+        from websockets.typing import Origin
+
+        url = None
+        for line in self.stdout:
+            if line.startswith("live view: "):
+                url = line.split(": ", 1)[1].strip()
+                break
+        if url is None:
+            self.error = "the studio printed no live view"
+            return
+        host = url.split("/")[2]
+        try:
+            with connect(f"ws://{host}/ws", origin=Origin(f"http://{host}"), proxy=None,
+                         compression=None) as ws:
+                while not self._stop.is_set():
+                    try:
+                        text = ws.recv(timeout=0.1)
+                    except TimeoutError:
+                        continue
+                    if self.measure and isinstance(text, str) and text.startswith('{"t":"pose"'):
+                        m = json.loads(text)
+                        self.latency_ms.append(time.time() * 1e3 - m["wall_us"] / 1e3)
+                        self.poses[m["actor"]] = self.poses.get(m["actor"], 0) + 1
+        except (OSError, WebSocketException) as e:
+            self.error = str(e)
+
+    def summary(self, seconds: float) -> dict[str, object]:
+        lat = self.latency_ms
+        return {"poses_per_s": {a: n / seconds for a, n in sorted(self.poses.items())},
+                "latency_p50_ms": float(np.percentile(lat, 50)) if lat else None,
+                "latency_p99_ms": float(np.percentile(lat, 99)) if lat else None,
+                "error": self.error}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 def _stamp_error(stamps: np.ndarray, truth: Path, summary: dict) -> dict[str, float]:  # type: ignore[type-arg]
@@ -205,6 +270,12 @@ def main() -> int:
               f"{se.get('p99_ms', float('nan')):.3f} ms ({se.get('samples', 0)} samples); "
               f"native UDP latency p50 {row.get('udp_latency_p50_ms', float('nan')):.2f} ms, "
               f"p99 {row.get('udp_latency_p99_ms', float('nan')):.2f} ms", flush=True)
+        fl = row["floor"]
+        rates = ", ".join(f"{a} {r:.1f}" for a, r in fl["poses_per_s"].items())  # type: ignore[index]
+        print(f"   the floor's page: poses/s {rates or 'none'}; dispatch -> page p50 "
+              f"{fl['latency_p50_ms'] or float('nan'):.2f} ms, p99 "  # type: ignore[index]
+              f"{fl['latency_p99_ms'] or float('nan'):.2f} ms"  # type: ignore[index]
+              + (f" ({fl['error']})" if fl["error"] else ""), flush=True)  # type: ignore[index]
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

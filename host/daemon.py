@@ -98,6 +98,7 @@ class DaemonConfig:
     control_max_clients: int = 16
     web: tuple[str, int] | None = None  #: the live view's address (host, port; port 0: any free)
     web_max_pose_hz: float = 120.0  #: poses a second to each page, at most
+    web_token: str | None = None  #: the live view's token (None: a new one each run)
     lsl_actor: str | None = None  #: an LSL outlet (type MoCap) for this actor, or none
     actor: str = "suit"  #: who wears the suit: in the status, the metrics, recordings' names
     actor_id: int = 0  #: the studio's number for the actor, in native and MXTP datagrams
@@ -180,7 +181,7 @@ class Daemon:
         self.web_listener: WebListener | None = None
         self._web_status_at = -1e9
         if config.web is not None:
-            hub = WebHub(new_token(), max_pose_hz=config.web_max_pose_hz)
+            hub = WebHub(config.web_token or new_token(), max_pose_hz=config.web_max_pose_hz)
             self.web = WebServer(hub, *config.web, clock=self.clock)
             self.web_listener = WebListener(hub, lambda: self.pipeline.model)
             self.dispatcher.add(self.web_listener)

@@ -29,9 +29,14 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .config import KEYS, ConfigError
+from .floor import SPACING_M
+from .web import WEB_TOKEN_ENV, new_token
+
+if TYPE_CHECKING:
+    from .floor import Floor
 
 __all__ = ["Studio", "StudioError", "Suit", "load_studio"]
 
@@ -57,6 +62,8 @@ class Suit:
     exits: list[str] = field(default_factory=list)
     last_status: dict[str, Any] | None = None
     core: int | None = None
+    floor: tuple[float, float] = (0.0, 0.0)  #: where the actor stands on the floor, east/north m
+    web_token: str | None = None  #: its live view's token, when the floor relays it
 
 
 def load_studio(path: Path) -> tuple[dict[str, Any], list[Suit]]:
@@ -88,9 +95,16 @@ def load_studio(path: Path) -> tuple[dict[str, Any], list[Suit]]:
         seen.add(actor)
         if "url" not in raw:
             raise StudioError(f"{where} ({actor}): no url: which router is this suit's?")
-        settings = {k: v for k, v in studio.items() if k != "status_every"}
+        place = raw.get("floor", [SPACING_M * n, 0.0])
+        if not (isinstance(place, list) and len(place) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and abs(v) <= 1000 for v in place)):
+            raise StudioError(f"{where} ({actor}): floor must be [east, north] in metres")
+        settings = {k: v for k, v in studio.items() if k not in ("status_every", "web")}
+        if "web" in studio:  # the floor's address; each daemon serves on loopback for it
+            settings["web"] = "127.0.0.1:0"
         for key, value in raw.items():
-            if key == "actor":
+            if key in ("actor", "floor"):
                 continue
             if key not in allowed:
                 raise StudioError(f"{where} ({actor}): unknown key {key!r}")
@@ -102,7 +116,8 @@ def load_studio(path: Path) -> tuple[dict[str, Any], list[Suit]]:
         elif settings.get("lsl") is False:
             settings.pop("lsl")
         settings["record_dir"] = str(Path(str(settings.get("record_dir", "."))) / actor)
-        suits.append(Suit(actor, n + 1, settings))
+        suits.append(Suit(actor, n + 1, settings,
+                          floor=(float(place[0]), float(place[1]))))
     return studio, suits
 
 
@@ -122,10 +137,13 @@ Starter = Callable[[Suit, Path], Any]
 def start_daemon(suit: Suit, config: Path) -> subprocess.Popen[bytes]:
     """A ``suitlink host`` for the suit, pinned to its core where there are several; what it
     says goes to ``ACTOR.log`` beside its config (appended across restarts)."""
+    env = dict(os.environ)
+    if suit.web_token is not None:
+        env[WEB_TOKEN_ENV] = suit.web_token
     with config.with_suffix(".log").open("ab") as log:
         proc = subprocess.Popen([sys.executable, "-m", "suitlink", "host", "--config",
                                  str(config), "--status-every", "0"], stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=log)
+                                stdout=subprocess.DEVNULL, stderr=log, env=env)
     if suit.core is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(proc.pid, {suit.core})
@@ -150,6 +168,16 @@ class Studio:
                 s.core = cores[k % len(cores)]
         for s in suits:
             s.settings["control"] = f"unix:{self.control_path(s)}"
+            if s.settings.get("web") and s.web_token is None:
+                s.web_token = new_token()
+
+    def floor(self, host: str, port: int) -> Floor:
+        """The floor: every actor's live view on one page (each daemon must serve its own)."""
+        from .floor import Floor, control_locator
+
+        return Floor(host, port, [(s.actor, s.ident, s.floor,
+                                   control_locator(self.control_path(s), _ask), s.web_token)
+                                  for s in self.suits])
 
     def control_path(self, suit: Suit) -> Path:
         return self.run_dir / f"{suit.actor}.sock"

@@ -48,11 +48,14 @@ from ..fusion.skeleton import (
 from .commands import CommandError, parse
 from .pipeline import Pose
 
-__all__ = ["SCHEMA", "STATIC_DIR", "WebHub", "WebListener", "WebServer"]
+__all__ = ["SCHEMA", "STATIC_DIR", "WEB_TOKEN_ENV", "WebHub", "WebListener", "WebServer"]
 
 SCHEMA = 1
 STATIC_DIR = Path(__file__).resolve().with_name("web")
 MAX_REQUEST = 4096
+#: the environment variable a supervisor sets to give a daemon its live view's token (the
+#: studio's floor relays the daemon's page and needs it)
+WEB_TOKEN_ENV = "SUITLINK_WEB_TOKEN"
 #: the page loads only its own files (the import map is the one inline script), talks only to
 #: its own socket, and may not be framed by another site
 CSP = ("default-src 'self'; connect-src 'self'; img-src 'self' data:; frame-ancestors 'none'; "
@@ -60,14 +63,35 @@ CSP = ("default-src 'self'; connect-src 'self'; img-src 'self' data:; frame-ance
 
 
 @dataclass
+class Channel:
+    """One suit's newest pose, truth and status (a daemon's hub has one; the studio's floor one
+    per actor)."""
+
+    pose: str | Callable[[], str] | None = None
+    pose_version: int = 0
+    encoded: tuple[int, str] = (0, "")  #: the newest pose, encoded once for all pages
+    truth: str | Callable[[], str] | None = None  #: the emulator's truth, when it is known
+    truth_version: int = 0
+    status: str | None = None
+    status_version: int = 0
+
+
+@dataclass
+class Seen:
+    """What one page was last sent of one channel."""
+
+    pose_version: int = 0
+    status_version: int = 0
+    truth_version: int = 0
+    last_pose_s: float = -1e9
+
+
+@dataclass
 class ClientView:
     """What one page has been sent, and what is waiting for it."""
 
     ident: int
-    pose_version: int = 0  #: the newest pose this client was sent
-    status_version: int = 0
-    truth_version: int = 0
-    last_pose_s: float = -1e9
+    seen: dict[str, Seen] = field(default_factory=dict)
     poses_sent: int = 0
     poses_dropped: int = 0  #: poses published while this client was busy or rate-limited
     replies: deque[str] = field(default_factory=lambda: deque(maxlen=32))
@@ -80,25 +104,25 @@ class PageRequest:
     ident: Any
     line: str
     authorised: bool
+    actor: str = ""  #: the channel the request is for (the floor's pages name an actor)
 
 
 class WebHub:
     """The state between the daemon (publishing) and the pages (taking): thread-safe, never
-    blocking the publisher, time passed in by the caller."""
+    blocking the publisher, time passed in by the caller.
+
+    Everything published goes to a channel, ``""`` for a daemon's one suit; the studio's floor
+    (:mod:`.floor`) keeps a channel per actor, and then a request must name one of
+    ``actors``."""
 
     def __init__(self, token: str, *, max_pose_hz: float = 120.0, max_clients: int = 8,
-                 max_pending: int = 32) -> None:
+                 max_pending: int = 32, actors: list[dict[str, Any]] | None = None) -> None:
         self.token = token
         self.max_pose_hz = max_pose_hz
         self.max_clients = max_clients
+        self.actors = actors  #: the floor's actors (name, id, offset), told to every page
         self._cond = threading.Condition()
-        self._pose: str | Callable[[], str] | None = None
-        self._pose_version = 0
-        self._encoded: tuple[int, str] = (0, "")  #: the newest pose, encoded once for all pages
-        self._truth: Callable[[], str] | None = None  #: the emulator's truth, when it is known
-        self._truth_version = 0
-        self._status: str | None = None
-        self._status_version = 0
+        self._channels: dict[str, Channel] = {}
         self._clients: dict[int, ClientView] = {}
         self._next_id = 1
         self._requests: deque[PageRequest] = deque()
@@ -106,37 +130,49 @@ class WebHub:
         self.refused_clients = 0
         self.bad_requests = 0
 
+    def _channel(self, name: str) -> Channel:
+        ch = self._channels.get(name)
+        if ch is None:
+            ch = self._channels[name] = Channel()
+        return ch
+
     # -- the daemon's side ------------------------------------------------------------------------
 
-    def publish_pose(self, message: str | Callable[[], str]) -> None:
+    def publish_pose(self, message: str | Callable[[], str], channel: str = "") -> None:
         """The newest pose: its message, or a function that makes it (called on a page's
         thread, once, when a page first needs this pose: the daemon's thread never encodes)."""
         with self._cond:
-            self._pose = message
-            self._pose_version += 1
+            ch = self._channel(channel)
+            ch.pose = message
+            ch.pose_version += 1
             self._cond.notify_all()
 
-    def publish_truth(self, message: Callable[[], str]) -> None:
-        """The emulator's ground truth of the newest sample (a function making the message, as
-        for poses); pages get it with their next pose."""
+    def publish_truth(self, message: str | Callable[[], str], channel: str = "") -> None:
+        """The emulator's ground truth of the newest sample (a message or a function making
+        it, as for poses); pages get it with their next pose."""
         with self._cond:
-            self._truth = message
-            self._truth_version += 1
+            ch = self._channel(channel)
+            ch.truth = message
+            ch.truth_version += 1
 
-    def publish_status(self, message: str) -> None:
+    def publish_status(self, message: str, channel: str = "") -> None:
         with self._cond:
-            self._status = message
-            self._status_version += 1
+            ch = self._channel(channel)
+            ch.status = message
+            ch.status_version += 1
             self._cond.notify_all()
 
-    def take_requests(self) -> list[PageRequest]:
+    def take_requests(self, actor: str | None = None) -> list[PageRequest]:
+        """The pages' requests waiting (only those for ``actor``, when given)."""
         with self._cond:
-            out = list(self._requests)
-            self._requests.clear()
+            out = [r for r in self._requests if actor is None or r.actor == actor]
+            for r in out:
+                self._requests.remove(r)
             return out
 
     def answer(self, request: PageRequest, reply: dict[str, Any]) -> None:
-        msg = json.dumps({"t": "reply", "id": request.ident, **reply})
+        tag = {"actor": request.actor} if self.actors is not None else {}
+        msg = json.dumps({"t": "reply", "id": request.ident, **reply, **tag})
         with self._cond:
             c = self._clients.get(request.client)
             if c is not None:
@@ -160,64 +196,73 @@ class WebHub:
                 return None
             ident = self._next_id
             self._next_id += 1
-            self._clients[ident] = ClientView(ident, pose_version=self._pose_version)
+            self._clients[ident] = ClientView(ident, seen={
+                name: Seen(pose_version=ch.pose_version) for name, ch in self._channels.items()})
             return ident
 
     def disconnect(self, ident: int) -> None:
         with self._cond:
             self._clients.pop(ident, None)
 
+    def hello(self) -> str:
+        msg: dict[str, Any] = {"t": "hello", "schema": SCHEMA, "segments": list(SEGMENTS),
+                               "parents": [int(p) for p in PARENTS],
+                               "sensors": list(SENSOR_NAMES),
+                               "sensor_segments": [int(i) for i in SENSOR_SEGMENTS],
+                               "max_pose_hz": self.max_pose_hz}
+        if self.actors is not None:
+            msg["actors"] = self.actors
+        return json.dumps(msg)
+
     def due(self, ident: int, now_s: float) -> tuple[list[str], float]:
         """The messages to send this client now, and how long until it may get the next pose
         (0 when nothing newer is waiting: wait for a publish). Skipped poses are counted."""
+        poses: list[tuple[str, int, str | Callable[[], str]]] = []
+        truths: list[str | Callable[[], str]] = []
         with self._cond:
             c = self._clients[ident]
             out: list[str] = []
             if not c.hello_sent:
                 c.hello_sent = True
-                out.append(json.dumps({"t": "hello", "schema": SCHEMA,
-                                       "segments": list(SEGMENTS),
-                                       "parents": [int(p) for p in PARENTS],
-                                       "sensors": list(SENSOR_NAMES),
-                                       "sensor_segments": [int(i) for i in SENSOR_SEGMENTS],
-                                       "max_pose_hz": self.max_pose_hz}))
+                out.append(self.hello())
             while c.replies:
                 out.append(c.replies.popleft())
-            if self._status is not None and c.status_version != self._status_version:
-                c.status_version = self._status_version
-                out.append(self._status)
             wait = 0.0
-            source: tuple[int, str | Callable[[], str]] | None = None
-            truth: Callable[[], str] | None = None
-            if self._pose is not None and c.pose_version != self._pose_version:
-                gap = 1.0 / self.max_pose_hz - (now_s - c.last_pose_s)
-                if gap <= 0:
-                    c.poses_dropped += self._pose_version - c.pose_version - 1
-                    c.pose_version = self._pose_version
-                    c.last_pose_s = now_s
-                    c.poses_sent += 1
-                    source = (self._pose_version, self._pose)
-                    if self._truth is not None and c.truth_version != self._truth_version:
-                        c.truth_version = self._truth_version
-                        truth = self._truth
-                else:
-                    wait = gap
-        if source is not None:
-            out.append(self._encode(*source))
-            if truth is not None:
-                out.append(truth())
+            for name, ch in self._channels.items():
+                seen = c.seen.setdefault(name, Seen())
+                if ch.status is not None and seen.status_version != ch.status_version:
+                    seen.status_version = ch.status_version
+                    out.append(ch.status)
+                if ch.pose is None or seen.pose_version == ch.pose_version:
+                    continue
+                gap = 1.0 / self.max_pose_hz - (now_s - seen.last_pose_s)
+                if gap > 0:
+                    wait = gap if wait == 0 else min(wait, gap)
+                    continue
+                c.poses_dropped += ch.pose_version - seen.pose_version - 1
+                seen.pose_version = ch.pose_version
+                seen.last_pose_s = now_s
+                c.poses_sent += 1
+                poses.append((name, ch.pose_version, ch.pose))
+                if ch.truth is not None and seen.truth_version != ch.truth_version:
+                    seen.truth_version = ch.truth_version
+                    truths.append(ch.truth)
+        for name, version, source in poses:
+            out.append(self._encode(name, version, source))
+        out.extend(t if isinstance(t, str) else t() for t in truths)
         return out, wait
 
-    def _encode(self, version: int, source: str | Callable[[], str]) -> str:
+    def _encode(self, channel: str, version: int, source: str | Callable[[], str]) -> str:
         if isinstance(source, str):
             return source
         with self._cond:
-            if self._encoded[0] == version:
-                return self._encoded[1]
+            ch = self._channel(channel)
+            if ch.encoded[0] == version:
+                return ch.encoded[1]
         message = source()  # outside the lock: the publisher never waits for it
         with self._cond:
-            if version >= self._encoded[0]:
-                self._encoded = (version, message)
+            if version >= ch.encoded[0]:
+                ch.encoded = (version, message)
         return message
 
     def wait(self, timeout_s: float) -> None:
@@ -241,6 +286,13 @@ class WebHub:
             return refuse('expected {"id": ..., "command": "...", "token": "..."}',
                           msg.get("id") if isinstance(msg, dict) else None)
         req_id = msg.get("id")
+        actor = ""
+        if self.actors is not None:
+            names = [a["name"] for a in self.actors]
+            actor = msg.get("actor")  # type: ignore[assignment]
+            if actor not in names:
+                return refuse(f"which actor? a request on the studio's floor names one of "
+                              f"{names} (\"actor\": ...)", req_id)
         try:
             cmd = parse(msg["command"])
         except CommandError as e:
@@ -253,7 +305,8 @@ class WebHub:
         with self._cond:
             if len(self._requests) >= self._max_pending:
                 return refuse("busy: too many requests waiting", req_id)
-            self._requests.append(PageRequest(ident, req_id, msg["command"], authorised))
+            self._requests.append(PageRequest(ident, req_id, msg["command"], authorised,
+                                              actor))
         return None
 
 

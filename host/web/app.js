@@ -1,30 +1,45 @@
-// The live view's page: one WebSocket to the daemon, state.js to understand it, view3d.js to
-// draw the skeleton, the DOM for the rest. window.suitlink exposes the state for tests.
-import { applyMessage, createState, linkSummary, sensorRows, skeleton } from "./state.js";
+// The live view's page: one WebSocket to the daemon (or to the studio's floor, which relays
+// every actor's daemon), state.js to understand it, view3d.js to draw the skeletons, the DOM
+// for the rest. The panels and buttons are the selected actor's. window.suitlink exposes the
+// state for tests.
+import {
+  actorState, applyFloorMessage, createFloor, createState, isStudio, linkSummary, sensorRows,
+  skeleton,
+} from "./state.js";
 import { SkeletonView } from "./view3d.js";
 
-const state = createState();
+const floor = createFloor();
 const token = new URLSearchParams(location.hash.slice(1)).get("token");
 const view = new SkeletonView(document.getElementById("view"));
 let socket = null;
 let nextId = 1;
 const pending = new Map();
-// what the page saw when, for tests and for the curious: per sensor, the daemon's time of the
-// first pose without it and the page's time its row turned red
+// what the page saw when, for tests and for the curious: per sensor of the selected actor, the
+// daemon's time of the first pose without it and the page's time its row turned red
 const seen = { missingSinceWallMs: {}, redAtMs: {}, backAtMs: {} };
-window.suitlink = { state, view, requests: pending, seen };
+const empty = createState();
+function selected() {
+  return floor.selected == null ? empty : actorState(floor, floor.selected);
+}
+window.suitlink = {
+  floor, view, requests: pending, seen,
+  get state() { return selected(); }, // the selected actor's
+  select(name) { choose(name); },
+};
 
 function connect() {
   socket = new WebSocket(`ws://${location.host}/ws`);
-  socket.onopen = () => { state.connected = true; };
+  socket.onopen = () => { floor.connected = true; };
   socket.onclose = () => {
-    state.connected = false;
+    floor.connected = false;
+    for (const s of floor.states.values()) s.connected = false;
     setTimeout(connect, 1000); // the daemon restarted, or the network blinked
   };
   socket.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
-    applyMessage(state, msg, Date.now());
-    if (msg.t === "pose") {
+    applyFloorMessage(floor, msg, Date.now());
+    if (msg.t === "hello") showActors();
+    if (msg.t === "pose" && (isStudio(floor) ? msg.actor : "") === floor.selected) {
       msg.present.forEach((p, i) => {
         if (!p && seen.missingSinceWallMs[i] == null) seen.missingSinceWallMs[i] = msg.wall_us / 1000;
       });
@@ -38,14 +53,47 @@ function send(command) {
     return;
   }
   const id = nextId++;
-  pending.set(id, command);
-  socket.send(JSON.stringify({ id, command, token }));
-  document.getElementById("reply").textContent = `${command}: sent`;
+  const who = isStudio(floor) ? floor.selected : null;
+  pending.set(id, who ? `${who}: ${command}` : command);
+  socket.send(JSON.stringify(who ? { id, command, token, actor: who } : { id, command, token }));
+  document.getElementById("reply").textContent = `${pending.get(id)}: sent`;
+}
+
+// The studio's actors, one button each: the panels, the buttons and the camera are the
+// selected one's. A daemon's own page has no such row.
+function showActors() {
+  const nav = document.getElementById("actors");
+  nav.hidden = !isStudio(floor);
+  nav.innerHTML = "";
+  for (const a of floor.actors) {
+    if (!isStudio(floor)) break;
+    const b = document.createElement("button");
+    b.textContent = a.name;
+    b.dataset.actor = a.name;
+    b.addEventListener("click", () => choose(a.name));
+    nav.appendChild(b);
+  }
+  markSelected();
+}
+
+function markSelected() {
+  for (const b of document.querySelectorAll("#actors button")) {
+    const st = actorState(floor, b.dataset.actor).status;
+    b.className = `${b.dataset.actor === floor.selected ? "selected " : ""}` +
+      `${st && st.state === "streaming" ? "ok" : "off"}`;
+  }
+}
+
+function choose(name) {
+  if (!floor.states.has(name) && !floor.actors.some((a) => a.name === name)) return;
+  floor.selected = name;
+  for (const k of Object.keys(seen)) seen[k] = {};
+  shownStatus = shownReply = null;
+  markSelected();
 }
 
 document.getElementById("ghost").addEventListener("change", (ev) => {
-  view.showGhost = ev.target.checked;
-  if (view.ghost) view.ghost.visible = view.showGhost;
+  view.setGhostVisible(ev.target.checked);
 });
 
 for (const b of document.querySelectorAll("button[data-command]")) {
@@ -79,9 +127,10 @@ let shownReply = null;
 let shownStatus = null;
 
 function refreshPanels() {
+  const state = selected();
   const link = linkSummary(state);
   const badge = document.getElementById("link");
-  badge.textContent = link.state;
+  badge.textContent = (isStudio(floor) ? `${floor.selected}: ` : "") + link.state;
   badge.className = `badge ${link.state === "streaming" ? "ok" : state.connected ? "off" : "bad"}`;
   document.getElementById("calibration").textContent = link.calibration || "";
   document.getElementById("rates").textContent =
@@ -132,14 +181,21 @@ function refreshPanels() {
   return rows;
 }
 
-let drawnVersion = -1;
+const drawn = new Map(); // actor -> the pose version last drawn
+let followed = null;
 function frame() {
   const rows = refreshPanels();
-  if (state.poseVersion !== drawnVersion) {
-    drawnVersion = state.poseVersion;
-    view.update(skeleton(state), rows, state.sensorSegments);
-    if (state.truth) {
-      view.updateGhost(skeleton(state, "truth"));
+  if (isStudio(floor)) markSelected();
+  for (const a of floor.actors) {
+    const st = actorState(floor, a.name);
+    const follow = a.name === floor.selected;
+    if (st.poseVersion === drawn.get(a.name) && !(follow && followed !== a.name)) continue;
+    drawn.set(a.name, st.poseVersion);
+    if (follow) followed = a.name;
+    view.update(skeleton(st, "pose", a.offset), follow ? rows : sensorRows(st),
+      st.sensorSegments, a.name, follow);
+    if (st.truth) {
+      view.updateGhost(skeleton(st, "truth", a.offset), a.name, follow);
       document.getElementById("ghost-control").hidden = false;
     }
   }

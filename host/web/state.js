@@ -145,10 +145,12 @@ export function sensorRows(state) {
 
 // Joint positions of the newest pose (or of the emulator's truth) in three.js axes (x east,
 // y up, z south: ENU's north is three's -z), and the bones as (parent, child) index pairs.
-export function skeleton(state, which = "pose") {
+// offset: where the actor stands on the studio's floor, [east, north] metres.
+export function skeleton(state, which = "pose", offset = [0, 0]) {
   const msg = which === "truth" ? state.truth : state.pose;
   if (!msg) return null;
-  const joints = msg.joints.map(([e, n, u]) => [e, u, -n]);
+  const [oe, on] = offset;
+  const joints = msg.joints.map(([e, n, u]) => [e + oe, u, -(n + on)]);
   const bones = [];
   state.parents.forEach((p, i) => {
     if (p >= 0) bones.push([p, i]);
@@ -177,4 +179,44 @@ export function linkSummary(state) {
     driftPpm: clock ? clock.drift_ppm : null,
     pageLatencyP99: percentile(state.latencyMs, 99),
   };
+}
+
+// The floor: one state per actor. A daemon's own page has one actor, "" (its messages name
+// none); the studio's floor lists its actors in its hello and names one in every message.
+export function createFloor() {
+  return { hello: null, actors: [], states: new Map(), selected: null, connected: false };
+}
+
+export function actorState(floor, name) {
+  let s = floor.states.get(name);
+  if (!s) {
+    s = createState();
+    if (floor.hello) applyMessage(s, floor.hello, 0);
+    floor.states.set(name, s);
+    if (!floor.actors.some((a) => a.name === name)) {
+      floor.actors.push({ name, id: null, offset: [0, 0] });
+    }
+    if (floor.selected == null) floor.selected = name;
+  }
+  s.connected = floor.connected;
+  return s;
+}
+
+export function applyFloorMessage(floor, msg, nowMs) {
+  if (msg.t === "hello") {
+    floor.hello = msg;
+    floor.actors = (msg.actors || [{ name: "", id: null, offset: [0, 0] }])
+      .map((a) => ({ name: a.name, id: a.id ?? null, offset: a.offset || [0, 0] }));
+    for (const a of floor.actors) applyMessage(actorState(floor, a.name), msg, nowMs);
+    if (!floor.actors.some((a) => a.name === floor.selected)) floor.selected = floor.actors[0].name;
+    return floor;
+  }
+  // a daemon's own status names its actor too: only the floor routes by it
+  applyMessage(actorState(floor, isStudio(floor) ? msg.actor ?? "" : ""), msg, nowMs);
+  return floor;
+}
+
+// Whether this page is the studio's floor (its requests must name an actor).
+export function isStudio(floor) {
+  return Boolean(floor.hello && floor.hello.actors);
 }

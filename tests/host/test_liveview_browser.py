@@ -10,12 +10,14 @@ them)."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -33,33 +35,57 @@ SCREENSHOT = Path(tempfile.gettempdir()) / "suitlink-liveview.png"
 DROPPED = 6  # RIGHT_HAND's slot
 
 
-@needs_browser
-def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    demo = subprocess.Popen(
-        [sys.executable, "-m", "suitlink", "demo", "--duration", "40", "--motion",
-         "npose:4,walk:40", "--faults", f"dropout={DROPPED}:7-9"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+def _demo(cwd: Path, *args: str) -> tuple[subprocess.Popen[str], str, Path | None]:
+    """`suitlink demo ARGS`, its live view's address and (with --suits) its daemons' folder."""
+    demo = subprocess.Popen([sys.executable, "-m", "suitlink", "demo", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
     assert demo.stdout is not None
-    url = None
+    url = folder = None
     for _ in range(5):
         line = demo.stdout.readline()
+        if (m := re.search(r"logs in (\S+)\)", line)):
+            folder = Path(m.group(1))
         if line.startswith("live view: "):
             url = line.split(": ", 1)[1].strip()
             break
     assert url is not None and "#token=" in url
+    return demo, url, folder
+
+
+def _console_clean(driver: Any) -> None:
+    errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert errors == [], errors
+
+
+def _stop(driver: Any, demo: subprocess.Popen[str]) -> tuple[dict[str, Any], str]:
+    """Close the browser, stop the demo; its final JSON line and what it said on stderr."""
+    driver.quit()
+    demo.send_signal(signal.SIGTERM)
+    out, err = demo.communicate(timeout=60)
+    return json.loads(out.strip().splitlines()[-1]), err
+
+
+def _waiter(js: Any) -> Any:
+    def wait_for(cond: str, timeout: float) -> object:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            value = js(f"return {cond};")
+            if value:
+                return value
+            time.sleep(0.1)
+        raise AssertionError(f"the page never had {cond}")
+    return wait_for
+
+
+@needs_browser
+def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    demo, url, _ = _demo(tmp_path, "--duration", "40", "--motion", "npose:4,walk:40",
+                         "--faults", f"dropout={DROPPED}:7-9")
     driver = browser(console=True)
     try:
         driver.get(url)
         js = driver.execute_script
-
-        def wait_for(cond: str, timeout: float) -> object:
-            end = time.monotonic() + timeout
-            while time.monotonic() < end:
-                value = js(f"return {cond};")
-                if value:
-                    return value
-                time.sleep(0.1)
-            raise AssertionError(f"the page never had {cond}")
+        wait_for = _waiter(js)
 
         wait_for("window.suitlink && window.suitlink.state.poses > 10", 20)
         first = js("return window.suitlink.view.jointsSeen")
@@ -124,11 +150,64 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
         assert js("return window.suitlink.view.frames") > 30
         driver.save_screenshot(str(SCREENSHOT))
         assert SCREENSHOT.stat().st_size > 10_000
-        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
-        assert errors == [], errors
+        _console_clean(driver)
     finally:
-        driver.quit()
-        demo.send_signal(signal.SIGTERM)
-        out, err = demo.communicate(timeout=30)
-    final = json.loads(out.strip().splitlines()[-1])
+        final, err = _stop(driver, demo)
     assert final["daemon"]["web"]["refused_http"] == 0, err
+
+
+FLOOR_SCREENSHOT = Path(tempfile.gettempdir()) / "suitlink-floor.png"
+
+
+@needs_browser
+def test_the_studio_floor_shows_every_actor_in_a_real_browser(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`demo --suits 2`: two emulated suits, a daemon process each, the floor relaying both. The
+    page draws both actors, 1.5 m apart as the floor places them; the panels and buttons follow
+    the selected actor, and a request reaches that actor's daemon only."""
+    demo, url, folder = _demo(tmp_path, "--suits", "2", "--duration", "40", "--motion",
+                              "npose:3,walk:40")
+    assert folder is not None
+    driver = browser(console=True)
+    try:
+        driver.get(url)
+        js = driver.execute_script
+        wait_for = _waiter(js)
+
+        poses = "[...window.suitlink.floor.states.values()].map((s) => s.poses)"
+        wait_for(f"window.suitlink && {poses}.length === 2 && {poses}.every((n) => n > 10)", 30)
+        assert js("return window.suitlink.floor.actors.map((a) => a.name)") == \
+            ["actor1", "actor2"]
+        assert js("return document.getElementById('actors').hidden") is False
+        names = js("return [...document.querySelectorAll('#actors button')]"
+                   ".map((b) => b.dataset.actor)")
+        assert names == ["actor1", "actor2"]
+        # both drawn, the second 1.5 m east of the first (the same walk, each its own filter)
+        figures = "window.suitlink.view.figures"
+        wait_for(f"{figures}.size === 2 && [...{figures}.values()].every((f) => f.jointsSeen)",
+                 10)
+        p1, p2 = js(f"return ['actor1', 'actor2'].map((n) => {figures}.get(n).jointsSeen[0])")
+        assert abs((p2[0] - p1[0]) - 1.5) < 0.5, (p1, p2)
+        assert js("return window.suitlink.state.status.actor") == "actor1"
+
+        # select the second actor: the panels are its, its button's request reaches its daemon
+        driver.find_element("css selector", '#actors button[data-actor="actor2"]').click()
+        wait_for("window.suitlink.floor.selected === 'actor2'", 3)
+        assert js("return window.suitlink.state.status.actor") == "actor2"
+        assert driver.find_element("id", "link").text.startswith("actor2: ")
+        driver.find_element("css selector", 'button[data-command="record start bvh"]').click()
+        reply = wait_for("window.suitlink.state.lastReply", 10)
+        assert isinstance(reply, dict) and reply["ok"] and reply["actor"] == "actor2", reply
+        wait_for("window.suitlink.state.status.recordings.bvh", 5)
+        first = js("return window.suitlink.floor.states.get('actor1').status.recordings")
+        assert not first.get("bvh"), first  # the other actor's daemon was not asked
+        time.sleep(0.5)
+        assert js("return window.suitlink.view.followed.name") == "actor2"
+        driver.save_screenshot(str(FLOOR_SCREENSHOT))
+        _console_clean(driver)
+    finally:
+        final, err = _stop(driver, demo)
+    assert set(final["suits"]) == {"actor1", "actor2"}, err
+    # the daemon closed its recording when the demo stopped it: a BVH named for its actor
+    (bvh,) = (folder / "actor2").glob("take-actor2-*.bvh")
+    assert bvh.read_text().startswith("HIERARCHY")
+    assert list((folder / "actor1").glob("*.bvh")) == []

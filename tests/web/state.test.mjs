@@ -3,7 +3,8 @@ import { test } from "node:test";
 import assert from "node:assert/strict";
 
 import {
-  HISTORY, applyMessage, createState, linkSummary, percentile, sensorRows, skeleton,
+  HISTORY, actorState, applyFloorMessage, applyMessage, createFloor, createState, isStudio,
+  linkSummary, percentile, sensorRows, skeleton,
 } from "../../host/web/state.js";
 
 const SEGMENTS = Array.from({ length: 23 }, (_, i) => `seg${i}`);
@@ -124,4 +125,39 @@ test("the emulator's truth is a second skeleton", () => {
   assert.equal(skeleton(s), null); // no pose yet
   const ghost = skeleton(s, "truth");
   assert.deepEqual(ghost.joints[3], [3, 1, -0]);
+});
+
+test("the floor keeps a state per actor, routed by the message's actor", () => {
+  const f = createFloor();
+  applyFloorMessage(f, { t: "hello", schema: 1, segments: SEGMENTS, parents: PARENTS,
+    sensors: SENSORS, sensor_segments: SENSORS.map((_, i) => i),
+    actors: [{ name: "alice", id: 1, offset: [0, 0] }, { name: "bob", id: 2, offset: [1.5, 0] }] },
+  0);
+  assert.ok(isStudio(f));
+  assert.equal(f.selected, "alice");
+  applyFloorMessage(f, { ...pose(1), actor: "bob" }, 0);
+  applyFloorMessage(f, { ...pose(2), actor: "bob" }, 0);
+  applyFloorMessage(f, { t: "status", state: "streaming", actor: "alice" }, 0);
+  assert.equal(actorState(f, "bob").poses, 2);
+  assert.equal(actorState(f, "alice").poses, 0);
+  assert.equal(actorState(f, "alice").status.state, "streaming");
+  assert.equal(actorState(f, "bob").status, null);
+  // every actor's state knows the skeleton from the one hello
+  assert.equal(actorState(f, "bob").parents.length, 23);
+  // bob stands 1.5 m east of alice: his joints move by the offset, in three.js axes
+  const sk = skeleton(actorState(f, "bob"), "pose", [1.5, 2.0]);
+  assert.deepEqual(sk.joints[2], [3.5, 6, -6]); // ENU (2+1.5, 4+2, 6) -> (e, u, -n)
+});
+
+test("a daemon's own page is a floor of one unnamed actor", () => {
+  const f = createFloor();
+  applyFloorMessage(f, { t: "hello", schema: 1, segments: SEGMENTS, parents: PARENTS,
+    sensors: SENSORS, sensor_segments: SENSORS.map((_, i) => i) }, 0);
+  assert.ok(!isStudio(f));
+  assert.equal(f.selected, "");
+  applyFloorMessage(f, pose(1), 0);
+  applyFloorMessage(f, { t: "status", state: "streaming", actor: "suit" }, 0);
+  assert.equal(actorState(f, "").poses, 1);
+  assert.equal(actorState(f, "").status.state, "streaming"); // the daemon's name is not a route
+  assert.deepEqual(f.actors.map((a) => a.name), [""]);
 });
