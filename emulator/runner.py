@@ -54,6 +54,12 @@ def serve(router: Router, endpoint: Endpoint, *, duration_s: float | None = None
         now = clock() - start
         bytes_in += len(data)
         router.receive(data, now)
+        if data:  # the replies go out before the samples due are made, as a router answers
+            # at once: a TIME_SYNC reply held behind the sampling would carry an early t3
+            out = router.data_to_send(now)
+            if out:
+                endpoint.write(out)
+                bytes_out += len(out)
         router.advance(now)
         out = router.data_to_send(now)
         if out:

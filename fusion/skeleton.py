@@ -176,16 +176,20 @@ def global_rotations(q_local: npt.ArrayLike) -> Array:
     return out
 
 
+_PARENT_OF_CHILD = np.array(PARENTS[1:])
+
+
 def forward_kinematics(q_global: npt.ArrayLike, model: BodyModel,
                        root_m: npt.ArrayLike | None = None) -> Array:
     """Segment origins (…, 23, 3) in metres, ENU, with the pelvis at ``root_m`` (default: its
     N-pose height above the origin)."""
     g = np.asarray(q_global, np.float64)
+    # every bone's offset rotated by its parent's rotation at once, then summed down the tree
+    bones = rotate(g[..., _PARENT_OF_CHILD, :], model.offsets_m[1:])
     pos = np.empty((*g.shape[:-1], 3))
     pos[..., 0, :] = model.offsets_m[0] if root_m is None else np.asarray(root_m, np.float64)
     for i in range(1, len(SEGMENTS)):
-        p = PARENTS[i]
-        pos[..., i, :] = pos[..., p, :] + rotate(g[..., p, :], model.offsets_m[i])
+        pos[..., i, :] = pos[..., PARENTS[i], :] + bones[..., i - 1, :]
     return pos
 
 

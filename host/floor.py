@@ -85,8 +85,10 @@ class Relay:
         from websockets.sync.client import connect
         from websockets.typing import Origin
 
-        with connect(f"ws://{address}/ws", origin=Origin(f"http://{address}"), proxy=None,
-                     compression=None, open_timeout=2.0, max_size=1 << 20) as ws:
+        # no more poses from the daemon than the floor sends on (it encodes each for us)
+        url = f"ws://{address}/ws?max_pose_hz={self.hub.max_pose_hz:g}"
+        with connect(url, origin=Origin(f"http://{address}"), proxy=None, compression=None,
+                     open_timeout=2.0, max_size=1 << 20) as ws:
             self.connects += 1
             self.state = f"relaying {address}"
             while not self._stop.is_set():

@@ -96,6 +96,7 @@ class ClientView:
     poses_dropped: int = 0  #: poses published while this client was busy or rate-limited
     replies: deque[str] = field(default_factory=lambda: deque(maxlen=32))
     hello_sent: bool = False
+    max_pose_hz: float = 120.0  #: this page's pace (at most the hub's; ?max_pose_hz=N asks less)
 
 
 @dataclass(frozen=True)
@@ -188,16 +189,20 @@ class WebHub:
 
     # -- the pages' side ---------------------------------------------------------------------------
 
-    def connect(self) -> int | None:
-        """A new page; None when there are ``max_clients`` already."""
+    def connect(self, max_pose_hz: float | None = None) -> int | None:
+        """A new page (at most ``max_pose_hz`` poses a second, if it asks for fewer than the
+        hub's); None when there are ``max_clients`` already."""
         with self._cond:
             if len(self._clients) >= self.max_clients:
                 self.refused_clients += 1
                 return None
             ident = self._next_id
             self._next_id += 1
+            pace = self.max_pose_hz if max_pose_hz is None else min(self.max_pose_hz,
+                                                                    max_pose_hz)
             self._clients[ident] = ClientView(ident, seen={
-                name: Seen(pose_version=ch.pose_version) for name, ch in self._channels.items()})
+                name: Seen(pose_version=ch.pose_version) for name, ch in self._channels.items()},
+                max_pose_hz=pace)
             return ident
 
     def disconnect(self, ident: int) -> None:
@@ -235,7 +240,7 @@ class WebHub:
                     out.append(ch.status)
                 if ch.pose is None or seen.pose_version == ch.pose_version:
                     continue
-                gap = 1.0 / self.max_pose_hz - (now_s - seen.last_pose_s)
+                gap = 1.0 / c.max_pose_hz - (now_s - seen.last_pose_s)
                 if gap > 0:
                     wait = gap if wait == 0 else min(wait, gap)
                     continue
@@ -412,6 +417,11 @@ class WebServer:
             if origin != f"http://{host}":
                 self.refused_http += 1
                 return connection.respond(403, "the live view's socket is for its own page only")
+            try:
+                _page_rate(request.path)
+            except ValueError as e:
+                self.refused_http += 1
+                return connection.respond(400, str(e))
             return None  # the WebSocket handshake goes on
         name = "index.html" if path in ("", "/") else path.lstrip("/")
         file = (self.static_dir / name).resolve()
@@ -430,7 +440,7 @@ class WebServer:
     def _handle(self, ws: Any) -> None:
         from websockets.exceptions import ConnectionClosed
 
-        ident = self.hub.connect()
+        ident = self.hub.connect(_page_rate(ws.request.path))
         if ident is None:
             ws.close(1013, "too many pages open")
             return
@@ -462,6 +472,23 @@ class WebServer:
     def close(self) -> None:
         self._server.shutdown()
         self._thread.join(timeout=5)
+
+
+def _page_rate(path: str) -> float | None:
+    """The pose rate a client asks for with ``/ws?max_pose_hz=N`` (the studio's floor asks for
+    its own), or None."""
+    from urllib.parse import parse_qs, urlsplit
+
+    values = parse_qs(urlsplit(path).query).get("max_pose_hz")
+    if not values:
+        return None
+    try:
+        hz = float(values[0])
+    except ValueError:
+        hz = float("nan")
+    if not 0.1 <= hz <= 1000:
+        raise ValueError(f"max_pose_hz={values[0]!r}: a rate from 0.1 to 1000 poses a second")
+    return hz
 
 
 def new_token() -> str:

@@ -139,6 +139,9 @@ class HostConfig:
     heartbeat_s: float = 0.5
     link_timeout_s: float = 1.5
     time_sync_s: float = 1.0
+    #: exchanges at the start of each link, ``time_sync_s / 8`` apart, before the steady pace:
+    #: a good offset within a second instead of a noisy one from the first two exchanges
+    time_sync_burst: int = 8
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "heartbeat_s", "link_timeout_s", "time_sync_s"):
@@ -254,6 +257,7 @@ class HostSession:
         self._last_rx = 0.0
         self._last_hb = 0.0
         self._last_sync = 0.0
+        self._syncs_sent = 0  #: since the link (re)started: the first few come in a burst
         self._events: list[HostEvent] = []
         self._want_stream = False
 
@@ -291,6 +295,7 @@ class HostSession:
             self._config_queue.clear()
             self._unwrap.reset()
             self.clock = ClockSync()
+            self._syncs_sent = 0
             self.estimate = None
             self.info = None
         self.state = to
@@ -371,8 +376,10 @@ class HostSession:
             self._last_hb = now
             self.counters.heartbeats += 1
             self._request(Heartbeat(), now, None, quiet=True)
-        if self.info is not None and now - self._last_sync >= cfg.time_sync_s:
+        pace = cfg.time_sync_s / 8 if self._syncs_sent < cfg.time_sync_burst else cfg.time_sync_s
+        if self.info is not None and now - self._last_sync >= pace:
             self._last_sync = now
+            self._syncs_sent += 1
             self._request(TimeSyncRequest(int(now * 1e6)), now, None, quiet=True)
         return self._take_events()
 

@@ -239,12 +239,12 @@ def test_magnet_flags_and_bends_the_field() -> None:
 
 def test_drift_shows_in_the_device_clock() -> None:
     rig = Rig("drift=500")
-    rig.run(3.0)
+    rig.run(12.0)  # the host fits a drift once its oldest and newest exchanges are 6 s apart
     raw = rig.frames(RawFrame)
     span_dev = raw[-1].device_time_us - raw[0].device_time_us
     assert len(raw) - 1 == pytest.approx(span_dev / 10_000, abs=1)
     synced = [e for e in rig.events if isinstance(e, TimeSynced)]
-    assert synced and abs(synced[-1].estimate.drift * 1e6 - 500) < 100
+    assert synced and abs(synced[-1].estimate.drift * 1e6 - 500) < 20
 
 
 def test_on_device_fusion_matches_the_fixed_twin_bit_for_bit() -> None:

@@ -302,3 +302,24 @@ def test_the_truth_is_drawn_in_the_poses_frame_at_its_pelvis() -> None:
     np.testing.assert_allclose(joints[0], [1.0, 2.0, 0.9])
     want = forward_kinematics(np.tile(world, (23, 1)), model, pose.root_m)
     np.testing.assert_allclose(joints, want, atol=1e-4)
+
+
+def test_a_page_may_ask_for_fewer_poses_but_not_more() -> None:
+    hub = WebHub(TOKEN, max_pose_hz=100)
+    slow, greedy = hub.connect(max_pose_hz=10), hub.connect(max_pose_hz=1000)
+    assert slow is not None and greedy is not None
+    sent = {slow: 0, greedy: 0}
+    for k in range(1000):  # 1 s of poses at 1 kHz
+        hub.publish_pose(_pose(k))
+        for c in sent:
+            msgs, _ = hub.due(c, k / 1000)
+            sent[c] += _kinds(msgs).count("pose")
+    assert sent[slow] == 10 and sent[greedy] in (99, 100)  # the hub's own pace (float steps)
+
+
+def test_a_bad_page_rate_is_refused_with_the_reason(server) -> None:  # type: ignore[no-untyped-def]
+    url = f"ws://127.0.0.1:{server.port}/ws?max_pose_hz=fast"
+    with pytest.raises(InvalidStatus) as e:
+        connect(url, origin=f"http://127.0.0.1:{server.port}", open_timeout=5)  # type: ignore[arg-type]
+    assert e.value.response.status_code == 400
+    assert b"max_pose_hz='fast'" in e.value.response.body

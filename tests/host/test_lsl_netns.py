@@ -81,7 +81,12 @@ INLET = textwrap.dedent("""
     while time.monotonic() < end:
         _, ts = inlet.pull_chunk(timeout=0.05)
         if ts:
-            c = inlet.time_correction(timeout=2)
+            try:
+                c = inlet.time_correction(timeout=2)
+            except pylsl.TimeoutError:  # the outlet is restarting: the last correction holds
+                if not corr:
+                    continue
+                c = corr[-1]
             stamps += ts
             corr += [c] * len(ts)
     json.dump({"stamps": stamps, "corrections": corr}, open(sys.argv[3], "w"))

@@ -79,6 +79,49 @@ def test_clock_sync_recovers_offset_and_drift_despite_queueing_delay() -> None:
     assert est.host_to_device_us(host_now) == pytest.approx(truth, abs=300)
 
 
+def _exchange(rng: np.random.Generator, t1: float, offset_us: float, drift: float,
+              jitter_us: float) -> tuple[float, float, float, float]:
+    up = 100 + rng.exponential(jitter_us)  # µs, each way its own queueing
+    down = 100 + rng.exponential(jitter_us)
+    t2 = offset_us + (t1 + up) * (1 + drift)
+    return t1, t2, t2 + 50, t1 + up + down + 50 / (1 + drift)
+
+
+def test_clock_sync_is_good_from_the_start_of_a_link() -> None:
+    """The host's start-up burst (8 exchanges an eighth of a second apart, then one a second),
+    on a busy link (each direction 100 µs + exponential queueing of mean 300 µs), a device 40
+    ppm fast: from the fourth exchange on (0.4 s into the link), the device-to-host mapping of
+    every instant until the next exchange is within 0.5 ms of the truth, over 100 seeds (the
+    worst is 0.42 ms; the best-quarter regression this replaced: 3.3 ms, from slopes fitted
+    over a second or two)."""
+    offset_us, drift = 5_000_000.0, 40e-6
+    worst = 0.0
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        sync = ClockSync()
+        sends = [k * 125_000.0 for k in range(8)] + [1e6 + k * 1e6 for k in range(20)]
+        for i, t1 in enumerate(sends):
+            est = sync.add(*_exchange(rng, t1, offset_us, drift, 300.0))
+            assert est is not None
+            if i < 3:
+                continue
+            now = t1 + (0.9e6 if i >= 7 else 0.125e6)  # the last instant mapped with this one
+            device_now = offset_us + now * (1 + drift)
+            worst = max(worst, abs(est.device_to_host_us(device_now) - now))
+    assert worst < 500, worst
+
+
+def test_clock_sync_fits_no_drift_over_a_short_baseline() -> None:
+    rng = np.random.default_rng(5)
+    sync = ClockSync(min_drift_span_s=4.0)
+    for k in range(4):  # 3 s of exchanges with a large delay asymmetry
+        est = sync.add(*_exchange(rng, k * 1e6, 0.0, 0.0, 3000.0))
+    assert est is not None and est.drift == 0.0
+    for k in range(4, 40):
+        est = sync.add(*_exchange(rng, k * 1e6, 0.0, 25e-6, 300.0))
+    assert est is not None and est.drift != 0.0
+
+
 def test_clock_sync_rejects_an_impossible_exchange() -> None:
     with pytest.raises(ValueError, match="inconsistent exchange"):
         ClockSync().add(10, 0, 100, 20)
