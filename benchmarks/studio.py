@@ -4,9 +4,10 @@ For 1, 2, 3 suits (``--suits``), each a `suitlink emulate` at 17 x 240 Hz and a 
 `suitlink studio` with every output on (native UDP, VMC and MXTP to local sockets at 60
 datagrams a second, the rate an avatar is drawn at; LSL at the full sample rate; a BVH and a
 pose-take recording; each daemon's live view relayed onto the studio's floor, which a page
-client reads): per suit, frames, frames lost, poses
-skipped (the daemon posing only the newest of a backlog) and the daemon's latency p99. A count
-of suits is sustained when every suit lost nothing and skipped nothing.
+client reads): per suit, frames, frames lost, poses skipped (the daemon posing only the newest
+of a backlog), over the whole run and over the measured seconds (after start-up), and the
+daemon's latency p99. A count of suits is sustained when every suit lost nothing and skipped
+nothing over the measured seconds.
 
 Beside it, for the first suit of each run, in the same run: the LSL path's latency (an inlet
 here: LSL's clock at the pull minus the sample's stamp, i.e. from the sample instant) and its
@@ -31,6 +32,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -100,6 +102,7 @@ record_dir = "{work / 'takes'}"
                 pass
         if inlet is not None:
             inlet.pull_chunk(timeout=0.0, max_samples=100000)
+        at_start = [_counts(_ctl(work / "run" / f"actor{k}.sock", "status")) for k in range(n)]
         page.measure = True
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -123,6 +126,7 @@ record_dir = "{work / 'takes'}"
                 except BlockingIOError:
                     pass
         page.measure = False
+        at_end = [_counts(_ctl(work / "run" / f"actor{k}.sock", "status")) for k in range(n)]
         studio.wait(timeout=60)
     finally:
         page.close()
@@ -143,10 +147,15 @@ record_dir = "{work / 'takes'}"
         dec = st.get("decoder", {})
         per.append({"actor": f"actor{k}", "frames": st.get("frames"),
                     "lost": dec.get("seq_lost"), "skipped": st.get("poses_skipped"),
+                    # over the measured seconds only (the rest is start-up: the outlet, the
+                    # inlet, the recordings and the floor's relay opening)
+                    "lost_measured": at_end[k][0] - at_start[k][0],
+                    "skipped_measured": at_end[k][1] - at_start[k][1],
                     "p99_ms": (st.get("latency") or {}).get("p99_us", float("nan")) / 1e3,
                     "restarts": final[f"actor{k}"]["restarts"]})
     row: dict[str, object] = {"suits": n, "per_suit": per,
-                              "sustained": all(p["lost"] == 0 and p["skipped"] == 0 and
+                              "sustained": all(p["lost_measured"] == 0 and
+                                               p["skipped_measured"] == 0 and
                                                p["restarts"] == 0 for p in per)}
     if lsl_lat:
         row["lsl_latency_p50_ms"] = float(np.percentile(lsl_lat, 50)) * 1e3
@@ -163,59 +172,84 @@ record_dir = "{work / 'takes'}"
 
 
 class FloorPage:
-    """The studio's floor read as a page reads it (a WebSocket client on a thread of its own):
+    """The studio's floor read as a page reads it: a WebSocket client in a process of its own
+    (in this one it would wait for the GIL behind the LSL and UDP loops, and measure that);
     poses a second per actor and the latency from the daemon's dispatch to the page."""
 
     def __init__(self, studio: subprocess.Popen[str]) -> None:
+        import multiprocessing as mp
+
         assert studio.stdout is not None
         self.stdout = studio.stdout
-        self.measure = False
-        self.poses: dict[str, int] = {}
-        self.latency_ms: list[float] = []
+        self._ctx = mp.get_context("fork")
+        self._measure = self._ctx.Event()
+        self._stop = self._ctx.Event()
+        self._results = self._ctx.Queue()
+        self._proc: Any = None
         self.error: str | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread = threading.Thread(target=self._start, daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
-        from websockets.exceptions import WebSocketException
-        from websockets.sync.client import connect
-        from websockets.typing import Origin
+    @property
+    def measure(self) -> bool:
+        return self._measure.is_set()
 
-        url = None
-        for line in self.stdout:
+    @measure.setter
+    def measure(self, on: bool) -> None:
+        (self._measure.set if on else self._measure.clear)()
+
+    def _start(self) -> None:
+        for line in self.stdout:  # the floor's address, then the rest unread
             if line.startswith("live view: "):
-                url = line.split(": ", 1)[1].strip()
-                break
-        if url is None:
-            self.error = "the studio printed no live view"
-            return
-        host = url.split("/")[2]
-        try:
-            with connect(f"ws://{host}/ws", origin=Origin(f"http://{host}"), proxy=None,
-                         compression=None) as ws:
-                while not self._stop.is_set():
-                    try:
-                        text = ws.recv(timeout=0.1)
-                    except TimeoutError:
-                        continue
-                    if self.measure and isinstance(text, str) and text.startswith('{"t":"pose"'):
-                        m = json.loads(text)
-                        self.latency_ms.append(time.time() * 1e3 - m["wall_us"] / 1e3)
-                        self.poses[m["actor"]] = self.poses.get(m["actor"], 0) + 1
-        except (OSError, WebSocketException) as e:
-            self.error = str(e)
+                host = line.split(": ", 1)[1].strip().split("/")[2]
+                self._proc = self._ctx.Process(target=_read_floor, daemon=True, args=(
+                    host, self._measure, self._stop, self._results))
+                self._proc.start()
+                return
+        self.error = "the studio printed no live view"
 
     def summary(self, seconds: float) -> dict[str, object]:
-        lat = self.latency_ms
-        return {"poses_per_s": {a: n / seconds for a, n in sorted(self.poses.items())},
+        self._stop.set()
+        self._thread.join(timeout=5)
+        poses: dict[str, int] = {}
+        lat: list[float] = []
+        if self._proc is not None:
+            poses, lat, self.error = self._results.get(timeout=30)
+            self._proc.join(timeout=10)
+        return {"poses_per_s": {a: n / seconds for a, n in sorted(poses.items())},
                 "latency_p50_ms": float(np.percentile(lat, 50)) if lat else None,
                 "latency_p99_ms": float(np.percentile(lat, 99)) if lat else None,
                 "error": self.error}
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=5)
+
+
+def _read_floor(host: str, measure: Any, stop: Any, results: Any) -> None:
+    from websockets.exceptions import ConnectionClosedOK, WebSocketException
+    from websockets.sync.client import connect
+    from websockets.typing import Origin
+
+    poses: dict[str, int] = {}
+    lat: list[float] = []
+    error = None
+    try:
+        with connect(f"ws://{host}/ws", origin=Origin(f"http://{host}"), proxy=None,
+                     compression=None) as ws:
+            while not stop.is_set():
+                try:
+                    text = ws.recv(timeout=0.1)
+                except TimeoutError:
+                    continue
+                if measure.is_set() and isinstance(text, str) and text.startswith('{"t":"pose"'):
+                    m = json.loads(text)
+                    lat.append(time.time() * 1e3 - m["wall_us"] / 1e3)
+                    poses[m["actor"]] = poses.get(m["actor"], 0) + 1
+    except ConnectionClosedOK:
+        pass  # the studio stopped at the end of the run
+    except (OSError, WebSocketException) as e:
+        error = str(e)
+    results.put((poses, lat, error))
 
 
 def _stamp_error(stamps: np.ndarray, truth: Path, summary: dict) -> dict[str, float]:  # type: ignore[type-arg]
@@ -230,17 +264,31 @@ def _stamp_error(stamps: np.ndarray, truth: Path, summary: dict) -> dict[str, fl
             "max_ms": float(err.max()), "samples": len(err)}
 
 
-def _ctl(path: Path, line: str) -> None:
+def _ctl(path: Path, line: str) -> dict[str, Any]:
+    """One control command to a daemon, its JSON reply."""
     for _ in range(100):  # the daemon may still be starting
         try:
             with socket.socket(socket.AF_UNIX) as s:
                 s.settimeout(2)
                 s.connect(str(path))
                 s.sendall(line.encode() + b"\n")
-                s.recv(4096)
-                return
-        except OSError:
+                buf = b""
+                while not buf.endswith(b"\n"):
+                    chunk = s.recv(65536)
+                    if not chunk:
+                        break
+                    buf += chunk
+                reply = json.loads(buf)
+                return reply if isinstance(reply, dict) else {}
+        except (OSError, ValueError):
             time.sleep(0.1)
+    return {}
+
+
+def _counts(status: dict[str, Any]) -> tuple[int, int]:
+    """(frames lost, poses skipped) so far, from a daemon's status."""
+    return (int((status.get("decoder") or {}).get("seq_lost", 0)),
+            int(status.get("poses_skipped", 0)))
 
 
 def main() -> int:
@@ -259,8 +307,10 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as d:
             row = run(n, args.seconds, Path(d))
         rows.append(row)
-        per = "; ".join(f"{p['actor']} {p['frames']} frames, lost {p['lost']}, skipped "
-                        f"{p['skipped']}, p99 {p['p99_ms']:.2f} ms" for p in row["per_suit"])  # type: ignore[attr-defined]
+        per = "; ".join(f"{p['actor']} {p['frames']} frames, lost {p['lost']} "
+                        f"({p['lost_measured']} measured), skipped {p['skipped']} "
+                        f"({p['skipped_measured']} measured), p99 {p['p99_ms']:.2f} ms"
+                        for p in row["per_suit"])  # type: ignore[attr-defined]
         print(f"{n} suit(s) at 17 x {RATE} Hz, every output on: "
               f"{'sustained' if row['sustained'] else 'NOT sustained'} — {per}", flush=True)
         se = row.get("lsl_stamp_error", {})
