@@ -265,23 +265,14 @@ def _stamp_error(stamps: np.ndarray, truth: Path, summary: dict) -> dict[str, fl
 
 
 def _ctl(path: Path, line: str) -> dict[str, Any]:
-    """One control command to a daemon, its JSON reply."""
-    for _ in range(100):  # the daemon may still be starting
-        try:
-            with socket.socket(socket.AF_UNIX) as s:
-                s.settimeout(2)
-                s.connect(str(path))
-                s.sendall(line.encode() + b"\n")
-                buf = b""
-                while not buf.endswith(b"\n"):
-                    chunk = s.recv(65536)
-                    if not chunk:
-                        break
-                    buf += chunk
-                reply = json.loads(buf)
-                return reply if isinstance(reply, dict) else {}
-        except (OSError, ValueError):
-            time.sleep(0.1)
+    """One control command to a daemon, its JSON reply (waiting while the daemon starts)."""
+    from suitlink.host.studio import ask
+
+    for _ in range(100):
+        reply = ask(path, line, 2.0)
+        if reply is not None:
+            return reply
+        time.sleep(0.1)
     return {}
 
 

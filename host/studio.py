@@ -38,7 +38,7 @@ from .web import WEB_TOKEN_ENV, new_token
 if TYPE_CHECKING:
     from .floor import Floor
 
-__all__ = ["Studio", "StudioError", "Suit", "load_studio"]
+__all__ = ["Studio", "StudioError", "Suit", "ask", "load_studio"]
 
 ACTOR = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 BACKOFF_MIN_S = 1.0
@@ -176,7 +176,7 @@ class Studio:
         from .floor import Floor, control_locator
 
         return Floor(host, port, [(s.actor, s.ident, s.floor,
-                                   control_locator(self.control_path(s), _ask), s.web_token)
+                                   control_locator(self.control_path(s), ask), s.web_token)
                                   for s in self.suits])
 
     def control_path(self, suit: Suit) -> Path:
@@ -225,7 +225,7 @@ class Studio:
         """Every suit's status, labelled by actor (None for a daemon that does not answer)."""
         out: dict[str, Any] = {}
         for s in self.suits:
-            s.last_status = _ask(self.control_path(s), "status", timeout_s)
+            s.last_status = ask(self.control_path(s), "status", timeout_s)
             out[s.actor] = {"id": s.ident, "running": s.process is not None,
                             "pid": getattr(s.process, "pid", None),
                             "restarts": s.restarts, "core": s.core, "exits": s.exits[-5:],
@@ -257,7 +257,9 @@ def _log_tail(path: Path) -> str:
     return lines[-1][:200] if lines else ""
 
 
-def _ask(path: Path, line: str, timeout_s: float) -> dict[str, Any] | None:
+def ask(path: Path, line: str, timeout_s: float) -> dict[str, Any] | None:
+    """One control command to a daemon over its Unix socket: its JSON reply, or None when it
+    does not answer (not running, not yet listening, or a reply that is not JSON)."""
     try:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.settimeout(timeout_s)
