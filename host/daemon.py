@@ -136,6 +136,7 @@ class Daemon:
                  reader: Reader | None = None) -> None:
         self.config = config
         self.clock = clock
+        self._origin = clock()  #: the daemon's clock at the caller's now = 0 (set each step)
         self.wall_us = wall_us
         self.stats = DaemonStats()
         self.errors: deque[str] = deque(maxlen=50)  #: the latest problems, for the status view
@@ -165,7 +166,9 @@ class Daemon:
         if config.lsl_actor is not None:
             from .lsl import LslOutlet  # pylsl is optional: only a daemon that asks imports it
 
-            listeners.append(LslOutlet(config.lsl_actor))
+            # the daemon's clock on its poses' scale (the caller's now), for LSL's offset
+            listeners.append(LslOutlet(config.lsl_actor,
+                                       clock=lambda: self.clock() - self._origin))
         self.dispatcher = Dispatcher(listeners)
         if reader is None:
             capture = CaptureWriter(config.capture) if config.capture is not None else None
@@ -251,7 +254,7 @@ class Daemon:
             self.control.poll(now)
         if self.web is not None:
             self._poll_web(now)
-        origin = self.clock() - now  # the daemon's clock on the caller's scale
+        origin = self._origin = self.clock() - now  # the daemon's clock on the caller's scale
         if isinstance(self.reader, LinkReader):
             events = self.reader.poll(now, read_timeout_s, clock=lambda: self.clock() - origin)
         else:

@@ -11,8 +11,10 @@ inlet) picks the stream up again after the daemon restarts.
 Time stamps are the sample instants on LSL's clock: the daemon's time-synchronised sample time
 (:attr:`Pose.host_time_s`, from the router's device clock through TIME_SYNC), moved onto
 ``pylsl.local_clock()`` by the offset between the daemon's clock and LSL's, not the time the
-sample is sent. Until the router's clock is synchronised, and for the first ``SETTLE`` poses
-while that offset is read, no sample is pushed (counted).
+sample is sent. The offset is read with the two clocks side by side (LSL's, the daemon's, LSL's
+again: the read with the least time between LSL's two readings wins), once a pose during the
+first ``SETTLE`` poses; until then, and until the router's clock is synchronised, no sample is
+pushed (counted).
 
 pylsl is optional (``pip install 'suitlink[lsl]'``); without it, or without its library,
 :class:`LslOutlet` raises :class:`LslUnavailable` saying which and how to get it.
@@ -20,6 +22,7 @@ pylsl is optional (``pip install 'suitlink[lsl]'``); without it, or without its 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -31,8 +34,7 @@ __all__ = ["CHANNELS", "LslOutlet", "LslUnavailable", "channel_labels", "source_
 
 CHANNELS = 23 * 4 + 3
 #: poses over which the offset between the daemon's clock and LSL's is read before the first
-#: sample goes out (it is the smallest difference seen: a few reads take it to within
-#: microseconds, after which it moves by less than that)
+#: sample goes out (the read with the least uncertainty wins: a few take it to microseconds)
 SETTLE = 20
 
 
@@ -72,14 +74,18 @@ class LslOutlet:
     """A daemon listener: poses to an LSL outlet created when the router is known."""
 
     def __init__(self, actor: str = "suit", *, serial: int | None = None,
-                 rate_hz: float = 0.0) -> None:
+                 rate_hz: float = 0.0, clock: Callable[[], float] | None = None) -> None:
         self._pylsl = _pylsl()
         self.actor = actor
         self.name = f"lsl {actor}"
         self._rate_hz = rate_hz
         self._serial = serial
         self._outlet: Any = None
-        self._offset_s: float | None = None  #: LSL clock minus the daemon's, smallest seen
+        #: the daemon's clock now, on its poses' scale (None: the poses' own now_s is used, which
+        #: is read earlier than LSL's clock, so the offset is the smallest difference seen)
+        self._clock = clock
+        self._offset_s: float | None = None  #: LSL clock minus the daemon's
+        self._offset_width = float("inf")  #: the time between LSL's two readings of that read
         self._offset_reads = 0
         self.pushed = 0
         self.unsynced = 0  #: poses before the router's clock was synchronised
@@ -122,10 +128,9 @@ class LslOutlet:
         return lsl.StreamOutlet(info, chunk_size=1, max_buffered=360)
 
     def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool | None:
-        # the daemon's clock and LSL's are both monotonic: their difference is a constant, read
-        # here as the smallest of (LSL now - daemon now), which is never later than the truth
-        gap = self._pylsl.local_clock() - now_s
-        self._offset_s = gap if self._offset_s is None else min(self._offset_s, gap)
+        # the daemon's clock and LSL's are both monotonic: their difference is a constant
+        if self._offset_reads < SETTLE:
+            self._read_offset(now_s)
         self._offset_reads += 1
         if self._offset_reads < SETTLE:
             self.settling += 1
@@ -139,9 +144,24 @@ class LslOutlet:
             self._outlet = self._make()
         sample = np.concatenate([np.asarray(pose.q_global, np.float32).ravel(),
                                  np.asarray(pose.root_m, np.float32)])
+        assert self._offset_s is not None
         self._outlet.push_sample(sample.tolist(), pose.host_time_s + self._offset_s)
         self.pushed += 1
         return True
+
+    def _read_offset(self, now_s: float) -> None:
+        local = self._pylsl.local_clock
+        if self._clock is None:
+            gap = local() - now_s  # never later than the truth: the smallest wins
+            self._offset_s = gap if self._offset_s is None else min(self._offset_s, gap)
+            return
+        for _ in range(3):
+            before = local()
+            daemon = self._clock()
+            after = local()
+            if after - before < self._offset_width:
+                self._offset_width = after - before
+                self._offset_s = (before + after) / 2 - daemon
 
     def close(self) -> None:
         self._outlet = None

@@ -31,7 +31,7 @@ from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame
 _WHY = missing_tools()
 pytestmark = [pytest.mark.realtime,
               pytest.mark.skipif(_WHY is not None, reason=f"the firmware cannot run: {_WHY}"),
-              pytest.mark.xdist_group("qemu")]  # one QEMU at a time: real-time verdicts
+              pytest.mark.xdist_group("qemu-and-browser")]  # one at a time: real-time verdicts
 
 N = 17
 BVH = Path(__file__).resolve().parents[1] / "data" / "cmu_131_01_walk.bvh"

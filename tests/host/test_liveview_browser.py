@@ -23,7 +23,8 @@ import pytest
 
 from support.browser import browser, missing
 
-pytestmark = [pytest.mark.realtime, pytest.mark.xdist_group("browser")]
+# with the QEMU tests, one at a time: Chromium beside two daemons starves a QEMU of CPU
+pytestmark = [pytest.mark.realtime, pytest.mark.xdist_group("qemu-and-browser")]
 
 MISSING = missing()
 needs_browser = pytest.mark.skipif(

@@ -140,10 +140,10 @@ def test_an_inlet_on_another_host_gets_true_time_stamps_and_survives_a_restart(
     instants = summary["started_monotonic_s"] + t["time_us"] / 1e6
     idx = np.clip(np.searchsorted(instants, stamps), 1, len(instants) - 1)
     err = np.minimum(np.abs(instants[idx] - stamps), np.abs(instants[idx - 1] - stamps))
-    # within 1 ms: typically far within it; the tail depends on how busy the machine is (the
-    # clock fit's exchanges wait for CPU: beside the rest of the suite on two workers, 72 % of
-    # stamps were within 1 ms and the p99 was 4.4 ms), so the test asks the median, half of
-    # them, and a tail under 10 ms; benchmarks/studio.py reports a quiet run's figures
+    # within 1 ms: alone, 97-100 % of stamps are (p99 0.6-1.3 ms); beside the rest of the suite
+    # on two workers, 97-99.8 % (p99 0.5-3.9 ms: the exchanges and the poses wait for CPU), so
+    # the test asks the median, nine in ten, and a tail under 10 ms; benchmarks/studio.py
+    # reports the p99 of a measured run
     within = float(np.mean(err < 1e-3))
-    assert np.median(err) < 1e-3 and within >= 0.5 and np.percentile(err, 99) < 10e-3, \
+    assert np.median(err) < 1e-3 and within >= 0.9 and np.percentile(err, 99) < 10e-3, \
         (np.median(err), np.percentile(err, 90), np.percentile(err, 99), within)
