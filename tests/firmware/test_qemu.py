@@ -169,10 +169,12 @@ def test_conformance_passes_and_each_misbehaviour_fails_its_check_by_name(image)
 
 
 def test_the_daemon_streams_from_the_firmware_without_losing_a_frame(image) -> None:  # type: ignore[no-untyped-def]
-    # 17 x 240 Hz here; benchmarks/firmware.py runs 100 and 240 Hz for minutes on a pty. Here
-    # the link is TCP: a pty's few kilobytes of buffer lose bytes whenever the daemon is held
-    # up for 50 ms, which the rest of the suite running beside this test can do
-    rate = 240
+    # 17 x 100 Hz here; benchmarks/firmware.py runs 100 and 240 Hz for minutes on a quiet
+    # machine (0 lost). At 240 Hz the firmware's 8 KiB output ring holds 70 ms of frames, and
+    # the rest of the suite beside this test can hold the emulator's relay up longer than that
+    # (3 of 6 full runs lost 15-25 frames there); at 100 Hz it holds 160 ms. The link is TCP: a
+    # pty's few kilobytes of buffer lose bytes whenever the daemon is held up for 50 ms
+    rate = 100
     emu = _suitlink("emulate", "--firmware", str(image), "--motion", "walk", "--tcp",
                     "127.0.0.1:0")
     assert emu.stdout is not None
