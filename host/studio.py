@@ -226,10 +226,12 @@ class Studio:
         out: dict[str, Any] = {}
         for s in self.suits:
             s.last_status = ask(self.control_path(s), "status", timeout_s)
+            web = (s.last_status or {}).get("web") or {}
             out[s.actor] = {"id": s.ident, "running": s.process is not None,
                             "pid": getattr(s.process, "pid", None),
                             "restarts": s.restarts, "core": s.core, "exits": s.exits[-5:],
-                            "status": s.last_status}
+                            "control": str(self.control_path(s)),
+                            "live_view": web.get("address"), "status": s.last_status}
         return out
 
     def stop(self) -> None:

@@ -208,6 +208,8 @@ def test_the_studio_floor_shows_every_actor_in_a_real_browser(tmp_path) -> None:
     finally:
         final, err = _stop(driver, demo)
     assert set(final["suits"]) == {"actor1", "actor2"}, err
+    # each daemon's own page, on loopback for the floor, in the studio's status
+    assert all(e["live_view"].startswith("127.0.0.1:") for e in final["suits"].values())
     # the daemon closed its recording when the demo stopped it: a BVH named for its actor
     (bvh,) = (folder / "actor2").glob("take-actor2-*.bvh")
     assert bvh.read_text().startswith("HIERARCHY")

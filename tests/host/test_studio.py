@@ -165,6 +165,7 @@ url = "{paths[1]}"
     final = json.loads((tmp_path / "studio.json").read_text())["suits"]
     alice, bob = final["alice"], final["bob"]
     assert alice["restarts"] == 1 and "exit -9" in alice["exits"][0]
+    assert alice["control"] == str(run / "alice.sock")  # where to reach each daemon
     assert alice["status"]["state"] == "streaming"  # back, on the same router
     assert bob["restarts"] == 0 and bob["status"]["link_losses"] == 0
     assert bob["status"]["decoder"]["seq_lost"] == 0 and bob["status"]["frames"] > 450
@@ -217,6 +218,7 @@ def test_the_demo_runs_several_suits_each_with_its_actor() -> None:
     for actor, entry in final["suits"].items():
         st = entry["status"]
         assert st["actor"] == actor and st["actor_id"] == entry["id"]
+        assert entry["live_view"] is None  # --web none: no page, and the studio says so
         assert st["state"] == "streaming" and st["decoder"]["seq_lost"] == 0
     assert final["udp"]["received"] > 100 and final["udp"]["invalid"] == 0
     assert final["udp"]["lost"] == 0  # two actors on one port: each counted on its own
