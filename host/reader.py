@@ -139,6 +139,16 @@ class LinkReader:
             if isinstance(ev, (Connected, Configured)):  # what a replay configures from
                 self.record(now, encode(ev.info, seq=0, time_us=0), CONFIG)
             events.append(ev)
+        if self.link is link:
+            # what the session just made goes out now, not after the daemon's turn: a
+            # TIME_SYNC request carries t1 = now, and every moment it waits here reads as a
+            # slow request (the clock fit's band then sits high: stamps early)
+            try:
+                out = self.session.data_to_send()
+                if out:
+                    link.write(out)
+            except LinkError as e:
+                events.append(self._lost(now, f"link error: {e}"))
         return events
 
     # -- recording ---------------------------------------------------------------------------------

@@ -180,22 +180,25 @@ def test_seq_lost_survives_a_reconnect() -> None:
     # frames go missing, then the link drops: the loss is still in the status afterwards
     skip = set(range(100, 352))
     router = HostileRouter(seq_script=lambda k: k + sum(1 for s in skip if s <= k))
-    # the script jumps one number per skipped position: 252 frames never sent
+    # the script jumps 252 numbers at frame 100; a reply sent between frames 99 and 100 takes
+    # the first of them, so what is lost is exactly the numbers the wire never carried
     router.seq_script = lambda k: k + (252 if k >= 100 else 0)
     daemon, udp, clock = rig(router)
     run(daemon, router, clock, 3.0, each=udp.drain)
-    assert daemon.status()["decoder"]["seq_lost"] == 252
+    never_sent = max(router.sent_seqs) + 1 - len(set(router.sent_seqs))
+    assert never_sent in (251, 252)
+    assert daemon.status()["decoder"]["seq_lost"] == never_sent
     router.device.close()  # type: ignore[union-attr]
     run(daemon, router, clock, 2.0, each=udp.drain)
     st = daemon.status()
-    assert st["connects"] == 2 and st["decoder"]["seq_lost"] == 252
+    assert st["connects"] == 2 and st["decoder"]["seq_lost"] == never_sent
     assert st["decoder_this_link"]["seq_lost"] == 0
     # the same when the session gives the link up itself (silence), not the cable
     jump_at = router.k + 50
     router.seq_script = lambda k: k + 252 + (100 if k >= jump_at else 0)
     run(daemon, router, clock, 2.0, each=udp.drain)
     before = daemon.status()["decoder"]["seq_lost"]
-    assert before == 352
+    assert before in (never_sent + 99, never_sent + 100)  # the second jump, less any reply
     router.silent = True
     run(daemon, router, clock, 2.5, each=udp.drain)
     router.silent = False

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from suitlink.emulator.router import default_device_info
-from suitlink.protocol import DeviceInfo, Message, RawFrame
+from suitlink.protocol import Decoder, DeviceInfo, Message, RawFrame
 from suitlink.protocol.device_session import DeviceSession
 from suitlink.transport import LinkError, MemLink, mem_pair
 
@@ -56,6 +56,10 @@ class HostileRouter:
         self._t_us = 0
         self._next_us: int | None = None
         self._inject: list[bytes] = []
+        #: every sequence number this router put on the wire, replies included (read back from
+        #: the wire itself, so a test knows exactly which numbers were never sent)
+        self.sent_seqs: list[int] = []
+        self._wire = Decoder(keep_unknown=True, keep_invalid=True, track_sequence=False)
 
     # -- the cable ---------------------------------------------------------------------------------
 
@@ -95,6 +99,7 @@ class HostileRouter:
         else:
             self._next_us = None
         out = self.session.data_to_send()
+        self.sent_seqs += [f.seq for f in self._wire.feed(out)]
         for chunk in self._inject:
             out += chunk
             self.counts.injected += 1
