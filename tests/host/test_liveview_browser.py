@@ -89,7 +89,8 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
         wait_for = _waiter(js)
 
         wait_for("window.suitlink && window.suitlink.state.poses > 10", 20)
-        first = js("return window.suitlink.view.jointsSeen")
+        # drawn at the next animation frame, which a loaded machine may hold back a while
+        first = wait_for("window.suitlink.view.jointsSeen", 10)
         time.sleep(1.0)
         later = js("return window.suitlink.view.jointsSeen")
         assert first is not None and later is not None and len(later) == 23
