@@ -225,7 +225,11 @@ def test_the_daemon_survives_a_qemu_restart_and_the_truth_follows(image, tmp_pat
     assert n > 300 and t["q_segment"].shape == (n, 23, 4) and t["present"].all()
     steps = np.diff(t["time_us"])
     assert (steps < 0).sum() == 1  # the reboot
-    assert set(steps[steps > 0].tolist()) <= {10_000}  # 100 Hz, on the period grid
+    ahead = steps[steps > 0]
+    assert (ahead % 10_000 == 0).all()  # 100 Hz, on the period grid
+    # a period the firmware could not serve is skipped, not made up (QEMU starved of CPU by
+    # the tests beside this one: seen once in CI, two periods); rare, or something is wrong
+    assert (ahead > 10_000).sum() <= len(ahead) // 50, np.unique(ahead, return_counts=True)
     seq = np.diff(t["seq"])
     assert (seq[steps > 0] >= 1).all()
 

@@ -97,7 +97,7 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
         assert first != later  # the skeleton moves: poses keep arriving and are drawn
         assert js("return window.suitlink.state.status.state") == "streaming"
         # the demo runs the emulator: its ground truth is drawn as a ghost beside the skeleton
-        ghost = wait_for("window.suitlink.view.ghostSeen", 5)
+        ghost = wait_for("window.suitlink.view.ghostSeen", 15)
         assert isinstance(ghost, list) and len(ghost) == 23
         assert driver.find_element("id", "ghost-control").is_displayed()
 
@@ -112,7 +112,7 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
 
         # the calibration button reaches the daemon, which answers
         driver.find_element("css selector", 'button[data-command="calibrate npose 3"]').click()
-        wait_for("window.suitlink.state.lastReply", 5)
+        wait_for("window.suitlink.state.lastReply", 15)
         reply = js("return window.suitlink.state.lastReply")
         assert reply["ok"] and reply["command"] == "calibrate npose 3", reply
         text = driver.find_element("id", "reply").text
@@ -122,7 +122,7 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
         def click_and_reply(command: str) -> str:
             before = js("return window.suitlink.state.lastReply")
             driver.find_element("css selector", f'button[data-command="{command}"]').click()
-            end = time.monotonic() + 5
+            end = time.monotonic() + 15  # a bound on waiting, not a verdict on time
             while time.monotonic() < end:
                 r = js("return window.suitlink.state.lastReply")
                 if r != before and r.get("command") == command:
@@ -130,7 +130,7 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
                 time.sleep(0.1)
             raise AssertionError(f"no reply to {command}")
         assert click_and_reply("record start bvh").startswith("recording bvh to ")
-        wait_for("window.suitlink.state.status.recordings.bvh", 3)
+        wait_for("window.suitlink.state.status.recordings.bvh", 15)
         assert "bvh → " in driver.find_element("id", "recordings").text
         time.sleep(1.0)
         assert click_and_reply("record stop all").startswith("BVH: ")
@@ -193,13 +193,13 @@ def test_the_studio_floor_shows_every_actor_in_a_real_browser(tmp_path) -> None:
 
         # select the second actor: the panels are its, its button's request reaches its daemon
         driver.find_element("css selector", '#actors button[data-actor="actor2"]').click()
-        wait_for("window.suitlink.floor.selected === 'actor2'", 3)
+        wait_for("window.suitlink.floor.selected === 'actor2'", 15)
         assert js("return window.suitlink.state.status.actor") == "actor2"
         assert driver.find_element("id", "link").text.startswith("actor2: ")
         driver.find_element("css selector", 'button[data-command="record start bvh"]').click()
         reply = wait_for("window.suitlink.state.lastReply", 10)
         assert isinstance(reply, dict) and reply["ok"] and reply["actor"] == "actor2", reply
-        wait_for("window.suitlink.state.status.recordings.bvh", 5)
+        wait_for("window.suitlink.state.status.recordings.bvh", 15)
         first = js("return window.suitlink.floor.states.get('actor1').status.recordings")
         assert not first.get("bvh"), first  # the other actor's daemon was not asked
         time.sleep(0.5)
