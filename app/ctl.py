@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from .host.addresses import parse_address
-from .host.control import read_token, token_path
+from .host.control import exchange, read_token, token_path
 
 __all__ = ["run_ctl"]
 
@@ -29,14 +29,7 @@ def _address(text: str) -> tuple[str, int] | str:
 
 
 def _exchange(s: socket.socket, line: str) -> str:
-    s.sendall(line.encode() + b"\n")
-    reply = b""
-    while not reply.endswith(b"\n"):
-        chunk = s.recv(65536)
-        if not chunk:
-            break
-        reply += chunk
-    return reply.decode(errors="replace").strip()
+    return exchange(s, line).decode(errors="replace").strip()
 
 
 def run_ctl(address: str, line: str, token_file: Path | None = None) -> int:

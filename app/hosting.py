@@ -241,19 +241,14 @@ def run_demo(motion: str, duration: float | None, faults: str, rate: int,
     if suits > 1:
         return _run_demo_studio(motion, duration, faults, rate, web, suits)
     try:
-        source = motion_source(motion)
-        plan = FaultPlan.parse(faults) if faults else FaultPlan()
-        router = Router(source, RouterConfig(rate_hz=rate), plan)
-        endpoint = PtyEndpoint()
+        (router,), (endpoint,) = _emulated(motion, faults, rate, 1)
         listener = Listener("127.0.0.1", 0)
         web_address = _web(web)
     except (MotionError, FaultError, LinkError, OSError, ValueError) as e:
         print(f"suitlink demo: {e}", file=sys.stderr)
         return 2
     stop = _stop_on_signals()
-    emu = threading.Thread(target=serve, args=(router, endpoint), kwargs={"stop": stop},
-                           name="emulator", daemon=True)
-    emu.start()
+    (emu,) = _serve_all([router], [endpoint], stop)
     try:
         daemon = Daemon(DaemonConfig(endpoint.path, rate_hz=rate, udp=(listener.address,),
                                      web=web_address))
@@ -428,6 +423,28 @@ def _open_floor(studio: Studio, web: str | None) -> Floor | None:
     return floor
 
 
+def _emulated(motion: str, faults: str, rate: int, n: int) \
+        -> tuple[list[Router], list[PtyEndpoint]]:
+    """N emulated routers, each on its own pty with its own serial and seed (the faults on
+    the first)."""
+    source = motion_source(motion)
+    plan = FaultPlan.parse(faults) if faults else FaultPlan()
+    routers = [Router(source, RouterConfig(rate_hz=rate, seed=k, serial=0x5117 + k),
+                      plan if k == 0 else FaultPlan()) for k in range(n)]
+    return routers, [PtyEndpoint() for _ in range(n)]
+
+
+def _serve_all(routers: list[Router], endpoints: list[PtyEndpoint],
+               stop: threading.Event) -> list[threading.Thread]:
+    """Each router served on its endpoint by a thread of its own, until ``stop``."""
+    threads = [threading.Thread(target=serve, args=(r, ep), kwargs={"stop": stop},
+                                name=f"emulator {k}", daemon=True)
+               for k, (r, ep) in enumerate(zip(routers, endpoints, strict=True))]
+    for t in threads:
+        t.start()
+    return threads
+
+
 def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int,
                      web: str | None, n: int) -> int:
     """``demo --suits N``: N emulated routers (threads here, each on its own pty, its own serial
@@ -439,22 +456,14 @@ def _run_demo_studio(motion: str, duration: float | None, faults: str, rate: int
     from .host.studio import Studio, Suit
 
     try:
-        source = motion_source(motion)
-        plan = FaultPlan.parse(faults) if faults else FaultPlan()
-        endpoints = [PtyEndpoint() for _ in range(n)]
-        routers = [Router(source, RouterConfig(rate_hz=rate, seed=k, serial=0x5117 + k),
-                          plan if k == 0 else FaultPlan()) for k in range(n)]
+        routers, endpoints = _emulated(motion, faults, rate, n)
         listener = Listener("127.0.0.1", 0)
         web_address = _web(web)
     except (MotionError, FaultError, LinkError, OSError, ValueError) as e:
         print(f"suitlink demo: {e}", file=sys.stderr)
         return 2
     stop = _stop_on_signals()
-    threads = [threading.Thread(target=serve, args=(r, ep), kwargs={"stop": stop},
-                                name=f"emulator {k}", daemon=True)
-               for k, (r, ep) in enumerate(zip(routers, endpoints, strict=True))]
-    for t in threads:
-        t.start()
+    threads = _serve_all(routers, endpoints, stop)
     folder = Path(tempfile.mkdtemp(prefix="suitlink-demo-"))
     suits = []
     for k, ep in enumerate(endpoints):

@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ControlServer", "ControlStats", "looks_like_http", "read_token", "token_path",
+__all__ = ["ControlServer", "ControlStats", "exchange", "looks_like_http", "read_token", "token_path",
            "write_token"]
 
 MAX_LINE = 4096
@@ -283,3 +283,16 @@ class ControlServer:
         if self.token_file is not None:
             with contextlib.suppress(FileNotFoundError):
                 self.token_file.unlink()
+
+
+def exchange(s: socket.socket, line: str) -> bytes:
+    """A client's side: send one command line, read its one-line reply (b"" if the daemon
+    closed without one)."""
+    s.sendall(line.encode() + b"\n")
+    reply = b""
+    while not reply.endswith(b"\n"):
+        chunk = s.recv(65536)
+        if not chunk:
+            break
+        reply += chunk
+    return reply

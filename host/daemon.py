@@ -55,6 +55,7 @@ from ..protocol.host_session import (
 from ..transport import Link, open_link
 from . import commands
 from .bvh_recorder import BvhRecorder
+from .commands import RECORDINGS
 from .control import ControlServer
 from .dispatch import Callback, Dispatcher, Listener
 from .euler_csv import EulerCsv
@@ -255,10 +256,7 @@ class Daemon:
         if self.web is not None:
             self._poll_web(now)
         origin = self._origin = self.clock() - now  # the daemon's clock on the caller's scale
-        if isinstance(self.reader, LinkReader):
-            events = self.reader.poll(now, read_timeout_s, clock=lambda: self.clock() - origin)
-        else:
-            events = self.reader.poll(now, read_timeout_s)
+        events = self.reader.poll(now, read_timeout_s, clock=lambda: self.clock() - origin)
         if events:
             self.handle(events, now, self.clock())
 
@@ -293,10 +291,7 @@ class Daemon:
                 self.errors.append(f"{now:.2f}s {e}")
             else:
                 self.dispatcher.configure(ev.info.rate_hz, now)
-                for x in self.dispatcher.listeners:  # the outputs that name the router (LSL)
-                    on_device = getattr(x, "on_device", None)
-                    if callable(on_device):
-                        on_device(ev.info.serial, ev.info.rate_hz)
+                self.dispatcher.device(ev.info.serial, ev.info.rate_hz, now)
                 self._load_calibrations(ev.info.serial, now)
                 if self.config.start_calibration and not self._start_calibration_asked:
                     self._start_calibration_asked = True
@@ -408,12 +403,10 @@ class Daemon:
         """Start or stop a recording (``record`` in the control language): the file is named
         by the daemon, in ``record_dir``, after the wall clock."""
         if action == "stop":
-            kinds = ("bvh", "capture", "poses") if kind == "all" else (kind,)
-            done = [self._stop_recording(k) for k in kinds]
-            words = [d for d in done if d]
+            kinds = RECORDINGS if kind == "all" else (kind,)
+            words = [d for d in map(self._stop_recording, kinds) if d]
             if not words:
-                raise ValueError(f"no {kind if kind != 'all' else ''} recording is running"
-                                 .replace("  ", " "))
+                raise ValueError(f"no {'' if kind == 'all' else kind + ' '}recording is running")
             return "; ".join(words)
         if self._recording(kind) is not None:
             raise ValueError(f"a {kind} recording is already running: "
@@ -451,11 +444,7 @@ class Daemon:
 
     def _recording_path(self, kind: str) -> str | None:
         rec = self._recording(kind)
-        if rec is None:
-            return None
-        if isinstance(rec, PoseTake):
-            return rec.name.split(" ", 1)[1]
-        return str(getattr(rec, "path", rec))
+        return None if rec is None else str(rec.path)  # type: ignore[attr-defined]
 
     def _stop_recording(self, kind: str) -> str | None:
         rec = self._recording(kind)
@@ -547,7 +536,7 @@ class Daemon:
             "latency": self.stats.latency_percentiles(),
             "health": health.as_dict() if health is not None else None,
             "bvh_frames": self.recorder.frames if self.recorder is not None else None,
-            "recordings": {k: self._recording_path(k) for k in ("bvh", "capture", "poses")},
+            "recordings": {k: self._recording_path(k) for k in RECORDINGS},
             "recent_errors": list(self.errors)[-5:],
             "calibration": self.calibration,
             "pose_calibration": self.pipeline.quality,

@@ -75,6 +75,14 @@ class Dispatcher:
 
         self._each(tell, now_s)
 
+    def device(self, serial: int, rate_hz: float, now_s: float) -> None:
+        """The router's DEVICE_INFO (its serial), to the listeners that name it (LSL)."""
+        def tell(listener: Listener) -> object:
+            on_device = getattr(listener, "on_device", None)
+            return None if on_device is None else on_device(serial, rate_hz)
+
+        self._each(tell, now_s)
+
     def dispatch(self, pose: Pose, now_s: float, wall_us: int) -> bool:
         """Offer ``pose`` to every listener; True if any of them sent something."""
         return any(self._each(lambda x: x.on_pose(pose, now_s, wall_us), now_s))

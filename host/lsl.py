@@ -73,17 +73,15 @@ def source_id(serial: int, actor: str) -> str:
 class LslOutlet:
     """A daemon listener: poses to an LSL outlet created when the router is known."""
 
-    def __init__(self, actor: str = "suit", *, serial: int | None = None,
-                 rate_hz: float = 0.0, clock: Callable[[], float] | None = None) -> None:
+    def __init__(self, actor: str = "suit", *, clock: Callable[[], float],
+                 serial: int | None = None, rate_hz: float = 0.0) -> None:
         self._pylsl = _pylsl()
         self.actor = actor
         self.name = f"lsl {actor}"
         self._rate_hz = rate_hz
         self._serial = serial
         self._outlet: Any = None
-        #: the daemon's clock now, on its poses' scale (None: the poses' own now_s is used, which
-        #: is read earlier than LSL's clock, so the offset is the smallest difference seen)
-        self._clock = clock
+        self._clock = clock  #: the daemon's clock now, on its poses' scale
         self._offset_s: float | None = None  #: LSL clock minus the daemon's
         self._offset_width = float("inf")  #: the time between LSL's two readings of that read
         self._offset_reads = 0
@@ -130,7 +128,7 @@ class LslOutlet:
     def on_pose(self, pose: Pose, now_s: float, wall_us: int) -> bool | None:
         # the daemon's clock and LSL's are both monotonic: their difference is a constant
         if self._offset_reads < SETTLE:
-            self._read_offset(now_s)
+            self._read_offset()
         self._offset_reads += 1
         if self._offset_reads < SETTLE:
             self.settling += 1
@@ -149,12 +147,8 @@ class LslOutlet:
         self.pushed += 1
         return True
 
-    def _read_offset(self, now_s: float) -> None:
+    def _read_offset(self) -> None:
         local = self._pylsl.local_clock
-        if self._clock is None:
-            gap = local() - now_s  # never later than the truth: the smallest wins
-            self._offset_s = gap if self._offset_s is None else min(self._offset_s, gap)
-            return
         for _ in range(3):
             before = local()
             daemon = self._clock()

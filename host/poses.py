@@ -15,6 +15,7 @@ __all__ = ["PoseTake"]
 class PoseTake:
     def __init__(self, path: Path, height_m: float) -> None:
         self._writer = TakeWriter(path, height_m)
+        self.path = path
         self.name = f"poses {path}"
 
     @property

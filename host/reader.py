@@ -122,9 +122,7 @@ class LinkReader:
         if link is None:
             return events
         try:
-            out = self.session.data_to_send()
-            if out:
-                link.write(out)
+            self._send(link)
             data = link.read(65536, timeout_s=read_timeout_s)
         except LinkError as e:
             return [*events, self._lost(now, f"link error: {e}")]
@@ -144,12 +142,15 @@ class LinkReader:
             # TIME_SYNC request carries t1 = now, and every moment it waits here reads as a
             # slow request (the clock fit's band then sits high: stamps early)
             try:
-                out = self.session.data_to_send()
-                if out:
-                    link.write(out)
+                self._send(link)
             except LinkError as e:
                 events.append(self._lost(now, f"link error: {e}"))
         return events
+
+    def _send(self, link: Link) -> None:
+        out = self.session.data_to_send()
+        if out:
+            link.write(out)
 
     # -- recording ---------------------------------------------------------------------------------
 
@@ -242,7 +243,9 @@ class CaptureReader:
         """Host time of the next record, or None at the end."""
         return self._records[self._next][0] if not self.done else None
 
-    def poll(self, now: float | None = None, read_timeout_s: float = 0.0) -> list[HostEvent]:
+    def poll(self, now: float | None = None, read_timeout_s: float = 0.0,
+             clock: Callable[[], float] | None = None) -> list[HostEvent]:
+        """The next record (``now`` and ``clock`` are the recording's own: unused)."""
         if self.done:
             return []
         t, kind, chunk = self._records[self._next]

@@ -137,35 +137,38 @@ def status_line(now_s: float, st: dict[str, Any]) -> str:
 
 
 def prometheus(st: dict[str, Any]) -> str:
-    """Counters and gauges in the Prometheus text format (cumulative across reconnects)."""
+    """Counters and gauges in the Prometheus text format (cumulative across reconnects); every
+    series labelled with the actor when the daemon has one (a studio scrapes them all)."""
     dec = st["decoder"]
     health = st.get("health") or {}
-    lines = [f"suitlink_streaming {int(st['state'] == 'streaming')}",
-             f"suitlink_frames_total {st['frames']}", f"suitlink_poses_total {st['poses']}",
-             f"suitlink_poses_skipped_total {st['poses_skipped']}",
-             f"suitlink_connects_total {st['connects']}",
-             f"suitlink_link_losses_total {st['link_losses']}",
-             f"suitlink_open_failures_total {st['open_failures']}",
-             f"suitlink_frames_lost_total {dec['seq_lost']}",
-             f"suitlink_crc_errors_total {dec['crc_errors']}",
-             f"suitlink_malformed_total {dec['malformed']}",
-             f"suitlink_missing_samples_total {st['missing_samples']}",
-             f"suitlink_invalid_samples_total {st['invalid_samples_total']}",
-             f"suitlink_frames_refused_total {st['frames_refused']}",
-             f"suitlink_device_info_refused_total {st['device_info_refused_total']}",
-             f"suitlink_listeners_detached_total {len(st['detached'])}",
-             f"suitlink_behind {int(bool(health.get('behind')))}"]
-    if health:
-        lines.append(f"suitlink_pose_rate_hz {health['pose_rate_hz']}")
-        lines.append(f"suitlink_frame_rate_hz {health['frame_rate_hz']}")
-    for o in st["outputs"]:
-        lines.append(f'suitlink_datagrams_sent_total{{format="{o["format"]}"}} {o["sent"]}')
-        lines.append(f'suitlink_send_errors_total{{format="{o["format"]}"}} {o["send_errors"]}')
-    for k, v in st["latency"].items():
-        lines.append(f'suitlink_latency_us{{quantile="{k}"}} {v:.1f}')
     actor = st.get("actor")
-    if actor:  # every series labelled with who wears the suit: a studio scrapes them all
-        label = f'actor="{actor}"'
-        lines = [f"{ln[:ln.index('{') + 1]}{label},{ln[ln.index('{') + 1:]}" if "{" in ln
-                 else ln.replace(" ", f"{{{label}}} ", 1) for ln in lines]
+
+    def series(name: str, value: object, **labels: str) -> str:
+        pairs = ({"actor": actor} if actor else {}) | labels
+        inside = ",".join(f'{k}="{v}"' for k, v in pairs.items())
+        return f"suitlink_{name}{{{inside}}} {value}" if inside else f"suitlink_{name} {value}"
+
+    lines = [series("streaming", int(st["state"] == "streaming")),
+             series("frames_total", st["frames"]), series("poses_total", st["poses"]),
+             series("poses_skipped_total", st["poses_skipped"]),
+             series("connects_total", st["connects"]),
+             series("link_losses_total", st["link_losses"]),
+             series("open_failures_total", st["open_failures"]),
+             series("frames_lost_total", dec["seq_lost"]),
+             series("crc_errors_total", dec["crc_errors"]),
+             series("malformed_total", dec["malformed"]),
+             series("missing_samples_total", st["missing_samples"]),
+             series("invalid_samples_total", st["invalid_samples_total"]),
+             series("frames_refused_total", st["frames_refused"]),
+             series("device_info_refused_total", st["device_info_refused_total"]),
+             series("listeners_detached_total", len(st["detached"])),
+             series("behind", int(bool(health.get("behind"))))]
+    if health:
+        lines.append(series("pose_rate_hz", health["pose_rate_hz"]))
+        lines.append(series("frame_rate_hz", health["frame_rate_hz"]))
+    for o in st["outputs"]:
+        lines.append(series("datagrams_sent_total", o["sent"], format=o["format"]))
+        lines.append(series("send_errors_total", o["send_errors"], format=o["format"]))
+    for k, v in st["latency"].items():
+        lines.append(series("latency_us", f"{v:.1f}", quantile=k))
     return "\n".join(lines)

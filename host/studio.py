@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .config import KEYS, ConfigError
+from .control import exchange
 from .floor import SPACING_M
 from .web import WEB_TOKEN_ENV, new_token
 
@@ -266,13 +267,7 @@ def ask(path: Path, line: str, timeout_s: float) -> dict[str, Any] | None:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.settimeout(timeout_s)
             s.connect(str(path))
-            s.sendall(line.encode() + b"\n")
-            buf = b""
-            while not buf.endswith(b"\n"):
-                chunk = s.recv(65536)
-                if not chunk:
-                    break
-                buf += chunk
+            buf = exchange(s, line)
     except OSError:
         return None
     try:

@@ -30,6 +30,15 @@ def _pose(n: int) -> str:
     return json.dumps({"t": "pose", "seq": n})
 
 
+def _two_pages(hub: WebHub) -> tuple[int, int]:
+    """Two pages connected, their hello taken."""
+    a, b = hub.connect(), hub.connect()
+    assert a is not None and b is not None
+    hub.due(a, 0)
+    hub.due(b, 0)
+    return a, b
+
+
 def _kinds(msgs: list[str]) -> list[str]:
     return [json.loads(m)["t"] for m in msgs]
 
@@ -74,10 +83,7 @@ def test_a_slow_page_gets_the_newest_pose_not_a_queue() -> None:
 
 def test_status_is_coalesced_and_replies_reach_only_their_page() -> None:
     hub = WebHub(TOKEN)
-    a, b = hub.connect(), hub.connect()
-    assert a is not None and b is not None
-    hub.due(a, 0)
-    hub.due(b, 0)
+    a, b = _two_pages(hub)
     for k in range(5):
         hub.publish_status(json.dumps({"t": "status", "k": k}))
     msgs, _ = hub.due(a, 1.0)
@@ -253,10 +259,7 @@ def test_the_pages_state_logic_under_node() -> None:
 
 def test_a_pose_is_encoded_on_a_pages_thread_once_for_all_pages() -> None:
     hub = WebHub(TOKEN)
-    a, b = hub.connect(), hub.connect()
-    assert a is not None and b is not None
-    hub.due(a, 0)
-    hub.due(b, 0)
+    a, b = _two_pages(hub)
     calls = []
 
     def encode() -> str:

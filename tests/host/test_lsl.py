@@ -52,7 +52,7 @@ def test_a_missing_pylsl_is_named_with_the_fix(monkeypatch) -> None:  # type: ig
     from suitlink.host.lsl import LslOutlet
 
     with pytest.raises(LslUnavailable, match=r"pip install 'suitlink\[lsl\]'"):
-        LslOutlet("alice")
+        LslOutlet("alice", clock=time.monotonic)
 
 
 class _Suit:
