@@ -14,8 +14,9 @@ mean over segments.
 
 Beside it, in the same run: VQF (the ``vqf`` package, default parameters, one instance per
 sensor) and our fixed-point twin (the router's on-device filter) on exactly the samples the
-daemon received (tapped off the cable), their magnetometer samples corrected as the daemon's
-filter got them, calibrated as the daemon was at the same instants
+daemon received (tapped off the cable), their magnetometer and gyroscope samples corrected as
+the daemon's filter got them (its field calibration, and the gyroscope scale and misalignment
+fitted from it), calibrated as the daemon was at the same instants
 (``SensorToSegment.from_pose``, an N-pose facing as the daemon took it), their segments derived
 by the same skeleton code; the offline figures in the same way: our RTS smoother over the
 daemon's own filter (what ``suitlink reprocess`` does to a capture) and ``vqf.offlineVQF``; and
@@ -128,11 +129,13 @@ class Tap:
 
 
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
-                          fixed: np.ndarray, which: str, q: np.ndarray | None = None) -> np.ndarray:
+                          fixed: np.ndarray, rates: np.ndarray, which: str,
+                          q: np.ndarray | None = None) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
-    tapped samples (in arrival order), given the magnetometer samples exactly as the daemon's
-    filter got them (``fixed``, (T, 17, 3) µT: calibrated as the routine went) and calibrated as
+    tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
+    the daemon's filter got them (``fixed``, (T, 17, 3) µT, and ``rates``, (T, 17, 3) rad/s:
+    calibrated as the routine went) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
     calibration serving the samples after it; returns the 23 segments' orientations for each of
     ``seqs``."""
@@ -140,6 +143,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     counts = np.array([tap.frames[k][1] for k in order])  # (T, 17, 9)
     info = default_device_info(RATE)
     counts[..., 6:9] = np.round(fixed / info.mag_lsb_ut)
+    counts[..., 3:6] = np.round(rates / np.radians(info.gyr_lsb_dps))
     if q is not None:
         pass
     elif which in ("vqf", "offline-vqf"):
@@ -147,7 +151,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
 
         q = np.empty((len(order), 17, 4))
         acc = counts[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
-        gyr = np.radians(counts[..., 3:6] * info.gyr_lsb_dps)
+        gyr = rates
         mag = fixed
         for s in range(17):
             g, a, m = (np.ascontiguousarray(x[:, s]) for x in (gyr, acc, mag))
@@ -200,6 +204,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.mag_tap = []  # the magnetometer samples as its filter gets them
+    daemon.pipeline.gyro_tap = []  # and the gyroscope's
     daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
@@ -250,14 +255,15 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     assert len(taps) == 1 and calibrations, "one connection, calibrated"
     scored = [est_seq[i] for i in idx]
     fed = np.array([m for _, m in daemon.pipeline.mag_tap or []])
-    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, "vqf")
+    rates = np.array([g for _, g in daemon.pipeline.gyro_tap or []])
+    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf")
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
-    q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, "fixed")
+    q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed")
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
-    q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, "rts",
+    q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "rts",
                                   rts_smooth(daemon.pipeline.ekf.record))
-    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, "offline-vqf")
+    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf")
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)

@@ -1,5 +1,5 @@
-"""The calibration file: magnetometer calibrations per router serial and sensor slot, so a
-studio calibrates once and every later run of the daemon starts calibrated.
+"""The calibration file: magnetometer (and gyroscope) calibrations per router serial and sensor
+slot, so a studio calibrates once and every later run of the daemon starts calibrated.
 
 Default path: ``$XDG_STATE_HOME/suitlink/calibration.json`` (``~/.local/state/suitlink/...``
 where the variable is unset); ``suitlink host --calibration FILE`` (or ``calibration`` in the
@@ -9,10 +9,13 @@ temporary file renamed over the old one), other routers' entries kept::
     {"format": "suitlink-calibration", "version": 1,
      "routers": {"0000beef": {"sensors": {"4": {
          "name": "RightUpperArm", "hard_iron_ut": [x, y, z], "soft_iron": [[...], [...], [...]],
-         "field_ut": 49.8, "residual_pct": 0.6, "coverage": 0.8, "fitted": "2026-12-16T18:20:00Z"}}}}}
+         "field_ut": 49.8, "residual_pct": 0.6, "coverage": 0.8, "fitted": "2026-12-16T18:20:00Z",
+         "gyro_matrix": [[...], [...], [...]], "gyro_fitted": "2026-12-16T18:20:02Z"}}}}}
 
-``m_calibrated = soft_iron @ (m_raw − hard_iron_ut)``, in µT, the sensor's own axes. A file
-that cannot be read as this format is never overwritten (its problem is reported instead).
+``m_calibrated = soft_iron @ (m_raw − hard_iron_ut)``, in µT, the sensor's own axes;
+``ω = gyro_matrix @ ω_raw`` (scale and misalignment, :mod:`suitlink.fusion.gyrocal`), present
+once a gyroscope was fitted (files without it are read as before). A file that cannot be read as
+this format is never overwritten (its problem is reported instead).
 """
 
 from __future__ import annotations
@@ -24,10 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..fusion.calibration import MagCalibration
 
-__all__ = ["CalibrationFileError", "default_path", "load_calibrations", "save_calibrations"]
+__all__ = ["CalibrationFileError", "default_path", "load_calibrations", "load_gyro_calibrations",
+           "save_calibrations"]
 
 FORMAT = "suitlink-calibration"
 VERSION = 1
@@ -75,8 +80,7 @@ def _calibration(path: Path, where: str, e: Any) -> MagCalibration:
     return cal
 
 
-def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
-    """The calibrations stored for the router ``serial``, by sensor slot (empty if none)."""
+def _sensors(path: Path, serial: int) -> dict[int, Any]:
     routers = _read(path)["routers"]
     entry = routers.get(f"{serial:08x}", {})
     sensors = entry.get("sensors", {}) if isinstance(entry, dict) else {}
@@ -84,24 +88,58 @@ def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
     for slot, e in sensors.items():
         if not (slot.isdigit() and int(slot) < 64):
             raise CalibrationFileError(f"{path}: router {serial:08x}: sensor slot {slot!r}")
-        out[int(slot)] = _calibration(path, f"router {serial:08x} sensor {slot}", e)
+        out[int(slot)] = e
+    return out
+
+
+def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
+    """The magnetometer calibrations stored for the router ``serial``, by sensor slot (empty
+    if none)."""
+    return {slot: _calibration(path, f"router {serial:08x} sensor {slot}", e)
+            for slot, e in _sensors(path, serial).items()}
+
+
+def load_gyro_calibrations(path: Path, serial: int) -> dict[int, npt.NDArray[np.float64]]:
+    """The gyroscope matrices stored for the router ``serial``, by sensor slot: those sensors
+    that have one."""
+    out = {}
+    for slot, e in _sensors(path, serial).items():
+        if not isinstance(e, dict) or "gyro_matrix" not in e:
+            continue
+        where = f"router {serial:08x} sensor {slot}"
+        try:
+            g = np.asarray(e["gyro_matrix"], np.float64).reshape(3, 3)
+        except (TypeError, ValueError) as err:
+            raise CalibrationFileError(f"{path}: {where}: gyro_matrix: {err}") from None
+        # a gyroscope's scale and axes are off by percent, not tens of percent
+        if not np.isfinite(g).all() or np.abs(g - np.eye(3)).max() > 0.2:
+            raise CalibrationFileError(f"{path}: {where}: gyro_matrix is not a calibration "
+                                       "(entries more than 0.2 from the identity)")
+        out[slot] = g
     return out
 
 
 def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
-                      names: tuple[str, ...] = ()) -> None:
-    """Store these sensors' calibrations for the router, keeping everything else in the file."""
+                      names: tuple[str, ...] = (),
+                      gyro: dict[int, npt.NDArray[np.float64]] | None = None) -> None:
+    """Store these sensors' calibrations for the router (magnetometers ``cals``, gyroscope
+    matrices ``gyro``), keeping everything else in the file."""
     data = _read(path)
     router = data["routers"].setdefault(f"{serial:08x}", {})
     sensors = router.setdefault("sensors", {})
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     for slot, c in sorted(cals.items()):
-        sensors[str(slot)] = {
+        sensors.setdefault(str(slot), {}).update({
             "name": names[slot] if slot < len(names) else "",
             "hard_iron_ut": np.round(c.hard_iron_ut, 4).tolist(),
             "soft_iron": np.round(c.soft_iron, 6).tolist(),
             "field_ut": round(c.field_ut, 3), "residual_pct": round(c.residual_pct, 3),
-            "coverage": round(c.coverage, 3), "fitted": stamp}
+            "coverage": round(c.coverage, 3), "fitted": stamp})
+    for slot, g in sorted((gyro or {}).items()):
+        entry = sensors.get(str(slot))
+        if entry is None:  # a gyroscope is fitted from a calibrated field: never alone
+            raise ValueError(f"sensor {slot}: a gyroscope matrix without its magnetometer")
+        entry.update({"gyro_matrix": np.round(g, 6).tolist(), "gyro_fitted": stamp})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:

@@ -29,7 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from ..formats.calfile import CalibrationFileError, load_calibrations, save_calibrations
+from ..formats.calfile import (
+    CalibrationFileError,
+    load_calibrations,
+    load_gyro_calibrations,
+    save_calibrations,
+)
 from ..formats.capture import CONFIG, CaptureError, CaptureWriter
 from ..fusion.skeleton import SENSOR_NAMES, BodyModel
 from ..protocol import OrientationFrame, RawFrame, encode
@@ -321,7 +326,7 @@ class Daemon:
         self.stats.frames += 1
         pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
                                   arrival, want_pose=want_pose)
-        if self.pipeline.mag_accepted or self._cal_pending:
+        if self.pipeline.mag_accepted or self.pipeline.gyro_accepted or self._cal_pending:
             self._save_calibrations(now)
         if pose is None:
             return
@@ -346,32 +351,38 @@ class Daemon:
         self.calfile.update(serial=serial, loaded=0, error=None)
         try:
             stored = load_calibrations(path, serial)
+            gyros = load_gyro_calibrations(path, serial)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
             self.errors.append(f"{now:.2f}s {e}")
             return
-        mc = self.pipeline.magcal
+        mc, gc = self.pipeline.magcal, self.pipeline.gyrocal
         for slot, cal in stored.items():
             if slot < mc.n and not mc.calibrated[slot]:
                 mc.load(slot, cal)
                 self.calfile["loaded"] += 1
+                if slot in gyros and gc.state[slot].calibration is None:
+                    gc.load(slot, gyros[slot])
 
     def _save_calibrations(self, now: float, force: bool = False) -> None:
         """Write the sensors calibrated since the last write: at most every 2 s while a routine
         improves them fit after fit, and at the end."""
-        self._cal_pending.update(self.pipeline.mag_accepted)
-        self.pipeline.mag_accepted.clear()
+        pl = self.pipeline
+        self._cal_pending.update(pl.mag_accepted + pl.gyro_accepted)
+        pl.mag_accepted.clear()
+        pl.gyro_accepted.clear()
         path, serial = self.config.calibration_file, self.calfile["serial"]
         if path is None or serial is None or not self._cal_pending or \
                 (not force and now - self._cal_saved_at < 2.0):
             return
-        mc = self.pipeline.magcal
+        # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted
         cals = {s: c for s in sorted(self._cal_pending)
-                if (c := mc.state[s].calibration) is not None}
+                if (c := pl.magcal.state[s].calibration) is not None}
+        gyro = {s: g.matrix for s in cals if (g := pl.gyrocal.state[s].calibration) is not None}
         self._cal_pending.clear()
         self._cal_saved_at = now
         try:
-            save_calibrations(path, serial, cals, SENSOR_NAMES)
+            save_calibrations(path, serial, cals, SENSOR_NAMES, gyro)
             self.calfile["saved"] += len(cals)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
@@ -542,6 +553,7 @@ class Daemon:
             "pose_calibration": self.pipeline.quality,
             "pose_refreshes": self.pipeline.plan.refreshes,
             "magnetometers": self._mag_states(),
+            "gyroscopes": self._gyro_states(),
             "calibration_file": self.calfile,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
@@ -592,6 +604,19 @@ class Daemon:
                         "residual_pct": None if c is None else round(c.residual_pct, 2),
                         "coverage": None if c is None else round(c.coverage, 2),
                         "cells": st.cells, "missing": st.missing, "refused": st.refused or None})
+        return out
+
+    def _gyro_states(self) -> list[dict[str, Any]]:
+        """Per sensor: the gyroscope's scale and misalignment calibration in use (and where from):
+        each axis' scale correction and the largest uncertainty of the matrix, in percent."""
+        out = []
+        for st in self.pipeline.gyrocal.state:
+            c = st.calibration
+            out.append({"calibrated": c is not None, "source": st.source or None,
+                        "scale_pct": None if c is None else
+                        np.round(100 * (np.diag(c.matrix) - 1.0), 2).tolist(),
+                        "sigma_pct": None if c is None else round(100 * c.sigma_max, 2),
+                        "refused": st.refused or None})
         return out
 
     def _sensor_states(self) -> list[str]:

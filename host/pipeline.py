@@ -36,6 +36,7 @@ from ..fusion.calibration import (
     pose_orientations,
 )
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
+from ..fusion.gyrocal import OnlineGyroCal
 from ..fusion.magcal import OnlineMagCal
 from ..fusion.quaternion import mul, rotate
 from ..fusion.skeleton import (
@@ -162,11 +163,18 @@ class Pipeline:
         self.magcal = OnlineMagCal(N)
         self.ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
+        #: gyroscope scale and misalignment, fitted from the field whenever a magnetometer
+        #: calibration changes (fusion/gyrocal.py); the rate is the device's, set by configure
+        self.gyrocal = OnlineGyroCal(N, 100.0)
+        self.gyro_accepted: list[int] = []  #: sensors whose gyroscope calibration changed
         self._frame_no = 0
         self._gyro_still_s = np.zeros(N)  #: how long each gyroscope has read under STILL_RATE
         #: a list to collect (device µs, the (17, 3) field samples as the filter got them):
         #: for benchmarks that feed other filters the same input; None (the default): nothing
         self.mag_tap: list[tuple[int, Array]] | None = None
+        #: the same for the gyroscope: (device µs, the (17, 3) rates in rad/s as the filter got
+        #: them, calibrated, bias not removed)
+        self.gyro_tap: list[tuple[int, Array]] | None = None
         #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
         #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
         #: what an offline pass (host/reprocess.py) needs to rebuild the take; None: nothing
@@ -197,6 +205,7 @@ class Pipeline:
         self.refused_info = None
         # the magnetometer calibration takes a sample in 25 ms: plenty for its direction cells
         self._mag_every = max(1, round(info.rate_hz / 40))
+        self.gyrocal.set_rate(info.rate_hz)
 
     def restart(self) -> None:
         """After a link loss or a reboot: keep the calibration, forget the timing (the
@@ -381,6 +390,8 @@ class Pipeline:
             if not 0.2 * period <= dt_us <= 5 * period:
                 self.stats.dt_anomalies += 1
                 dt_us = float(np.clip(dt_us, 0.2 * period, 5 * period))
+        # frames lost before this one, or a new start: it does not follow the one before
+        gap = self._last_us is None or dt_us > 1.5 * period
         self._last_us = t_us
         s = samples.astype(np.float64)
         acc = s[:, 0:3] * (info.acc_lsb_g * GRAVITY_M_S2)
@@ -402,13 +413,29 @@ class Pipeline:
         self._frame_no += 1
         if self._frame_no % self._mag_every == 0:
             self.magcal.feed(mag, present & ~saturated)
+        # the gyroscope: its samples kept with the filter's bias taken off (in raw units), for
+        # the fit that follows each magnetometer calibration
+        gc = self.gyrocal
+        gc.feed(mag, gyr - np.einsum("nij,nj->ni", gc.inverse, self.ekf.state.bias),
+                present & ~saturated, gap)
         accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
+            for i in accepted:
+                cal = self.magcal.state[i].calibration
+                before = gc.matrix[i].copy()
+                if cal is not None and gc.refit(i, cal):
+                    # the filter's bias is in the rates it was given: carry it over
+                    b = self.ekf.state.bias
+                    b[i] = gc.matrix[i] @ np.linalg.solve(before, b[i])
+                    self.gyro_accepted.append(i)
         mag = self.magcal.apply(mag)
+        gyr = gc.apply(gyr)
         if self.mag_tap is not None:
             self.mag_tap.append((t_us, mag))
+        if self.gyro_tap is not None:
+            self.gyro_tap.append((t_us, gyr))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

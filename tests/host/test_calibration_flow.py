@@ -1,7 +1,8 @@
 """The calibration a user expects without typing a command: `emulate --motion
 npose:3,magcal:...,npose:4` and `host URL` — calibrated at the first still N-pose, the
-magnetometers calibrated from the routine, the body calibration refreshed at the next still
-N-pose, and the calibration file the next run starts from. Then the pieces: the guided
+magnetometers (and from them the gyroscopes' scale and axes) calibrated from the routine, the
+body calibration refreshed at the next still N-pose, and the calibration file the next run
+starts from. Then the pieces: the guided
 calibration's words, and the calibration file's format and failures."""
 
 from __future__ import annotations
@@ -15,7 +16,12 @@ import pytest
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
 from suitlink.emulator.sim import SimulatedCable
-from suitlink.formats.calfile import CalibrationFileError, load_calibrations, save_calibrations
+from suitlink.formats.calfile import (
+    CalibrationFileError,
+    load_calibrations,
+    load_gyro_calibrations,
+    save_calibrations,
+)
 from suitlink.fusion.calibration import MagCalibration
 from suitlink.fusion.quaternion import angle_between, conj, mul
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
@@ -83,6 +89,23 @@ def test_the_routine_calibrates_the_magnetometers(flow: dict[str, object]) -> No
     assert np.median(err) < 0.6 and np.median(err) < 0.25 * np.median(true)
 
 
+def test_the_routine_calibrates_the_gyroscopes_from_the_field(flow: dict[str, object]) -> None:
+    status, router, calfile = flow["status"], flow["router"], flow["calfile"]
+    assert isinstance(status, dict) and isinstance(router, Router) and isinstance(calfile, Path)
+    gyros = status["gyroscopes"]
+    fitted = [i for i, g in enumerate(gyros) if g["calibrated"]]
+    # a gyroscope is fitted where its magnetometer was and the routine turned it enough
+    assert len(fitted) >= 12 and all(status["magnetometers"][i]["calibrated"] for i in fitted)
+    stored = load_gyro_calibrations(calfile, router.session.info.serial)
+    assert sorted(stored) == fitted
+    ratios = []
+    for i in fitted:  # against the emulator's own scale and misalignment of that gyroscope
+        truth = np.linalg.inv(router.suit.distortion[i, 1])
+        ratios.append(np.sqrt(np.mean((stored[i] - truth) ** 2)) /
+                      np.sqrt(np.mean((np.eye(3) - truth) ** 2)))
+    assert np.mean(np.array(ratios) < 1.0) >= 0.8 and np.median(ratios) < 0.85, ratios
+
+
 def test_the_next_still_n_pose_refreshes_the_body_calibration(flow: dict[str, object]) -> None:
     status = flow["status"]
     assert isinstance(status, dict)
@@ -112,7 +135,10 @@ def test_the_next_run_starts_from_the_calibration_file(flow: dict[str, object]) 
                     clock=lambda: clock[0], link_factory=cable.factory)
     run_simulated(daemon, cable, clock, 0.5)
     mags = daemon.status()["magnetometers"]
+    gyros = daemon.status()["gyroscopes"]
     daemon.close()
+    assert [i for i, g in enumerate(gyros) if g["source"] == "file"] == \
+        sorted(int(k) for k, e in stored.items() if "gyro_matrix" in e)
     for slot, entry in stored.items():
         assert mags[int(slot)]["source"] == "file"
         np.testing.assert_allclose(mags[int(slot)]["hard_iron_ut"], entry["hard_iron_ut"],
@@ -147,6 +173,13 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
     assert list(got) == [3]
     np.testing.assert_allclose(got[3].hard_iron_ut, cal.hard_iron_ut)
     assert load_calibrations(path, 0x1234) == {}
+    g = np.eye(3) + 0.004
+    save_calibrations(path, 0xBEEF, {}, gyro={3: g})  # the gyroscope later: the entry kept
+    np.testing.assert_allclose(load_gyro_calibrations(path, 0xBEEF)[3], g)
+    np.testing.assert_allclose(load_calibrations(path, 0xBEEF)[3].hard_iron_ut, cal.hard_iron_ut)
+    assert load_gyro_calibrations(path, 0xCAFE) == {}
+    with pytest.raises(ValueError, match="without its magnetometer"):
+        save_calibrations(path, 0xBEEF, {}, gyro={5: g})
     assert load_calibrations(tmp_path / "none.json", 1) == {}
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -157,6 +190,10 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
         "00000001": {"sensors": {"2": {"hard_iron_ut": [1, 2]}}}}}))
     with pytest.raises(CalibrationFileError, match="sensor 2"):
         load_calibrations(bad, 1)
+    bad.write_text(json.dumps({"format": "suitlink-calibration", "version": 1, "routers": {
+        "00000001": {"sensors": {"4": {"gyro_matrix": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}}}}))
+    with pytest.raises(CalibrationFileError, match="sensor 4: gyro_matrix is not a calibration"):
+        load_gyro_calibrations(bad, 1)
 
 
 def test_a_calibration_asked_for_at_start_counts_down_and_takes_that_pose() -> None:
