@@ -130,12 +130,14 @@ class Tap:
 
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
                           fixed: np.ndarray, rates: np.ndarray, which: str,
-                          q: np.ndarray | None = None) -> np.ndarray:
+                          q: np.ndarray | None = None,
+                          events: list[tuple[int, list[int]]] | None = None) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
     tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
     the daemon's filter got them (``fixed``, (T, 17, 3) µT, and ``rates``, (T, 17, 3) rad/s:
-    calibrated as the routine went) and calibrated as
+    calibrated as the routine went; the twin is also told, at the same samples, which
+    magnetometers the daemon had calibrated, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
     calibration serving the samples after it; returns the 23 segments' orientations for each of
     ``seqs``."""
@@ -163,7 +165,12 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
         twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                 info.mag_lsb_ut))
         c = counts.astype(np.int64)
+        times = [tap.frames[k][0] for k in order]
+        due = {times.index(us): which_ for us, which_ in events or []}
         for k in range(len(order)):
+            if k in due:  # a magnetometer calibration, accepted before this sample was fused
+                twin.state.mag_calibrated[due[k]] = True
+                twin.relearn_field(due[k])
             twin.step(c[k, :, 3:6], c[k, :, 0:3], c[k, :, 6:9], round(1e6 / RATE))
             q[k] = twin.quaternion()
     at = {seq: i for i, seq in enumerate(order)}
@@ -205,6 +212,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.mag_tap = []  # the magnetometer samples as its filter gets them
     daemon.pipeline.gyro_tap = []  # and the gyroscope's
+    daemon.pipeline.mag_events = []  # and when each magnetometer calibration was accepted
     daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
@@ -259,7 +267,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf")
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
-    q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed")
+    q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
+                                  events=daemon.pipeline.mag_events)
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
     q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "rts",
                                   rts_smooth(daemon.pipeline.ekf.record))

@@ -326,6 +326,7 @@ class Router:
             self._fusion = EkfFixed(N, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                            info.mag_lsb_ut))
         c = np.where(present[:, None], counts, np.int16(0))  # int16, as the filter reads them
+        self._fusion.state.mag_calibrated[:] = self._mag_calibrated  # as the firmware's filter
         return self._fusion.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], round(1e6 / info.rate_hz))
 
     def save_truth(self, path: Path) -> int:

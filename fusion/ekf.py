@@ -67,7 +67,7 @@ class EkfParams:
     mag_heading_noise_rad: float = 1.0  #: σ of the heading measured from one sample
     #: that σ times this for a magnetometer known to be calibrated (:attr:`Ekf.mag_calibrated`):
     #: what is left of its error is noise, not an offset that trusting it more would let in
-    mag_calibrated_scale: float = 0.5
+    mag_calibrated_scale: float = 0.1
     mag_norm_tol: float = 0.08  #: reject when |m|/ref departs from 1 by more
     mag_dip_sin_tol: float = 0.1  #: reject when the sine of the dip departs by more
     mag_ref_tau_s: float = 20.0  #: time constant of the learned field reference
@@ -82,6 +82,10 @@ class EkfParams:
     max_bias_var: float = 3.1e-4  #: clamp of the bias variances, (rad/s)² (σ ≈ 1°/s)
     reacquire_acc_tol: float = 0.15  #: after a saturation: re-acquire once | |a|/g − 1 | < this
     reacquire_rate_rad_s: float = 3.0  #: ... and |ω| below this
+    #: a calibrated magnetometer's heading σ grows by this × |ω| (s): in motion the heading it
+    #: gives is only as good as the tilt it is levelled with, and the field's dip turns a tilt
+    #: error into a heading error (× tan(dip): 2.1 at 65°)
+    mag_rate_gain_s: float = 1.0
 
 
 @dataclass
@@ -276,16 +280,22 @@ class Ekf:
 
     def relearn_field(self, which: npt.ArrayLike) -> None:
         """The magnetometer of these sensors (bool mask or indices) was just calibrated: forget
-        the field reference learned before, and open the heading's uncertainty, so the filter
-        takes its heading from the corrected field within a second instead of over minutes."""
+        the field reference learned before, and open the heading's uncertainty (and only the
+        heading's: the accelerometer's tilt is as good as it was), so the filter takes its
+        heading from the corrected field within a second instead of over minutes."""
         idx = np.flatnonzero(np.asarray(which)) if np.asarray(which).dtype == bool \
             else np.asarray(which, np.intp)
         s = self.state
         s.mag_ref_known[idx] = False
         s.mag_disturbed_s[idx] = 0.0
-        s.p[idx, :3, :] = 0.0
-        s.p[idx, :, :3] = 0.0
-        s.p[idx, 0, 0] = s.p[idx, 1, 1] = s.p[idx, 2, 2] = self.params.max_angle_var
+        # P ← T P Tᵀ + cap · u uᵀ with T = I − u uᵀ on the attitude: what P knew of the heading
+        # (the rotation about earth-up, u in the sensor frame) is dropped, then opened to the cap
+        u = _matrix(s.q[idx])[:, 2, :]
+        t = np.tile(np.eye(6), (idx.size, 1, 1))
+        t[:, :3, :3] -= u[:, :, None] * u[:, None, :]
+        p = t @ s.p[idx] @ t.transpose(0, 2, 1)
+        p[:, :3, :3] += self.params.max_angle_var * u[:, :, None] * u[:, None, :]
+        s.p[idx] = 0.5 * (p + p.transpose(0, 2, 1))
 
     def _init(self, idx: npt.NDArray[np.intp], acc: Array, mag: Array | None) -> None:
         s, p = self.state, self.params
@@ -439,7 +449,7 @@ class Ekf:
 
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
-            self._heading(m, rot, h_up, live, dt_s, scalar_update)
+            self._heading(m, rot, h_up, live, dt_s, w_norm, scalar_update)
             updated = True
 
         # -- 4. rest -----------------------------------------------------------------------------
@@ -488,7 +498,7 @@ class Ekf:
         return s.q.copy()
 
     def _heading(self, m: Array, rot: Array, up_s: Array, live: npt.NDArray[np.bool_],
-                 dt_s: float, scalar_update: object) -> None:
+                 dt_s: float, w_norm: Array, scalar_update: object) -> None:
         s, p = self.state, self.params
         fin = np.asarray(np.isfinite(m).all(axis=1))
         mm = m if fin.all() else np.where(fin[:, None], m, 0.0)
@@ -518,6 +528,8 @@ class Ekf:
         psi = np.arctan2(m_e[:, 0], m_e[:, 1])  # field east of north: heading error
         h = np.zeros((self.n, 6))
         h[:, :3] = -up_s
-        sigma = p.mag_heading_noise_rad * np.where(self.mag_calibrated, p.mag_calibrated_scale, 1.0)
+        sigma = np.where(self.mag_calibrated,
+                         p.mag_heading_noise_rad * p.mag_calibrated_scale + p.mag_rate_gain_s * w_norm,
+                         p.mag_heading_noise_rad)
         r = np.minimum(sigma * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
         scalar_update(h, -psi, r, use, up_s)  # type: ignore[operator]

@@ -102,6 +102,8 @@ class FixedCoefficients:
     init_bias_var_q15: int
     max_angle_var_q15: int
     max_bias_var_q15: int
+    mag_cal_noise_q30: int  #: the heading σ of a calibrated magnetometer at rest
+    mag_rate_gain_q30: int  #: s: ... growing by this × |ω|
 
     @classmethod
     def from_params(cls, p: EkfParams, scales: SensorScales) -> FixedCoefficients:
@@ -135,6 +137,8 @@ class FixedCoefficients:
             init_bias_var_q15=q(p.init_bias_rad_s**2 * bias2, 15),
             max_angle_var_q15=q(p.max_angle_var * angle2, 15),
             max_bias_var_q15=q(p.max_bias_var * bias2, 15),
+            mag_cal_noise_q30=q(p.mag_heading_noise_rad * p.mag_calibrated_scale, 30),
+            mag_rate_gain_q30=q(p.mag_rate_gain_s, 30),
         )
 
 
@@ -155,6 +159,9 @@ class FixedState:
     mag_ref_known: npt.NDArray[np.bool_]
     mag_disturbed: npt.NDArray[np.bool_]
     at_rest: npt.NDArray[np.bool_]
+    #: (N,) the magnetometer is calibrated (the caller says so; the filter only reads it): its
+    #: heading is trusted more at rest, less in motion, as in the float filter
+    mag_calibrated: npt.NDArray[np.bool_]
 
     @classmethod
     def empty(cls, n: int) -> FixedState:
@@ -163,7 +170,8 @@ class FixedState:
         q[:, 0] = ONE
         return cls(q, z((n, 3), np.int64), z((n, 6, 6), np.int64), z((n, 3), np.int64),
                    z(n, np.int64), z(n, np.int64), z(n, np.int64), z(n, np.int64),
-                   z((n, 6), np.int64), z(n, bool), z(n, bool), z(n, bool), z(n, bool))
+                   z((n, 6), np.int64), z(n, bool), z(n, bool), z(n, bool), z(n, bool),
+                   z(n, bool))
 
     def copy(self) -> FixedState:
         return dataclasses.replace(self, **{f.name: np.copy(getattr(self, f.name))
@@ -281,7 +289,7 @@ def _initial(acc_q26: I64, mag_q18: I64) -> I64:
 # the words in this order, each (n, width), then the booleans, n each.
 _PACK_W = (("q", 4), ("bias", 3), ("p", 36), ("acc_lp", 3), ("mag_norm_ref", 1),
            ("mag_dip_ref", 1), ("mag_disturbed_us", 1), ("rest_us", 1), ("q_carry", 6))
-_PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest")
+_PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "mag_calibrated")
 
 
 def _counts16(x: npt.ArrayLike, n: int) -> npt.NDArray[np.int16] | None:
@@ -322,6 +330,30 @@ class EkfFixed:
 
     def restore(self, state: FixedState) -> None:
         self.state = state.copy()
+
+    def relearn_field(self, which: npt.ArrayLike) -> None:
+        """:meth:`Ekf.relearn_field <suitlink.fusion.ekf.Ekf.relearn_field>` in integers: the
+        magnetometer of these sensors (bool mask or indices) was just calibrated, so the field
+        reference is forgotten and the heading's variance (only the heading's) opened to its
+        cap. A host-side helper on this state (the reference firmware does not call it)."""
+        idx = np.flatnonzero(np.asarray(which)) if np.asarray(which).dtype == bool \
+            else np.asarray(which, np.intp)
+        s, c = self.state, self.c
+        s.mag_ref_known[idx] = False
+        s.mag_disturbed_us[idx] = 0
+        u = _matrix(s.q[idx])[:, 2, :]  # earth-up in the sensor frame, Q30
+        uu = rshift(u[:, :, None] * u[:, None, :], 30)  # u uᵀ, Q30
+        t = np.eye(3, dtype=np.int64) * ONE - uu  # drops the heading, Q30
+        p = s.p[idx]
+        # T P_aa Tᵀ and T P_ab, one product and shift at a time (each term < 2^62)
+        aa = rshift(np.einsum("nij,njk->nik", t, p[:, :3, :3]), 30)
+        aa = rshift(np.einsum("nij,nkj->nik", aa, t), 30)
+        aa += mul_shift(np.int64(c.max_angle_var_q15), uu, 30)
+        ab = rshift(np.einsum("nij,njk->nik", t, p[:, :3, 3:]), 30)
+        p[:, :3, :3] = rshift(aa + aa.transpose(0, 2, 1), 1)  # symmetric again
+        p[:, :3, 3:] = ab
+        p[:, 3:, :3] = ab.transpose(0, 2, 1)
+        s.p[idx] = p
 
     def quaternion(self) -> npt.NDArray[np.float64]:
         """The orientations as floats, for display and scoring only."""
@@ -452,7 +484,7 @@ class EkfFixed:
 
         # -- 3. heading ------------------------------------------------------------------------
         if mag is not None:
-            self._heading(mag, rot, h_up, live, dt, update)
+            self._heading(mag, rot, h_up, live, dt, w_norm, update)
 
         # -- 4. rest ---------------------------------------------------------------------------
         still = acc_ok & live & (w2 < c.rest_gyr_sq_q30) & \
@@ -488,7 +520,7 @@ class EkfFixed:
         _native.fixed_step_packed(self._coef, words, flags, gyr, acc, mag, dt_us)
 
     def _heading(self, mag: I64, rot: I64, up_s: I64, live: npt.NDArray[np.bool_], dt: int,
-                 update: object) -> None:
+                 w_norm: I64, update: object) -> None:
         s, c, n = self.state, self.c, self.n
         m2 = rshift(np.sum(mag * mag, axis=1), 6)  # Q30 µT²
         ok = live & (m2 > 0)
@@ -521,10 +553,14 @@ class EkfFixed:
         h = np.zeros((n, 6), np.int64)
         h[:, :3] = -rshift(up_s, ANGLE_UNIT_BITS)
         ratio_nh = div_round(norm16 << 30, np.maximum(horiz16, 1))  # Q30
+        # the sample's σ: a calibrated magnetometer's small at rest, growing with the rate
+        # (capped at σ_max first, so the sum stays within int64 at any rate)
+        noise = np.where(s.mag_calibrated, np.minimum(
+            c.mag_cal_noise_q30 + mul_shift_wide(c.mag_rate_gain_q30, w_norm, 30),
+            c.sigma_max_q30), c.mag_noise_q30)
         # σ = min(noise · |m| / horiz, σ_max); the ratio is capped first so the product cannot
         # leave int64 (it reaches 20 at the horizontal-field gate)
-        ratio_cap = (c.sigma_max_q30 << 30) // max(c.mag_noise_q30, 1) + 1
-        sig = np.minimum(mul_shift(c.mag_noise_q30, np.minimum(ratio_nh, ratio_cap), 30),
-                         c.sigma_max_q30)
+        ratio_cap = (c.sigma_max_q30 << 30) // np.maximum(noise, 1) + 1
+        sig = np.minimum(mul_shift(noise, np.minimum(ratio_nh, ratio_cap), 30), c.sigma_max_q30)
         r = rshift(sig * sig, 37)
         update(h, -psi, r, use, up_s)  # type: ignore[operator]

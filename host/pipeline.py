@@ -175,6 +175,8 @@ class Pipeline:
         #: the same for the gyroscope: (device µs, the (17, 3) rates in rad/s as the filter got
         #: them, calibrated, bias not removed)
         self.gyro_tap: list[tuple[int, Array]] | None = None
+        #: and the magnetometer calibrations as they were accepted: (device µs, the sensors)
+        self.mag_events: list[tuple[int, list[int]]] | None = None
         #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
         #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
         #: what an offline pass (host/reprocess.py) needs to rebuild the take; None: nothing
@@ -421,6 +423,8 @@ class Pipeline:
         accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
+            if self.mag_events is not None:
+                self.mag_events.append((t_us, list(accepted)))
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
             for i in accepted:

@@ -274,6 +274,7 @@ static void fusion_reset(sl_router *r)
     s->mag_ref_known = r->f_ref;
     s->mag_disturbed = r->f_dist;
     s->at_rest = r->f_rest;
+    s->mag_calibrated = r->mag_calibrated; /* the host's calibrations, as applied here */
     for (i = 0; i < (int)FW_SLOTS; i++) sl_fixed_reset(s, i);
     sl_fixed_coef_default(&r->coef);
 }

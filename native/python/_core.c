@@ -527,7 +527,7 @@ static Py_ssize_t packed_setup(Py_buffer *raw, void *out, size_t size, buffers *
  * fixed-point filter with its state in two packed buffers (fusion/ekf_fixed.py _PACK_W,
  * _PACK_B): int64 words q 4n, bias 3n, p 36n, acc_lp 3n, mag_norm_ref n, mag_dip_ref n,
  * mag_disturbed_us n, rest_us n, q_carry 6n; bools initialised, mag_ref_known, mag_disturbed,
- * at_rest, n each. */
+ * at_rest, mag_calibrated, n each. */
 static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
 {
     Py_buffer cb;
@@ -544,7 +544,7 @@ static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
     (void)self;
     bs.n = 0;
     if (!PyArg_ParseTuple(args, "y*OOOOOl", &cb, &wo, &fo, &g, &a, &m, &dt)) return NULL;
-    if ((n = packed_setup(&cb, &c, sizeof c, &bs, fo, 4, &f)) < 0) return NULL;
+    if ((n = packed_setup(&cb, &c, sizeof c, &bs, fo, 5, &f)) < 0) return NULL;
     if (!(w = take(&bs, wo, "words", I64, 8, 56 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", I16, 2, 3 * n, 0)) || !(ac = take(&bs, a, "acc", I16, 2, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", I16, 2, 3 * n, 0)))) {
@@ -564,6 +564,7 @@ static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
     s.mag_ref_known = f + n;
     s.mag_disturbed = f + 2 * n;
     s.at_rest = f + 3 * n;
+    s.mag_calibrated = f + 4 * n;
     rc = sl_fixed_step(&c, &s, (int)n, gy, ac, mg, (int32_t)(dt > 0x7FFFFFFFL || dt < 0 ? 0 : dt));
     release_all(&bs);
     if (rc < 0) {

@@ -30,7 +30,7 @@ void sl_ekf_params_default(sl_ekf_params *p)
     p->sigma_max = 1.5;
     p->acc_lowpass_tau_s = 3.0;
     p->mag_heading_noise_rad = 1.0;
-    p->mag_calibrated_scale = 0.5;
+    p->mag_calibrated_scale = 0.1;
     p->mag_norm_tol = 0.08;
     p->mag_dip_sin_tol = 0.1;
     p->mag_ref_tau_s = 20.0;
@@ -45,6 +45,7 @@ void sl_ekf_params_default(sl_ekf_params *p)
     p->max_bias_var = 3.1e-4;
     p->reacquire_acc_tol = 0.15;
     p->reacquire_rate_rad_s = 3.0;
+    p->mag_rate_gain_s = 1.0;
     sl_ekf_params_derive(p);
 }
 
@@ -416,8 +417,12 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                     h[j] = -up_s[j];
                     h[3 + j] = 0.0;
                 }
-                sigma = p->mag_heading_noise_rad *
-                        (mag_calibrated != NULL && mag_calibrated[i] ? p->mag_calibrated_scale : 1.0);
+                /* a calibrated magnetometer: small σ at rest, growing with the rate (in motion
+                 * the heading is only as good as the tilt it is levelled with) */
+                sigma = mag_calibrated != NULL && mag_calibrated[i]
+                            ? p->mag_heading_noise_rad * p->mag_calibrated_scale +
+                                  p->mag_rate_gain_s * w_norm
+                            : p->mag_heading_noise_rad;
                 r = fmin(sigma * norm / fmax(horiz, 1e-9), p->sigma_max);
                 update(pp, dx, h, -psi, r * r, up_s);
             }

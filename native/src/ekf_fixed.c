@@ -318,11 +318,12 @@ void sl_fixed_reset(sl_fixed_state *s, int i)
 
 /* The heading update of one sensor (fusion/ekf_fixed.py EkfFixed._heading). */
 static void heading(const sl_fixed_coef *c, sl_fixed_state *s, int i, const i64 mag[3],
-                    i64 rot[3][3], const i64 up_s[3], int live, i64 dt, i64 p[36], i64 dx[6])
+                    i64 rot[3][3], const i64 up_s[3], int live, i64 dt, i64 w_norm, i64 p[36],
+                    i64 dx[6])
 {
     i64 m2 = RS(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2], 6), inv, norm16, m_e[3];
     i64 dip, ratio, alpha, norm_ref = s->mag_norm_ref[i], dip_ref = s->mag_dip_ref[i];
-    i64 dist_us = s->mag_disturbed_us[i], h2, horiz16, psi, h[6], ratio_nh, ratio_cap, sig;
+    i64 dist_us = s->mag_disturbed_us[i], h2, horiz16, psi, h[6], ratio_nh, ratio_cap, sig, noise;
     int ok = live && m2 > 0, known = s->mag_ref_known[i], disturbed, accept_new, learn, use, j;
     inv = sl_fx_inv_sqrt_q30(max64(m2, 1));
     norm16 = DIVR((i64)1 << 46, max64(inv, 1));
@@ -368,8 +369,13 @@ static void heading(const sl_fixed_coef *c, sl_fixed_state *s, int i, const i64 
         h[3 + j] = 0;
     }
     ratio_nh = DIVR(lsl(norm16, 30), max64(horiz16, 1));
-    ratio_cap = lsl(c->sigma_max_q30, 30) / max64(c->mag_noise_q30, 1) + 1;
-    sig = min64(mul_shift(c->mag_noise_q30, min64(ratio_nh, ratio_cap), 30), c->sigma_max_q30);
+    /* a calibrated magnetometer's σ: small at rest, growing with the rate (capped first) */
+    noise = s->mag_calibrated != NULL && s->mag_calibrated[i]
+                ? min64(c->mag_cal_noise_q30 + mul_shift_wide(c->mag_rate_gain_q30, w_norm),
+                        c->sigma_max_q30)
+                : c->mag_noise_q30;
+    ratio_cap = lsl(c->sigma_max_q30, 30) / max64(noise, 1) + 1;
+    sig = min64(mul_shift(noise, min64(ratio_nh, ratio_cap), 30), c->sigma_max_q30);
     update(p, dx, h, -psi, RS(sig * sig, 37), up_s);
 }
 
@@ -510,7 +516,7 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
 
         /* -- 3. heading -------------------------------------------------------------------- */
         if (mag_counts) {
-            heading(c, s, i, mag, rot, up_s, live, dt, p, dx);
+            heading(c, s, i, mag, rot, up_s, live, dt, w_norm, p, dx);
         }
 
         /* -- 4. rest ----------------------------------------------------------------------- */

@@ -23,3 +23,5 @@ c->init_angle_var_q15 = 1046657485;
 c->init_bias_var_q15 = 669860790;
 c->max_angle_var_q15 = 2061584302;
 c->max_bias_var_q15 = 681697209;
+c->mag_cal_noise_q30 = 107374182;
+c->mag_rate_gain_q30 = 1073741824;

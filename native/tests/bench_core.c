@@ -67,7 +67,7 @@ int main(int argc, char **argv)
     sl_ekf_params prm;
     sl_ekf_state s = {q, bias, p, init_, nref, dref, known, dist, rest, lp, disturbed, at_rest, reacq};
     sl_fixed_coef c;
-    sl_fixed_state fs = {fq, fb, fp, flp, fn, fd, fdu, fru, fc, fi, fk, fdi, fr};
+    sl_fixed_state fs = {fq, fb, fp, flp, fn, fd, fdu, fru, fc, fi, fk, fdi, fr, NULL};
     static uint8_t stream[1 << 20];
     static sl_decoder dec;
     size_t len = 0, frame_len = 0;

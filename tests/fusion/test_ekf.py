@@ -317,3 +317,40 @@ def test_a_saturated_gyro_is_not_trusted_and_the_filter_reacquires() -> None:
     assert blind[430:450].min() > 20.0  # trusting the clipped rate: still far off by then
     assert told[after].max() < 5.0  # re-acquired within 2 s
     assert told[:200].max() < 3.0 and not ekf.state.reacquire.any()
+
+
+def test_a_calibrated_magnetometer_sets_the_heading_at_rest_and_less_while_turning() -> None:
+    # three sensors start 10° off in heading: at rest uncalibrated, at rest calibrated, and
+    # calibrated while turning about the vertical at 2 rad/s (an ideal gyroscope: only the
+    # magnetometer moves the heading)
+    n = 240
+    rates = np.zeros((3, n, 3))
+    rates[2, :, 2] = 2.0
+    traces = [imu_from_rates(rates[i], DT, mag_noise=0.3, seed=i) for i in range(3)]
+    ekf = Ekf(3)
+    ekf.mag_calibrated[:] = [False, True, True]
+    run(ekf, traces, stop=1)
+    turn = qt.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(10.0))
+    ekf.state.q = qt.mul(turn, ekf.state.q)
+    ekf.relearn_field(np.array([True, True, True]))
+    est = run(ekf, traces, start=1)
+    head = np.abs(deg(orientation_errors(est, np.stack([tr.q_true[1:] for tr in traces], 1))[1]))
+    at_1s = head[100]
+    assert at_1s[1] < 1.0 < at_1s[0]  # calibrated: trusted at rest, within a second
+    assert at_1s[2] > 2 * at_1s[1]  # while turning, less
+
+
+def test_a_new_field_calibration_opens_the_heading_and_keeps_the_tilt() -> None:
+    tr = imu_from_rates(wobble(3.0, seed=5), DT, gyr_noise=0.005, acc_noise=0.05, mag_noise=0.3)
+    ekf = Ekf(1)
+    run(ekf, [tr])
+    p0 = ekf.state.p[0].copy()
+    up = qt.rotate_inverse(ekf.state.q, np.array([0.0, 0.0, 1.0]))[0]  # earth-up, sensor frame
+    ekf.relearn_field([0])
+    p1 = ekf.state.p[0]
+    assert up @ p1[:3, :3] @ up == pytest.approx(EkfParams().max_angle_var)
+    horiz = np.linalg.svd(np.eye(3) - np.outer(up, up))[0][:, :2]  # the two tilt axes
+    np.testing.assert_allclose(horiz.T @ p1[:3, :3] @ horiz, horiz.T @ p0[:3, :3] @ horiz,
+                               atol=1e-15)
+    np.testing.assert_allclose(p1[3:, 3:], p0[3:, 3:])  # the bias as known as before
+    assert np.all(np.linalg.eigvalsh(p1) > 0)

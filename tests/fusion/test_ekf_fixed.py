@@ -186,3 +186,36 @@ def test_twin_follows_the_float_in_the_corners() -> None:
     r = twin_pass()
     assert bool(r["sane"])
     assert r["worst"][3:].max() < 0.5, r["worst"]
+
+
+def test_a_calibrated_magnetometer_and_its_relearning_follow_the_float() -> None:
+    # two sensors wobbling, one calibrated; half way, both 8° off in heading and a new field
+    # calibration: the twin opens the same heading variance as the float filter, leaves the
+    # tilt, and pulls the heading back with it (the calibrated one within a second or two)
+    sc = SensorScales()
+    rates = np.stack([0.8 * np.sin(np.arange(1500) * 0.01 * f) for f in (1.3, 0.7, 1.9)], 1)
+    traces = [imu_from_rates(rates, 0.01, gyr_noise=0.005, acc_noise=0.05, mag_noise=0.3, seed=s)
+              for s in (1, 2)]
+    g = np.stack([quantise(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], 1)
+    a = np.stack([quantise(t.acc_m_s2, sc.acc_lsb_g * 9.80665) for t in traces], 1)
+    m = np.stack([quantise(t.mag_ut, sc.mag_lsb_ut) for t in traces], 1)
+    fl, fx = Ekf(2), EkfFixed(2, scales=sc)
+    fl.mag_calibrated[:] = fx.state.mag_calibrated[:] = [True, False]
+    worst = 0.0
+    for k in range(len(g)):
+        if k == 700:
+            turn = qt.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(8.0))
+            fl.state.q = qt.mul(turn, fl.state.q)
+            fx.state.q = np.round(qt.mul(turn, fx.quaternion()) * 2**30).astype(np.int64)
+            fl.relearn_field([0, 1])
+            before = fx.state.p.copy()
+            fx.relearn_field([0, 1])
+            unit = 2.0 ** -(2 * 10 + 15)  # Q16.15 in units of 2^-10 rad
+            np.testing.assert_allclose(fx.state.p[:, :3, :3] * unit, fl.state.p[:, :3, :3],
+                                       rtol=0, atol=2e-4 * fl.params.max_angle_var)
+            np.testing.assert_array_equal(fx.state.p[:, 3:, 3:], before[:, 3:, 3:])
+        qf = fl.step(g[k] * np.radians(sc.gyr_lsb_dps), a[k] * sc.acc_lsb_g * 9.80665,
+                     m[k] * sc.mag_lsb_ut, 0.01)
+        fx.step(g[k], a[k], m[k], 10_000)
+        worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
+    assert worst < 0.05  # (0.001° here; without the calibrated flag the twin is 0.2° off)

@@ -247,11 +247,12 @@ def count_streams(draw: st.DrawFn) -> tuple[int, int, list[tuple[np.ndarray, ...
 
 
 @settings(max_examples=80, deadline=None)
-@given(case=count_streams())
-def test_native_fixed_filter_is_bit_exact_with_the_twin(case) -> None:
+@given(case=count_streams(), calibrated=st.lists(st.booleans(), min_size=5, max_size=5))
+def test_native_fixed_filter_is_bit_exact_with_the_twin(case, calibrated) -> None:
     n, dt_us, steps = case
     pure, fast = EkfFixed(n, native=False), EkfFixed(n, native=True)
     assert fast.native and not pure.native
+    pure.state.mag_calibrated[:] = fast.state.mag_calibrated[:] = calibrated[:n]
     for g, a, m, with_mag in steps:
         qa = pure.step(g, a, m if with_mag else None, dt_us)
         qb = fast.step(g, a, m if with_mag else None, dt_us)

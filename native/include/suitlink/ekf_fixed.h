@@ -39,6 +39,7 @@ typedef struct {
     int64_t mag_noise_q30, mag_norm_tol_q30, mag_dip_tol_q30, mag_tau_us, mag_accept_us;
     int64_t rest_gyr_sq_q30, rest_acc_q30, rest_us, rest_var_q23;
     int64_t init_angle_var_q15, init_bias_var_q15, max_angle_var_q15, max_bias_var_q15;
+    int64_t mag_cal_noise_q30, mag_rate_gain_q30; /* a calibrated magnetometer's heading σ */
 } sl_fixed_coef;
 
 /* The coefficients of the default tuning (fusion/ekf.py EkfParams()) for the default scales
@@ -56,6 +57,9 @@ typedef struct {
     sl_fx_word *rest_us;
     sl_fx_word (*q_carry)[6];  /* Q30 residue of process noise not yet in P */
     uint8_t *initialised, *mag_ref_known, *mag_disturbed, *at_rest; /* 0 or 1 */
+    /* 0 or 1 per sensor, read only: its magnetometer is calibrated (trusted more at rest, less
+     * in motion); NULL: none is */
+    const uint8_t *mag_calibrated;
 } sl_fixed_state;
 
 /* Put sensor i in its power-on state (not initialised, q identity, everything else zero). */

@@ -101,7 +101,8 @@ void reset_handler(void)
 static sl_fx_word q[N][4], bias[N][3], pm[N][36], lp[N][3], nref[N], dref[N], dist[N], rest[N],
     carry[N][6];
 static uint8_t init_[N], known[N], disturbed[N], at_rest[N];
-static sl_fixed_state st = {q, bias, pm, lp, nref, dref, dist, rest, carry, init_, known, disturbed, at_rest};
+static sl_fixed_state st = {q, bias, pm, lp, nref, dref, dist, rest, carry, init_, known, disturbed, at_rest,
+                             NULL};
 static sl_fixed_coef coef;
 static int16_t gyr[N][3], acc[N][3], mag[N][3];
 static uint8_t wire[SL_MAX_ENCODED], payload[SL_MAX_PAYLOAD];
