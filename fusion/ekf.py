@@ -18,7 +18,8 @@ One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
    earth frame. Its Jacobian only has a component along earth-up, so a disturbed field can turn
    the heading but never tilt the estimate. It is skipped while the field's norm or dip departs
    from a reference learned while undisturbed; a disturbance that lasts is eventually accepted
-   as the new field;
+   as the new field. A magnetometer marked calibrated (:attr:`Ekf.mag_calibrated`) is trusted
+   more at rest and less in motion (:attr:`EkfParams.mag_rate_gain_s`);
 4. **rest**: when rate and specific force have been still for a while, the raw gyroscope is a
    direct measurement of the bias (three scalar updates), so the bias is learned fast at rest.
 
