@@ -81,7 +81,9 @@ class EkfParams:
     init_bias_rad_s: float = np.radians(1.0)
     max_angle_var: float = 0.06  #: clamp of the angle variances, rad² (σ ≈ 14°)
     max_bias_var: float = 3.1e-4  #: clamp of the bias variances, (rad/s)² (σ ≈ 1°/s)
-    reacquire_acc_tol: float = 0.15  #: after a saturation: re-acquire once | |a|/g − 1 | < this
+    #: after a saturation: re-acquire once | |a|/g − 1 | < this (one sample sets the tilt: its
+    #: linear acceleration is a tilt error, 2.9° at 0.05 g)
+    reacquire_acc_tol: float = 0.05
     reacquire_rate_rad_s: float = 3.0  #: ... and |ω| below this
     #: a calibrated magnetometer's heading σ grows by this × |ω| (s): in motion the heading it
     #: gives is only as good as the tilt it is levelled with, and the field's dip turns a tilt
@@ -103,6 +105,9 @@ class EkfState:
     mag_disturbed_s: Array  #: (N,) how long the field has been rejected
     rest_s: Array  #: (N,) how long the sensor has been still
     acc_lp_earth: Array  #: (N, 3) low-passed specific force in the earth frame, m/s²
+    #: (N,) how long the low-pass has averaged since a re-acquisition (s; from the time
+    #: constant on it is the exponential low-pass; until then the mean of the samples since)
+    acc_lp_age_s: Array
     mag_disturbed: npt.NDArray[np.bool_]  #: (N,) last step's verdict
     at_rest: npt.NDArray[np.bool_]  #: (N,)
     reacquire: npt.NDArray[np.bool_]  #: (N,) saturated since the last re-acquisition
@@ -120,6 +125,7 @@ class EkfState:
             mag_disturbed_s=np.zeros(n),
             rest_s=np.zeros(n),
             acc_lp_earth=np.zeros((n, 3)),
+            acc_lp_age_s=np.zeros(n),
             mag_disturbed=np.zeros(n, bool),
             at_rest=np.zeros(n, bool),
             reacquire=np.zeros(n, bool),
@@ -223,7 +229,7 @@ def _rows(x: npt.ArrayLike, n: int) -> Array:
 # The state as the C core reads it (native/python/_core.c ekf_step_packed lays it out alike):
 # the float fields in this order, each (n, width), then the booleans, n each.
 _PACK_F = (("q", 4), ("bias", 3), ("p", 36), ("mag_norm_ref", 1), ("mag_dip_ref", 1),
-           ("mag_disturbed_s", 1), ("rest_s", 1), ("acc_lp_earth", 3))
+           ("mag_disturbed_s", 1), ("rest_s", 1), ("acc_lp_earth", 3), ("acc_lp_age_s", 1))
 _PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "reacquire")
 
 
@@ -310,6 +316,7 @@ class Ekf:
         s.bias[idx] = 0.0
         s.p[idx] = np.diag([p.init_angle_rad**2] * 3 + [p.init_bias_rad_s**2] * 3)
         s.acc_lp_earth[idx] = rotate(s.q[idx], acc[idx])
+        s.acc_lp_age_s[idx] = p.acc_lowpass_tau_s  # a first start: the low-pass as it always is
         s.initialised[idx] = True
 
     def step(self, gyr_rad_s: npt.ArrayLike, acc_m_s2: npt.ArrayLike,
@@ -361,6 +368,10 @@ class Ekf:
                     keep = s.bias.copy()
                     again = np.flatnonzero(quiet)
                     self._init(again, acc0, m)
+                    # one sample set the orientation: the low-pass averages the samples since
+                    # (a running mean) until its time constant, so that sample's linear
+                    # acceleration does not hold the tilt for seconds
+                    s.acc_lp_age_s[again] = 0.0
                     s.bias[:] = keep
                     s.reacquire &= ~quiet
                     started = again if started is None else np.union1d(started, again)
@@ -422,7 +433,8 @@ class Ekf:
         # out and gravity does not; the result, seen from the sensor, is the gravity measurement.
         upd = acc_ok & live
         if p.acc_lowpass_tau_s > 0:
-            k_lp = min(1.0, dt_s / p.acc_lowpass_tau_s)
+            s.acc_lp_age_s = np.minimum(s.acc_lp_age_s + dt_s * upd, p.acc_lowpass_tau_s)
+            k_lp = np.minimum(1.0, dt_s / np.maximum(s.acc_lp_age_s, dt_s))
             s.acc_lp_earth += (k_lp * upd)[:, None] * (_apply(rot, acc0) - s.acc_lp_earth)
             g_s = np.einsum("nji,nj->ni", rot, s.acc_lp_earth)
         else:

@@ -577,8 +577,8 @@ static PyObject *py_fixed_step_packed(PyObject *self, PyObject *args)
 /* ekf_step_packed(params_bytes, floats, bools, gyr, acc, mag_or_None, dt_s, saturated_or_None,
  *                 mag_calibrated): ekf_step with the state in two packed buffers (fusion/ekf.py
  * _PACK_F, _PACK_B): floats q 4n, bias 3n, p 36n, mag_norm_ref n, mag_dip_ref n,
- * mag_disturbed_s n, rest_s n, acc_lp_earth 3n; bools initialised, mag_ref_known,
- * mag_disturbed, at_rest, reacquire, n each. */
+ * mag_disturbed_s n, rest_s n, acc_lp_earth 3n, acc_lp_age_s n; bools initialised,
+ * mag_ref_known, mag_disturbed, at_rest, reacquire, n each. */
 static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
 {
     Py_buffer pb;
@@ -596,7 +596,7 @@ static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
     bs.n = 0;
     if (!PyArg_ParseTuple(args, "y*OOOOOdOO", &pb, &fo, &bo, &g, &a, &m, &dt, &sat, &cal)) return NULL;
     if ((n = packed_setup(&pb, &p, sizeof p, &bs, bo, 5, &b)) < 0) return NULL;
-    if (!(f = take(&bs, fo, "floats", F64, 8, 50 * n, 1)) ||
+    if (!(f = take(&bs, fo, "floats", F64, 8, 51 * n, 1)) ||
         !(gy = take(&bs, g, "gyr", F64, 8, 3 * n, 0)) || !(ac = take(&bs, a, "acc", F64, 8, 3 * n, 0)) ||
         (m != Py_None && !(mg = take(&bs, m, "mag", F64, 8, 3 * n, 0))) ||
         (sat != Py_None && !(sa = take(&bs, sat, "saturated", BOOL, 1, n, 0))) ||
@@ -617,6 +617,7 @@ static PyObject *py_ekf_step_packed(PyObject *self, PyObject *args)
     s.mag_disturbed = b + 2 * n;
     s.at_rest = b + 3 * n;
     s.reacquire = b + 4 * n;
+    s.acc_lp_age_s = f + 50 * n;
     rc = sl_ekf_step(&p, &s, (int)n, gy, ac, mg, dt, sa, ca);
     release_all(&bs);
     if (rc < 0) {

@@ -43,7 +43,7 @@ void sl_ekf_params_default(sl_ekf_params *p)
     p->init_bias_rad_s = 1.0 * deg;
     p->max_angle_var = 0.06;
     p->max_bias_var = 3.1e-4;
-    p->reacquire_acc_tol = 0.15;
+    p->reacquire_acc_tol = 0.05;
     p->reacquire_rate_rad_s = 3.0;
     p->mag_rate_gain_s = 1.0;
     sl_ekf_params_derive(p);
@@ -180,6 +180,7 @@ static void init_sensor(const sl_ekf_params *p, sl_ekf_state *s, int i, const do
     for (j = 0; j < 3; j++) t[j] *= 2.0;
     cross(u, t, ct);
     for (j = 0; j < 3; j++) s->acc_lp_earth[i][j] = acc[j] + q[0] * t[j] + ct[j];
+    s->acc_lp_age_s[i] = p->acc_lowpass_tau_s; /* a first start: the low-pass as it always is */
     s->initialised[i] = 1;
 }
 
@@ -259,8 +260,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 const double *acc, const double *mag, double dt, const uint8_t *saturated,
                 const uint8_t *mag_calibrated)
 {
-    const double inv_g = 1 / G, k_lp = p->acc_lowpass_tau_s > 0 ?
-        fmin(1.0, dt / p->acc_lowpass_tau_s) : 0.0;
+    const double inv_g = 1 / G;
     const double alpha_tau = fmin(1.0, dt / p->mag_ref_tau_s);
     int i, j, l, all_gyr_finite = 1, fresh_no_field = mag == NULL, again_no_field = mag == NULL;
     if (!(dt > 0)) {
@@ -291,6 +291,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 double keep[3];
                 memcpy(keep, s->bias[i], sizeof keep);
                 init_sensor(p, s, i, acc + 3 * i, mag ? mag + 3 * i : NULL, again_no_field);
+                s->acc_lp_age_s[i] = 0.0; /* the low-pass a running mean until its tau */
                 memcpy(s->bias[i], keep, sizeof keep);
                 s->reacquire[i] = 0;
             }
@@ -353,6 +354,10 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 double a_e[3];
                 apply(rot, a, a_e);
                 if (upd) {
+                    /* the mean of the samples since a re-acquisition, then the low-pass */
+                    double age = fmin(s->acc_lp_age_s[i] + dt, p->acc_lowpass_tau_s), k_lp;
+                    s->acc_lp_age_s[i] = age;
+                    k_lp = fmin(1.0, dt / fmax(age, dt));
                     for (j = 0; j < 3; j++) {
                         s->acc_lp_earth[i][j] += k_lp * (a_e[j] - s->acc_lp_earth[i][j]);
                     }

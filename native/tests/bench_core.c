@@ -48,7 +48,7 @@ static void inputs(void)
     }
 }
 
-static double q[N][4], bias[N][3], p[N][36], nref[N], dref[N], dist[N], rest[N], lp[N][3];
+static double q[N][4], bias[N][3], p[N][36], nref[N], dref[N], dist[N], rest[N], lp[N][3], age[N];
 static uint8_t init_[N], known[N], disturbed[N], at_rest[N], reacq[N], cal[N];
 static sl_fx_word fq[N][4], fb[N][3], fp[N][36], flp[N][3], fn[N], fd[N], fdu[N], fru[N], fc[N][6];
 static uint8_t fi[N], fk[N], fdi[N], fr[N];
@@ -65,7 +65,8 @@ static void frame_cb(void *ctx, const sl_header *h, const uint8_t *payload, size
 int main(int argc, char **argv)
 {
     sl_ekf_params prm;
-    sl_ekf_state s = {q, bias, p, init_, nref, dref, known, dist, rest, lp, disturbed, at_rest, reacq};
+    sl_ekf_state s = {q, bias, p, init_, nref, dref, known, dist, rest, lp, disturbed, at_rest, reacq,
+                      age};
     sl_fixed_coef c;
     sl_fixed_state fs = {fq, fb, fp, flp, fn, fd, fdu, fru, fc, fi, fk, fdi, fr, NULL};
     static uint8_t stream[1 << 20];

@@ -50,10 +50,10 @@ static void filters_meet(const uint8_t *p, size_t len)
     size_t i;
     static sl_fx_word q[1][4], b[1][3], pp[1][36], lp[1][3], nr[1], dr[1], du[1], ru[1], qc[1][6];
     static uint8_t in[1], mk[1], md[1], ar[1], mc[1];
-    static double fq[1][4], fb[1][3], fp[1][36], fnr[1], fdr[1], fds[1], frs[1], flp[1][3];
+    static double fq[1][4], fb[1][3], fp[1][36], fnr[1], fdr[1], fds[1], frs[1], flp[1][3], fage[1];
     static uint8_t fi[1], fk[1], fd[1], fa[1], fr[1], sat[1], cal[1];
     sl_fixed_state fs = {q, b, pp, lp, nr, dr, du, ru, qc, in, mk, md, ar, mc};
-    sl_ekf_state es = {fq, fb, fp, fi, fnr, fdr, fk, fds, frs, flp, fd, fa, fr};
+    sl_ekf_state es = {fq, fb, fp, fi, fnr, fdr, fk, fds, frs, flp, fd, fa, fr, fage};
     sl_fixed_coef c;
     sl_ekf_params prm;
     if (len < sizeof counts) return;

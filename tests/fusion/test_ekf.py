@@ -354,3 +354,29 @@ def test_a_new_field_calibration_opens_the_heading_and_keeps_the_tilt() -> None:
                                atol=1e-15)
     np.testing.assert_allclose(p1[3:, 3:], p0[3:, 3:])  # the bias as known as before
     assert np.all(np.linalg.eigvalsh(p1) > 0)
+
+
+def test_a_re_acquisition_does_not_keep_the_linear_acceleration_of_its_sample() -> None:
+    # a flick beyond full scale, then still; the first quiet sample (the one the orientation is
+    # taken again from) carries 0.4 m/s² of sideways acceleration: 2.3° of tilt in that sample
+    n = 600
+    rates = np.zeros((n, 3))
+    rates[200:230] = [60.0, 0.0, 0.0]
+    lin = np.zeros((n, 3))
+    lin[230] = [0.4, 0.0, 0.0]
+    tr = imu_from_rates(rates, DT, acc_noise=0.02, mag_noise=0.3, lin_acc_enu=lin)
+    clip = np.radians(2000.0)
+    gyr = np.clip(tr.gyr_rad_s, -clip, clip)
+    sat = np.abs(tr.gyr_rad_s).max(axis=1) > clip
+    ekf = Ekf(1)
+    est = np.empty((n, 1, 4))
+    for k in range(n):
+        est[k] = ekf.step(gyr[k:k + 1], tr.acc_m_s2[k:k + 1], tr.mag_ut[k:k + 1], DT,
+                          saturated=sat[k:k + 1])
+        if k == 230:
+            assert not ekf.state.reacquire[0]  # taken again from this sample
+    tilt = deg(orientation_errors(est[:, 0], tr.q_true)[2])
+    assert tilt[231] > 1.5  # the sample's own tilt error ...
+    # ... averaged away with the samples after it, not held by a 3 s low-pass (which would
+    # still carry 85 % of it after half a second)
+    assert tilt[280] < 0.5 and tilt[330:].max() < 0.5

@@ -41,6 +41,7 @@ typedef struct {
     double *mag_disturbed_s, *rest_s;
     double (*acc_lp_earth)[3]; /* m/s^2 */
     uint8_t *mag_disturbed, *at_rest, *reacquire;
+    double *acc_lp_age_s;      /* s the low-pass has averaged since a re-acquisition (to tau) */
 } sl_ekf_state;
 
 #define SL_GRAVITY_M_S2 9.80665
