@@ -197,6 +197,16 @@ def _mul_increment(q: Array, v: Array) -> Array:
     return out
 
 
+def _turn(q: Array, v: Array) -> Array:
+    """q ⊗ [1 − |v|²/2, v (1 − |v|²/6)] for (N, 4) q and (N, 3) v = ω dt/2: the rotation by
+    2|v| to the fifth order in its angle once normalised (the C core's turn_normalise)."""
+    x2 = np.einsum("ni,ni->n", v, v)
+    left = q[:, _L_IDX] * _L_SGN
+    out: Array = q * (1.0 - 0.5 * x2)[:, None] + \
+        np.einsum("nij,nj->ni", left[:, :, 1:], v * (1.0 - x2 / 6.0)[:, None])
+    return out
+
+
 def _matrix(q: Array) -> Array:
     """R(q) of unit quaternions, (N, 3, 3)."""
     out: Array = (np.einsum("ni,nj->nij", q, q).reshape(-1, 16) @ _R_OF_QQ).reshape(-1, 3, 3)
@@ -387,8 +397,11 @@ class Ekf:
 
         # -- 1. predict ------------------------------------------------------------------------
         omega = gyr_c - s.bias
-        # first-order increment, then normalise: what the fixed-point twin does, exactly
-        s.q = _normalize4(_mul_increment(s.q, (0.5 * dt_s) * omega))
+        # q ⊗ [1 − |v|²/2, v (1 − |v|²/6)], v = ω dt/2, normalised: the rotation's angle right
+        # to the fifth order (the first-order [1, v] turns 2·atan(θ/2) instead of θ: 0.18° short
+        # per sample at 1900 °/s and 100 Hz, which an arm's swing reaches; the fixed-point twin
+        # keeps the first-order increment)
+        s.q = _normalize4(_turn(s.q, (0.5 * dt_s) * omega))
         phi = self._phi
         phi[:, :3, :3] = _EYE3 - _skew(omega * dt_s)
         if dt_s != self._phi_dt:

@@ -399,10 +399,13 @@ class EkfFixed:
         omega = gyr - s.bias  # Q25
         # ω dt / 2, Q30 rad; clipped to ±0.25 (and ω dt below to ±0.5 rad: 50 rad/s at 100 Hz,
         # beyond any gyroscope's range) so that a long sample period at a high rate cannot take
-        # the products below out of int64 (a turn that large in one sample is beyond what a
-        # first-order step follows anyway)
+        # the products below out of int64
         half = np.clip(rshift(omega * dt_q31, 27), -(ONE >> 2), ONE >> 2)
-        inc = np.concatenate([np.full((n, 1), ONE, np.int64), half], axis=1)
+        # [1 − |v|²/2, v (1 − |v|²/6)]: the turn's angle right to the fifth order once
+        # normalised, as the float filter's (v = half, |v|² < 0.19 in Q30: no product leaves int64)
+        x2 = rshift(np.sum(half * half, axis=1), 30)
+        inc = np.concatenate([(ONE - rshift(x2, 1))[:, None],
+                              mul_shift(half, (ONE - x2 // 6)[:, None], 30)], axis=1)
         s.q = np.where(live[:, None], _qnormalize(_qmul(s.q, inc)), s.q)
         wdt = np.clip(rshift(omega * dt_q31, 26), -(ONE >> 1), ONE >> 1)  # ω dt, Q30
         # Φ = I + D, applied as P + D P (and again from the right): the products stay within

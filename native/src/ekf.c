@@ -75,6 +75,21 @@ static void mul_increment_normalise(double q[4], const double v[3])
     for (i = 0; i < 4; i++) q[i] = r[i] / n;
 }
 
+/* q <- normalise(q (x) [1 - |v|^2/2, v (1 - |v|^2/6)]), v = w dt/2: the predict step's turn, its
+ * angle right to the fifth order (fusion/ekf.py _turn) */
+static void turn_normalise(double q[4], const double v[3])
+{
+    double r[4], w[3], n, x2 = (v[0] * v[0] + v[1] * v[1]) + v[2] * v[2], c = 1.0 - 0.5 * x2;
+    int i;
+    for (i = 0; i < 3; i++) w[i] = v[i] * (1.0 - x2 / 6.0);
+    r[0] = q[0] * c + ((-q[1] * w[0] + -q[2] * w[1]) + -q[3] * w[2]);
+    r[1] = q[1] * c + ((q[0] * w[0] + -q[3] * w[1]) + q[2] * w[2]);
+    r[2] = q[2] * c + ((q[3] * w[0] + q[0] * w[1]) + -q[1] * w[2]);
+    r[3] = q[3] * c + ((-q[2] * w[0] + q[1] * w[1]) + q[0] * w[2]);
+    n = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]);
+    for (i = 0; i < 4; i++) q[i] = r[i] / n;
+}
+
 static void matrix(const double q[4], double r[3][3])
 {
     double w = q[0], x = q[1], y = q[2], z = q[3];
@@ -313,7 +328,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
         /* -- 1. predict ------------------------------------------------------------------ */
         for (j = 0; j < 3; j++) omega[j] = g[j] - s->bias[i][j];
         for (j = 0; j < 3; j++) v[j] = (0.5 * dt) * omega[j];
-        mul_increment_normalise(q, v);
+        turn_normalise(q, v);
         {
             /* P <- Phi P Phi^T with Phi = [I - [w dt x], -dt I; 0, I] */
             double w[3], A[3][3];

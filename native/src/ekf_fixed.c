@@ -433,13 +433,16 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
         /* -- 1. predict -------------------------------------------------------------------- */
         for (j = 0; j < 3; j++) omega[j] = gyr[j] - bias[j];
         if (live) {
-            i64 inc[4];
-            inc[0] = ONE;
+            i64 inc[4], x2;
             /* clipped to +-0.25 (and w dt to +-0.5 rad: 50 rad/s at 100 Hz): a long period at a
              * high rate cannot take the products out of int64 (as fusion/ekf_fixed.py) */
             for (j = 0; j < 3; j++) {
                 inc[1 + j] = clip64(RS(omega[j] * dt_q31, 27), -(ONE >> 2), ONE >> 2);
             }
+            /* [1 - |v|^2/2, v (1 - |v|^2/6)]: the turn's angle right to the fifth order */
+            x2 = RS(inc[1] * inc[1] + inc[2] * inc[2] + inc[3] * inc[3], 30);
+            inc[0] = ONE - RS(x2, 1);
+            for (j = 0; j < 3; j++) inc[1 + j] = mul_shift(inc[1 + j], ONE - x2 / 6, 30);
             qmul(q, inc, q);
             unit4(q);
         }
