@@ -1,9 +1,10 @@
 """End-to-end accuracy: real human motion through the emulated suit and the daemon, scored
 against the emulator's ground truth.
 
-The emulator plays ../shared/data/bvh (CMU subject 131, "start, walk, stop") and a procedural
-take through its realistic sensor model (mounting offsets, noise, biases, hard and soft iron,
-scale and misalignment errors, quantisation) at 100 Hz, each after the studio routine
+The emulator plays ../shared/data/bvh (CMU subject 131, "start, walk, stop"), a procedural
+take and a held-out procedural take on another suit (never tuned on) through its realistic
+sensor model (mounting offsets, noise, biases, hard and soft iron, scale and misalignment
+errors, quantisation) at 100 Hz, each after the studio routine
 ``npose:3,magcal:20,npose:3``; the daemon (:class:`Daemon`, in simulated time over a mem://
 cable) fuses, calibrates and builds the skeleton with no help from the truth: its first
 calibration at the first still moment, its magnetometers from the routine, the body calibration
@@ -69,6 +70,10 @@ TAKE_S = 26.0  #: where the take starts, after the routine (the scoring starts t
 SCRIPT = "walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
 #: the procedural take's phases for the translation figures: (name, start s, end s) in it
 SCRIPT_PHASES = (("walk", 0.0, 10.0), ("squat", 14.0, 20.0))
+#: a held-out take: other moves in another order, another suit (seed + 2: other mountings,
+#: biases, iron and scale errors); never tuned on, run to see that the figures carry over
+HELD_OUT = "arms:6,walk:8,squat:5,turn:4,walk:5"
+HELD_OUT_PHASES = (("walk", 6.0, 14.0), ("squat", 14.0, 19.0))
 
 
 def subject_height(bvh: Bvh, jmap: JointMap) -> float:
@@ -82,10 +87,13 @@ def subject_height(bvh: Bvh, jmap: JointMap) -> float:
     return float(np.mean(legs)) * jmap.scale_m / LEG_FRACTION
 
 
-def motions() -> list[tuple[Callable[[float], MotionClip], str, float, tuple[Any, ...]]]:
-    """The CMU take (when ../shared is there) and the procedural script: (source, name, the
-    subject's height, phases for the translation figures)."""
-    out: list[tuple[Callable[[float], MotionClip], str, float, tuple[Any, ...]]] = []
+Motion = tuple[Callable[[float], MotionClip], str, float, tuple[Any, ...], int]
+
+
+def motions() -> list[Motion]:
+    """The CMU take (when ../shared is there), the procedural script and the held-out one:
+    (source, name, the subject's height, phases for the translation figures, seed offset)."""
+    out: list[Motion] = []
     if BVH.exists():
         jmap = JointMap.cmu()
         bvh = parse_bvh(BVH.read_text(), str(BVH))
@@ -97,11 +105,14 @@ def motions() -> list[tuple[Callable[[float], MotionClip], str, float, tuple[Any
                                             base.resample(rr))),
                     f"BVH {BVH.name} ({base.duration_s:.1f} s, after the routine {ROUTINE} "
                     "and a 1 s blend into its first pose)", height,
-                    (("take", 1.0, 1.0 + base.duration_s),)))
+                    (("take", 1.0, 1.0 + base.duration_s),), 0))
     else:
         print(f"(no {BVH}: the CMU take is skipped; check out ../shared beside the repository)")
     out.append(((lambda r: build_script(f"{ROUTINE},{SCRIPT}", r)),
-                f"procedural {SCRIPT}, after the routine {ROUTINE}", 1.75, SCRIPT_PHASES))
+                f"procedural {SCRIPT}, after the routine {ROUTINE}", 1.75, SCRIPT_PHASES, 0))
+    out.append(((lambda r: build_script(f"{ROUTINE},{HELD_OUT}", r)),
+                f"held out: procedural {HELD_OUT}, another suit (seed + 2), after the routine "
+                f"{ROUTINE}", 1.75, HELD_OUT_PHASES, 2))
     return out
 
 
@@ -189,8 +200,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
-    results = [run(source, name, args.seed, height, phases)
-               for source, name, height, phases in motions()]
+    results = [run(source, name, args.seed + offset, height, phases)
+               for source, name, height, phases, offset in motions()]
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
 

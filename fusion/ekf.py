@@ -6,7 +6,8 @@ small rotation in the *sensor* frame: ``q_true = q ⊗ exp(δθ)``.
 
 One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
 
-1. **predict** with the gyroscope: ``q ← normalise(q ⊗ [1, (ω − b)·dt/2])``, ``P ← Φ P Φᵀ + Q``;
+1. **predict** with the gyroscope: ``q ← normalise(q ⊗ [1 − |v|²/2, v (1 − |v|²/6)])``,
+   ``v = (ω − b)·dt/2`` (the turn's angle right to the fifth order), ``P ← Φ P Φᵀ + Q``;
 2. **inclination** from the accelerometer, two *scalar* updates (no matrix inverse): the east
    and north components of the measured gravity direction, which should be zero. The specific
    force is first low-passed in the earth frame, where linear acceleration averages out and
@@ -397,10 +398,9 @@ class Ekf:
 
         # -- 1. predict ------------------------------------------------------------------------
         omega = gyr_c - s.bias
-        # q ⊗ [1 − |v|²/2, v (1 − |v|²/6)], v = ω dt/2, normalised: the rotation's angle right
-        # to the fifth order (the first-order [1, v] turns 2·atan(θ/2) instead of θ: 0.18° short
-        # per sample at 1900 °/s and 100 Hz, which an arm's swing reaches; the fixed-point twin
-        # keeps the first-order increment)
+        # q ⊗ [1 − |v|²/2, v (1 − |v|²/6)], normalised (the fixed-point twin alike): the first-
+        # order [1, v] turns 2·atan(θ/2) instead of θ, 0.17° short per sample at 1900 °/s and
+        # 100 Hz, which an arm's swing reaches
         s.q = _normalize4(_turn(s.q, (0.5 * dt_s) * omega))
         phi = self._phi
         phi[:, :3, :3] = _EYE3 - _skew(omega * dt_s)
