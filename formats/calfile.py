@@ -10,12 +10,15 @@ temporary file renamed over the old one), other routers' entries kept::
      "routers": {"0000beef": {"sensors": {"4": {
          "name": "RightUpperArm", "hard_iron_ut": [x, y, z], "soft_iron": [[...], [...], [...]],
          "field_ut": 49.8, "residual_pct": 0.6, "coverage": 0.8, "fitted": "2026-12-16T18:20:00Z",
-         "gyro_matrix": [[...], [...], [...]], "gyro_fitted": "2026-12-16T18:20:02Z"}}}}}
+         "gyro_matrix": [[...], [...], [...]], "gyro_sigma": 0.0045,
+         "gyro_fitted": "2026-12-16T18:20:02Z"}}}}}
 
 ``m_calibrated = soft_iron @ (m_raw − hard_iron_ut)``, in µT, the sensor's own axes;
-``ω = gyro_matrix @ ω_raw`` (scale and misalignment, :mod:`suitlink.fusion.gyrocal`), present
-once a gyroscope was fitted (files without it are read as before). A file that cannot be read as
-this format is never overwritten (its problem is reported instead).
+``ω = gyro_matrix @ ω_raw`` (scale and misalignment, :mod:`suitlink.fusion.gyrocal`; its fit's
+largest posterior σ in ``gyro_sigma``, so that the next routine's fit replaces it when it knows
+at least as much), present once a gyroscope was fitted (files without it are read as before).
+A file that cannot be read as this format is never overwritten (its problem is reported
+instead).
 """
 
 from __future__ import annotations
@@ -99,9 +102,10 @@ def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
             for slot, e in _sensors(path, serial).items()}
 
 
-def load_gyro_calibrations(path: Path, serial: int) -> dict[int, npt.NDArray[np.float64]]:
-    """The gyroscope matrices stored for the router ``serial``, by sensor slot: those sensors
-    that have one."""
+def load_gyro_calibrations(path: Path, serial: int
+                           ) -> dict[int, tuple[npt.NDArray[np.float64], float]]:
+    """The gyroscope matrices stored for the router ``serial``, with their fits' largest σ, by
+    sensor slot: those sensors that have one."""
     out = {}
     for slot, e in _sensors(path, serial).items():
         if not isinstance(e, dict) or "gyro_matrix" not in e:
@@ -109,21 +113,26 @@ def load_gyro_calibrations(path: Path, serial: int) -> dict[int, npt.NDArray[np.
         where = f"router {serial:08x} sensor {slot}"
         try:
             g = np.asarray(e["gyro_matrix"], np.float64).reshape(3, 3)
-        except (TypeError, ValueError) as err:
-            raise CalibrationFileError(f"{path}: {where}: gyro_matrix: {err}") from None
+            sigma = float(e["gyro_sigma"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CalibrationFileError(f"{path}: {where}: gyro_matrix or gyro_sigma: {err}") \
+                from None
         # a gyroscope's scale and axes are off by percent, not tens of percent
         if not np.isfinite(g).all() or np.abs(g - np.eye(3)).max() > 0.2:
             raise CalibrationFileError(f"{path}: {where}: gyro_matrix is not a calibration "
                                        "(entries more than 0.2 from the identity)")
-        out[slot] = g
+        if not 0 < sigma <= 0.2:
+            raise CalibrationFileError(f"{path}: {where}: gyro_sigma {sigma} is not a fit's")
+        out[slot] = (g, sigma)
     return out
 
 
 def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
                       names: tuple[str, ...] = (),
-                      gyro: dict[int, npt.NDArray[np.float64]] | None = None) -> None:
+                      gyro: dict[int, tuple[npt.NDArray[np.float64], float]] | None = None
+                      ) -> None:
     """Store these sensors' calibrations for the router (magnetometers ``cals``, gyroscope
-    matrices ``gyro``), keeping everything else in the file."""
+    matrices with their fits' largest σ ``gyro``), keeping everything else in the file."""
     data = _read(path)
     router = data["routers"].setdefault(f"{serial:08x}", {})
     sensors = router.setdefault("sensors", {})
@@ -135,11 +144,12 @@ def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
             "soft_iron": np.round(c.soft_iron, 6).tolist(),
             "field_ut": round(c.field_ut, 3), "residual_pct": round(c.residual_pct, 3),
             "coverage": round(c.coverage, 3), "fitted": stamp})
-    for slot, g in sorted((gyro or {}).items()):
+    for slot, (g, sigma) in sorted((gyro or {}).items()):
         entry = sensors.get(str(slot))
         if entry is None:  # a gyroscope is fitted from a calibrated field: never alone
             raise ValueError(f"sensor {slot}: a gyroscope matrix without its magnetometer")
-        entry.update({"gyro_matrix": np.round(g, 6).tolist(), "gyro_fitted": stamp})
+        entry.update({"gyro_matrix": np.round(g, 6).tolist(), "gyro_sigma": round(sigma, 6),
+                      "gyro_fitted": stamp})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:

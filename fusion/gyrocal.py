@@ -187,12 +187,14 @@ class OnlineGyroCal:
         out: Array = np.einsum("nij,nj->ni", self.matrix, gyr)
         return out
 
-    def load(self, sensor: int, matrix: npt.ArrayLike) -> None:
-        """Use a matrix from elsewhere (the calibration file) until a better one is fitted."""
+    def load(self, sensor: int, matrix: npt.ArrayLike, sigma_max: float) -> None:
+        """Use a matrix from elsewhere (the calibration file, which keeps its fit's largest σ)
+        until a fit that knows it at least as well replaces it (the next routine's)."""
         g = np.asarray(matrix, np.float64).reshape(3, 3)
-        # what a file says is trusted as a fit that knows every entry to a tenth of the prior
-        sigma = np.full((3, 3), 0.1 * self.params.prior_sigma)
-        self._use(sensor, GyroCalibration(g, sigma, 0, 0.0), "file")
+        if not 0 < sigma_max <= self.params.prior_sigma:
+            raise ValueError(f"sigma_max {sigma_max} is not a fit's (0 < σ ≤ the prior, "
+                             f"{self.params.prior_sigma})")
+        self._use(sensor, GyroCalibration(g, np.full((3, 3), sigma_max), 0, 0.0), "file")
 
     def refit(self, sensor: int, mag: MagCalibration) -> bool:
         """Fit ``sensor`` over the buffered samples with its new magnetometer calibration;

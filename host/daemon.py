@@ -362,7 +362,7 @@ class Daemon:
                 mc.load(slot, cal)
                 self.calfile["loaded"] += 1
                 if slot in gyros and gc.state[slot].calibration is None:
-                    gc.load(slot, gyros[slot])
+                    gc.load(slot, *gyros[slot])
 
     def _save_calibrations(self, now: float, force: bool = False) -> None:
         """Write the sensors calibrated since the last write: at most every 2 s while a routine
@@ -378,7 +378,8 @@ class Daemon:
         # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted
         cals = {s: c for s in sorted(self._cal_pending)
                 if (c := pl.magcal.state[s].calibration) is not None}
-        gyro = {s: g.matrix for s in cals if (g := pl.gyrocal.state[s].calibration) is not None}
+        gyro = {s: (g.matrix, g.sigma_max) for s in cals
+                if (g := pl.gyrocal.state[s].calibration) is not None}
         self._cal_pending.clear()
         self._cal_saved_at = now
         try:

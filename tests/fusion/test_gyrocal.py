@@ -111,9 +111,11 @@ def test_the_online_fit_uses_the_new_field_calibration_and_keeps_the_better_one(
     gc.set_rate(2 * RATE)  # a new rate empties the buffer: nothing to fit
     assert not gc.refit(0, cal) and "no window" in gc.state[0].refused
     np.testing.assert_array_equal(gc.matrix[0], before)
-    gc.load(1, np.eye(3) * 1.01)
+    gc.load(1, np.eye(3) * 1.01, 0.004)
     assert gc.state[1].source == "file"
     np.testing.assert_allclose(gc.inverse[1] @ gc.matrix[1], np.eye(3), atol=1e-12)
+    with pytest.raises(ValueError, match="sigma_max"):
+        gc.load(1, np.eye(3), 0.5)  # wider than the prior: no fit gives that
 
 
 def test_a_fit_that_knows_less_does_not_replace_the_one_in_use() -> None:
@@ -131,3 +133,8 @@ def test_a_fit_that_knows_less_does_not_replace_the_one_in_use() -> None:
         gc.feed(field2[k:k + 1], (d @ w2[k])[None], np.ones(1, bool))
     assert not gc.refit(0, cal)
     assert "less well known" in gc.state[0].refused and gc.state[0].calibration is good
+    # a matrix from the file keeps its fit's σ: the next routine's fit, knowing more, replaces it
+    gc.load(0, np.eye(3), good.sigma_max * 1.5)
+    for k in range(len(w)):
+        gc.feed(field[k:k + 1], (d @ w[k])[None], np.ones(1, bool))
+    assert gc.refit(0, cal) and gc.state[0].source == "fit"

@@ -101,7 +101,7 @@ def test_the_routine_calibrates_the_gyroscopes_from_the_field(flow: dict[str, ob
     ratios = []
     for i in fitted:  # against the emulator's own scale and misalignment of that gyroscope
         truth = np.linalg.inv(router.suit.distortion[i, 1])
-        ratios.append(np.sqrt(np.mean((stored[i] - truth) ** 2)) /
+        ratios.append(np.sqrt(np.mean((stored[i][0] - truth) ** 2)) /
                       np.sqrt(np.mean((np.eye(3) - truth) ** 2)))
     assert np.mean(np.array(ratios) < 1.0) >= 0.8 and np.median(ratios) < 0.85, ratios
 
@@ -174,12 +174,14 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
     np.testing.assert_allclose(got[3].hard_iron_ut, cal.hard_iron_ut)
     assert load_calibrations(path, 0x1234) == {}
     g = np.eye(3) + 0.004
-    save_calibrations(path, 0xBEEF, {}, gyro={3: g})  # the gyroscope later: the entry kept
-    np.testing.assert_allclose(load_gyro_calibrations(path, 0xBEEF)[3], g)
+    save_calibrations(path, 0xBEEF, {}, gyro={3: (g, 0.004)})  # later: the entry kept
+    got_g, got_sigma = load_gyro_calibrations(path, 0xBEEF)[3]
+    np.testing.assert_allclose(got_g, g)
+    assert got_sigma == pytest.approx(0.004)
     np.testing.assert_allclose(load_calibrations(path, 0xBEEF)[3].hard_iron_ut, cal.hard_iron_ut)
     assert load_gyro_calibrations(path, 0xCAFE) == {}
     with pytest.raises(ValueError, match="without its magnetometer"):
-        save_calibrations(path, 0xBEEF, {}, gyro={5: g})
+        save_calibrations(path, 0xBEEF, {}, gyro={5: (g, 0.004)})
     assert load_calibrations(tmp_path / "none.json", 1) == {}
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -191,7 +193,8 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
     with pytest.raises(CalibrationFileError, match="sensor 2"):
         load_calibrations(bad, 1)
     bad.write_text(json.dumps({"format": "suitlink-calibration", "version": 1, "routers": {
-        "00000001": {"sensors": {"4": {"gyro_matrix": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}}}}}))
+        "00000001": {"sensors": {"4": {"gyro_matrix": [[2, 0, 0], [0, 1, 0], [0, 0, 1]],
+                                       "gyro_sigma": 0.004}}}}}))
     with pytest.raises(CalibrationFileError, match="sensor 4: gyro_matrix is not a calibration"):
         load_gyro_calibrations(bad, 1)
 
