@@ -308,12 +308,15 @@ class LinkProbe:
                 return
             select.select(self.fr.fds(), [], [], 0.001)
 
-    def stream(self, mode: int, until: Callable[[LinkProbe], bool], timeout_s: float = 30.0) \
-            -> None:
-        """Boot the board, open a session in output ``mode`` and stream until ``until``."""
+    def stream(self, mode: int, until: Callable[[LinkProbe], bool], timeout_s: float = 30.0,
+               before: tuple[Message, ...] = ()) -> None:
+        """Boot the board, open a session in output ``mode`` (the requests ``before`` sent
+        first, a calibration to store, say) and stream until ``until``."""
         self.fr.start(self.now())
         self.run(5.0, lambda p: p.fr.radio.epoch >= 1)  # booted, took the bench's settings
         self.send(Hello(PROTOCOL_VERSION))
+        for msg in before:
+            self.send(msg)
         self.send(SetOutputMode(mode))
         self.send(StartStream())
         self.run(timeout_s, until)

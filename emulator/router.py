@@ -224,7 +224,8 @@ class Router:
                        soft: npt.NDArray[np.float64]) -> None:
         self._mag_hard[sensor] = hard
         self._mag_soft[sensor] = soft
-        self._mag_calibrated[sensor] = True
+        # a zero offset and the identity clear it (SET_MAG_CALIBRATION's own words)
+        self._mag_calibrated[sensor] = not (np.all(hard == 0) and np.array_equal(soft, np.eye(3)))
 
     def _send_status(self, now: int, ref: int | None) -> None:
         self._last_status_us = now

@@ -74,6 +74,8 @@ class HostRouter:
         lib.fw_router_size.restype = ctypes.c_size_t
         lib.fw_router_counters.restype = ctypes.POINTER(_Counters)
         lib.fw_router_counters.argtypes = [ctypes.c_void_p]
+        lib.fw_router_mag_calibrated.restype = ctypes.POINTER(ctypes.c_uint8)
+        lib.fw_router_mag_calibrated.argtypes = [ctypes.c_void_p]
         lib.sl_router_init.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Config), ctypes.c_void_p]
         for name in ("sl_router_receive", "sl_router_radio"):
             getattr(lib, name).argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_size_t,
@@ -132,6 +134,11 @@ class HostRouter:
 
     def take_link_reset(self) -> bool:
         return bool(self._lib.sl_router_take_link_reset(self._ptr))
+
+    def mag_calibrated(self) -> list[bool]:
+        """Per slot: the router holds a magnetometer calibration (its filter trusts it more)."""
+        p = self._lib.fw_router_mag_calibrated(self._ptr)
+        return [bool(p[i]) for i in range(17)]
 
     def counters(self) -> dict[str, int]:
         c = self._lib.fw_router_counters(self._ptr).contents

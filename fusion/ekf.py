@@ -29,9 +29,9 @@ this class's own state arrays (to rounding: the tests hold the two to 1e-12), ex
 smoother's :attr:`Ekf.record` is attached, which takes this code. ``native=False`` keeps a filter
 on the Python code.
 
-``P`` is symmetrised after each step and its diagonal clamped. Parameters, state and derived
-coefficients are kept apart: :class:`EkfParams` is frozen, :class:`EkfState` is snapshot and
-restored as a whole.
+``P`` is symmetrised after each step and its variances capped (``D P D``: it stays positive
+definite). Parameters, state and derived coefficients are kept apart: :class:`EkfParams` is
+frozen, :class:`EkfState` is snapshot and restored as a whole.
 """
 
 from __future__ import annotations
@@ -503,8 +503,14 @@ class Ekf:
         s.q = _normalize4(_mul_increment(s.q, 0.5 * dx[:, :3]))
         s.bias = s.bias + dx[:, 3:]
         pp = 0.5 * (s.p + s.p.transpose(0, 2, 1))
-        d = pp.reshape(n, 36)[:, _DIAG6]
-        np.clip(d, 1e-12, self._clamp, out=d)  # d is a view: this clamps pp's diagonal
+        d = pp.reshape(n, 36)[:, _DIAG6]  # a view of pp's diagonal
+        over = d > self._clamp
+        if over.any():
+            # a variance above its cap: its row and column scaled down together (D P D, D
+            # diagonal), so P stays positive definite; clamping the diagonal alone would not
+            sc = np.where(over, np.sqrt(self._clamp / np.where(over, d, 1.0)), 1.0)
+            pp *= sc[:, :, None] * sc[:, None, :]
+        np.clip(d, 1e-12, self._clamp, out=d)
         s.p = pp
         if self.record is not None:
             self.record.updated(s.q, s.bias, pp)

@@ -29,9 +29,9 @@ The same filter is in C (native/src/ekf_fixed.c, what a router runs); where the 
 hold the two to each other on every scenario; ``native=False`` keeps a filter on this code).
 
 Rounding is half up on every right shift; divisions round to nearest; P is symmetrised and its
-diagonal clamped every step; the quaternion is renormalised with Newton–Raphson 1/√x every
-step. The tiny per-step process noise of the bias is added through a Q30 carry so that none of it
-is lost to rounding.
+variances capped every step (a row and column above the cap scaled together, D P D); the
+quaternion is renormalised with Newton–Raphson 1/√x every step. The tiny per-step process
+noise of the bias is added through a Q30 carry so that none of it is lost to rounding.
 """
 
 from __future__ import annotations
@@ -513,6 +513,11 @@ class EkfFixed:
         s.p = sat32(rshift(sym, 1))
         d = np.einsum("nii->ni", s.p).copy()
         hi = np.array([c.max_angle_var_q15] * 3 + [c.max_bias_var_q15] * 3, np.int64)
+        over = d > hi
+        if over.any():  # a variance above its cap: D P D, as the float filter (P stays positive)
+            sc = np.where(over, sqrt_wide_q30(div_round(hi << 30, np.maximum(d, 1))), ONE)
+            s.p = mul_shift(mul_shift(s.p, sc[:, :, None], 30), sc[:, None, :], 30)
+            d = np.einsum("nii->ni", s.p).copy()
         s.p[:, np.arange(6), np.arange(6)] = np.clip(d, 1, hi)
         return s.q
 

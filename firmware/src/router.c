@@ -377,10 +377,14 @@ static void start_calibration(sl_router *r, const fw_request *q, uint16_t ref)
 static void store_mag(sl_router *r, uint8_t sensor, const float hard_ut[3], const float soft[9])
 {
     float lsb = (float)r->mag_range_ut / 32768.0f;
-    int a;
+    int a, clear = 1;
     for (a = 0; a < 3; a++) r->mag_hard[sensor][a] = hard_ut[a] / lsb;
     memcpy(r->mag_soft[sensor], soft, 9 * sizeof(float));
-    r->mag_calibrated[sensor] = 1;
+    /* a zero offset and the identity clear it (the protocol's SET_MAG_CALIBRATION): the filter
+     * then treats the magnetometer as uncalibrated again */
+    for (a = 0; a < 3; a++) clear = clear && hard_ut[a] == 0.0f;
+    for (a = 0; a < 9; a++) clear = clear && soft[a] == (a % 4 == 0 ? 1.0f : 0.0f);
+    r->mag_calibrated[sensor] = (uint8_t)!clear;
 }
 
 static void handle(sl_router *r, const sl_header *h, const uint8_t *payload, size_t len)

@@ -15,3 +15,10 @@ const fw_counters *fw_router_counters(const sl_router *r)
 {
     return &r->counters;
 }
+
+/* which magnetometers the router holds calibrated (what its filter reads), FW_SLOTS of them */
+const uint8_t *fw_router_mag_calibrated(const sl_router *r);
+const uint8_t *fw_router_mag_calibrated(const sl_router *r)
+{
+    return r->mag_calibrated;
+}

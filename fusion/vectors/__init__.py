@@ -1,8 +1,10 @@
 """Bit-exact test vectors for the fixed-point EKF, for a firmware port to check itself against.
 
 ``ekf-v1/vectors.json`` holds, per scenario, the integer coefficients (:class:`FixedCoefficients`),
-the sample period in µs, the int16 counts fed at each step (gyroscope, accelerometer, and
-magnetometer or null, per sensor) and the state words expected after every step: the quaternion
+the sample period in µs, which sensors' magnetometers are marked calibrated
+(``mag_calibrated``, :attr:`FixedState.mag_calibrated`), the int16 counts fed at each step
+(gyroscope, accelerometer, and magnetometer or null, per sensor) and the state words expected
+after every step: the quaternion
 (Q1.30), the gyro bias (Q6.25 rad/s), the diagonal of P (Q16.15) and the low-passed specific force
 (Q5.26 g). ``python -m suitlink.fusion.vectors`` rewrites the file; a test keeps the file and the
 generator identical and runs :func:`check_vector` on each scenario.
@@ -34,12 +36,15 @@ def _counts(x: np.ndarray, lsb: float) -> np.ndarray:
     return np.clip(np.round(x / lsb), -32768, 32767).astype(np.int64)
 
 
-def _scenario(name: str, note: str, traces: list[Any], mag: bool) -> dict[str, Any]:
+def _scenario(name: str, note: str, traces: list[Any], mag: bool,
+              calibrated: tuple[bool, ...] = ()) -> dict[str, Any]:
     sc = SensorScales()
     gyr = np.stack([_counts(t.gyr_rad_s, np.radians(sc.gyr_lsb_dps)) for t in traces], axis=1)
     acc = np.stack([_counts(t.acc_m_s2, sc.acc_lsb_g * GRAVITY_M_S2) for t in traces], axis=1)
     mg = np.stack([_counts(t.mag_ut, sc.mag_lsb_ut) for t in traces], axis=1) if mag else None
     f = EkfFixed(len(traces), EkfParams(), sc, native=False)  # the reference writes the file
+    cal = [bool(c) for c in calibrated] or [False] * len(traces)
+    f.state.mag_calibrated[:] = cal
     steps = []
     for k in range(STEPS):
         f.step(gyr[k], acc[k], None if mg is None else mg[k], DT_US)
@@ -47,7 +52,7 @@ def _scenario(name: str, note: str, traces: list[Any], mag: bool) -> dict[str, A
                              "mag": None if mg is None else mg[k].tolist()},
                       "out": f.state.words()})
     return {"name": name, "note": note, "sensors": len(traces), "dt_us": DT_US,
-            "scales": dataclasses.asdict(sc), "steps": steps}
+            "scales": dataclasses.asdict(sc), "mag_calibrated": cal, "steps": steps}
 
 
 def build_vectors() -> dict[str, Any]:
@@ -67,6 +72,8 @@ def build_vectors() -> dict[str, Any]:
                            gyr_bias=np.array([-0.015, 0.0, 0.01]), acc_noise=0.02, seed=4)]
     magnet = [imu_from_rates(turn * 0.3, dt, seed=5, acc_noise=0.05, mag_noise=0.3),
               imu_from_rates(turn * 0.3, dt, seed=6, acc_noise=0.05, mag_noise=0.3)]
+    slow = imu_from_rates(turn * 0.1, dt, from_axis_angle([0, 0, 1], 0.5), gyr_noise=0.005,
+                          acc_noise=0.05, mag_noise=0.3, seed=7)
     m = magnet[1].mag_ut.copy()
     m[STEPS // 2:] += [60.0, -30.0, 40.0]
     magnet[1] = dataclasses.replace(magnet[1], mag_ut=m)
@@ -83,6 +90,9 @@ def build_vectors() -> dict[str, Any]:
                       "fires after 1 s", rest, True),
             _scenario("magnet", "slow motion; sensor 1 gets a magnet halfway", magnet, True),
             _scenario("six_axis", "the tumble without a magnetometer", tumble, False),
+            _scenario("calibrated", "two sensors turning slowly alike, sensor 0's magnetometer "
+                      "marked calibrated (its heading trusted more at rest, less in motion)",
+                      [slow, slow], True, (True, False)),
         ],
     }
 
@@ -103,6 +113,7 @@ def check_vector(scenario: dict[str, Any], coefficients: dict[str, int] | None =
     code); the list of disagreements (empty: conforms)."""
     sc = SensorScales(**scenario["scales"])
     f = EkfFixed(scenario["sensors"], EkfParams(), sc, native=native)
+    f.state.mag_calibrated[:] = scenario.get("mag_calibrated", [False] * scenario["sensors"])
     problems = []
     if coefficients is not None and dataclasses.asdict(f.c) != coefficients:
         problems.append("coefficients differ from the file's")

@@ -481,13 +481,28 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
         for (j = 0; j < 3; j++) v[j] = 0.5 * dx[j];
         mul_increment_normalise(q, v);
         for (j = 0; j < 3; j++) s->bias[i][j] = s->bias[i][j] + dx[3 + j];
-        for (j = 0; j < 6; j++) {
-            for (l = j + 1; l < 6; l++) {
-                double m = 0.5 * (pp[6 * j + l] + pp[6 * l + j]);
-                pp[6 * j + l] = pp[6 * l + j] = m;
+        {
+            /* symmetrise; a variance above its cap scales its row and column down together
+             * (D P D), so P stays positive definite (fusion/ekf.py) */
+            double sc[6];
+            int over = 0;
+            for (j = 0; j < 6; j++) {
+                double hi = j < 3 ? p->max_angle_var : p->max_bias_var;
+                for (l = j + 1; l < 6; l++) {
+                    double m = 0.5 * (pp[6 * j + l] + pp[6 * l + j]);
+                    pp[6 * j + l] = pp[6 * l + j] = m;
+                }
+                pp[7 * j] = 0.5 * (pp[7 * j] + pp[7 * j]);
+                sc[j] = pp[7 * j] > hi ? sqrt(hi / pp[7 * j]) : 1.0;
+                over |= pp[7 * j] > hi;
             }
-            {
-                double dv = 0.5 * (pp[7 * j] + pp[7 * j]), hi = j < 3 ? p->max_angle_var : p->max_bias_var;
+            if (over) {
+                for (j = 0; j < 6; j++) {
+                    for (l = 0; l < 6; l++) pp[6 * j + l] *= sc[j] * sc[l];
+                }
+            }
+            for (j = 0; j < 6; j++) {
+                double dv = pp[7 * j], hi = j < 3 ? p->max_angle_var : p->max_bias_var;
                 dv = dv < 1e-12 ? 1e-12 : dv;
                 pp[7 * j] = dv > hi ? hi : dv;
             }

@@ -563,8 +563,26 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
                 i64 v = sat32(RS(p[6 * j + l] + p[6 * l + j], 1));
                 p[6 * j + l] = p[6 * l + j] = v;
             }
-            p[7 * j] = p[7 * j] < 1 ? 1 : p[7 * j] > hi[j] ? hi[j] : p[7 * j];
         }
+        {
+            /* a variance above its cap: its row and column scaled together (D P D, as
+             * fusion/ekf_fixed.py), so P stays positive */
+            i64 sc[6];
+            int over = 0;
+            for (j = 0; j < 6; j++) {
+                int o = p[7 * j] > hi[j];
+                sc[j] = o ? sl_fx_sqrt_wide_q30(DIVR(lsl(hi[j], 30), max64(p[7 * j], 1))) : ONE;
+                over |= o;
+            }
+            if (over) {
+                for (j = 0; j < 6; j++) {
+                    for (l = 0; l < 6; l++) {
+                        p[6 * j + l] = mul_shift(mul_shift(p[6 * j + l], sc[j], 30), sc[l], 30);
+                    }
+                }
+            }
+        }
+        for (j = 0; j < 6; j++) p[7 * j] = p[7 * j] < 1 ? 1 : p[7 * j] > hi[j] ? hi[j] : p[7 * j];
         for (j = 0; j < 4; j++) s->q[i][j] = word(q[j]);
         for (j = 0; j < 3; j++) s->bias[i][j] = word(bias[j]);
         for (j = 0; j < 3; j++) s->acc_lp[i][j] = word(lp[j]);

@@ -26,7 +26,7 @@ from suitlink.firmware import FirmwareError, build, image_size, missing_tools
 from suitlink.fusion.ekf_fixed import EkfFixed
 from suitlink.fusion.vectors import load_vectors
 from suitlink.native import core
-from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame
+from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame, SetMagCalibration
 
 _WHY = missing_tools()
 pytestmark = [pytest.mark.realtime,
@@ -54,9 +54,9 @@ def test_the_image_builds_with_every_warning_an_error_and_fits_a_small_mcu(tmp_p
         build(tmp_path / "broken", extra_cflags=f"-include {extra}")
 
 
-def _stream(fr: FirmwareRouter, mode: int, until) -> LinkProbe:  # type: ignore[no-untyped-def]
+def _stream(fr: FirmwareRouter, mode: int, until, before=()) -> LinkProbe:  # type: ignore[no-untyped-def]
     probe = LinkProbe(fr)
-    probe.stream(mode, until)
+    probe.stream(mode, until, before=before)
     return probe
 
 
@@ -108,20 +108,27 @@ def test_the_shipped_filter_vectors_on_the_target(image, with_mag: bool) -> None
     present = np.zeros((steps, N), bool)
     slot = 0
     slots = []
+    stores = []  # a scenario's calibrated magnetometer: the host stores one count of hard iron
     for sc in scenarios:  # the scenarios side by side, each in slots of its own
         n = sc["sensors"]
+        shift = np.zeros((n, 3), np.int16)  # ... added to its counts: it fuses them unchanged
+        for i, cal in enumerate(sc.get("mag_calibrated", [])):
+            if cal:
+                stores.append(SetMagCalibration(slot + i, (4900 / 32768, 0.0, 0.0),
+                                                (1, 0, 0, 0, 1, 0, 0, 0, 1)))
+                shift[i, 0] = 1
         for k, st in enumerate(sc["steps"]):
             counts[k, slot:slot + n, 0:3] = st["in"]["acc"]
             counts[k, slot:slot + n, 3:6] = st["in"]["gyr"]
             if with_mag:
-                counts[k, slot:slot + n, 6:9] = st["in"]["mag"]
+                counts[k, slot:slot + n, 6:9] = np.asarray(st["in"]["mag"]) + shift
             present[k, slot:slot + n] = True
         slots.append((sc, slot, n))
         slot += n
     radio = ReplayRadio(RouterConfig(), counts, present, dt_us=scenarios[0]["dt_us"],
                         mag=with_mag)
     with FirmwareRouter(image, lambda r: build_script("idle:1", r), radio=radio) as fr:
-        h = _stream(fr, 2, lambda h: radio.taken_index >= steps - 1)
+        h = _stream(fr, 2, lambda h: radio.taken_index >= steps - 1, tuple(stores))
         h.run(1.0, lambda h: len(_by_sample(h, radio, OrientationFrame)) >= steps)
     ori = _by_sample(h, radio, OrientationFrame)
     assert sorted(ori) == list(range(steps))

@@ -355,21 +355,30 @@ def test_orientation_frames_are_the_fixed_filter_bit_for_bit(native: bool) -> No
 
 def test_the_shipped_filter_vectors_through_the_router() -> None:
     vectors = load_vectors()
+    lsb_ut = 4900 / 32768  # the default ±4900 µT range: one count, exact in f32
     for sc in vectors["scenarios"]:
         n = sc["sensors"]
         b = streaming_bench(mode=2)
         steps = sc["steps"]
         present = np.zeros(N, np.uint8)
         present[n:] = 1  # slots the scenario does not use: lost, zero counts
+        # a scenario's calibrated magnetometers: the router marks one calibrated when the host
+        # stores its calibration; one count of hard iron, added to the scenario's counts, leaves
+        # the samples its filter fuses as they were
+        shift = np.zeros((n, 3), np.int16)
+        for i, cal in enumerate(sc.get("mag_calibrated", [])):
+            if cal:
+                b.ask(SetMagCalibration(i, (lsb_ut, 0.0, 0.0), (1, 0, 0, 0, 1, 0, 0, 0, 1)))
+                shift[i, 0] = 1
 
-        def make(i: int, steps=steps, n=n, present=present):  # type: ignore[no-untyped-def]
+        def make(i: int, steps=steps, n=n, present=present, shift=shift):  # type: ignore[no-untyped-def]
             c = np.zeros((N, 9), np.int16)
             if i < len(steps):
                 s = steps[i]["in"]
                 c[:n, 0:3] = s["acc"]
                 c[:n, 3:6] = s["gyr"]
                 if s["mag"] is not None:
-                    c[:n, 6:9] = s["mag"]
+                    c[:n, 6:9] = np.asarray(s["mag"]) + shift
             return c, present, None
         mags = [s["in"]["mag"] is not None for s in steps]
         assert len(set(mags)) == 1
@@ -444,6 +453,9 @@ def test_a_stored_magnetometer_calibration_applies_to_the_stream() -> None:
     raw = [f.message for f in b.run(20, _still) if isinstance(f.message, RawFrame)]
     m = raw[-1].to_slots()[0][:, 6:9]
     assert m[2].tolist() == [0, 0, -200] and m[1].tolist() == [100, 0, -200]
+    assert b.r.mag_calibrated()[2] and not b.r.mag_calibrated()[1]
+    b.ask(SetMagCalibration(2, (0.0, 0.0, 0.0), (1, 0, 0, 0, 1, 0, 0, 0, 1)))  # cleared
+    assert not b.r.mag_calibrated()[2]
 
 
 # -- faults the router must survive ----------------------------------------------------------

@@ -242,6 +242,25 @@ def test_covariance_stays_symmetric_positive_definite() -> None:
             assert np.linalg.eigvalsh(p).min() > 0
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_the_covariance_stays_positive_where_its_variances_hit_their_caps(native: bool) -> None:
+    # half-second periods at several rad/s: the attitude variance goes past its cap at most
+    # steps; the cap scales that row and column down together, so P stays positive definite
+    rng = np.random.default_rng(11)
+    ekf = Ekf(4, native=native)
+    worst = np.inf
+    for _ in range(80):
+        g = rng.normal(0, rng.choice([0.01, 4.0]), (4, 3))
+        a = rng.normal(0, 4.0, (4, 3)) + np.array([0.0, 0.0, 9.81])
+        m = rng.normal(0, 0.5, (4, 3)) + np.array([0.0, 20.0, -40.0])
+        ekf.step(g, a, m if rng.random() < 0.7 else None, 0.5)
+        worst = min(worst, float(np.linalg.eigvalsh(ekf.state.p).min()))
+        d = np.diagonal(ekf.state.p, axis1=1, axis2=2)
+        assert (d[:, :3] <= ekf.params.max_angle_var).all() and \
+            (d[:, 3:] <= ekf.params.max_bias_var).all()
+    assert worst > 0
+
+
 def test_sensors_are_independent_and_vectorised() -> None:
     rng = np.random.default_rng(8)
     traces = [imu_from_rates(wobble(5, s), DT, qt.normalize(rng.standard_normal(4)),

@@ -37,6 +37,11 @@ def test_vectors_exercise_rest_and_disturbance() -> None:
     bias = by_name["rest_bias"]["steps"][-1]["out"]["bias"]
     assert max(abs(b) for b in bias) > 0.005 * 2**25  # the rest detector learned the bias
     assert by_name["six_axis"]["steps"][0]["in"]["mag"] is None
+    # the same samples on both sensors, only sensor 0's magnetometer calibrated: they part
+    cal = by_name["calibrated"]
+    assert cal["mag_calibrated"] == [True, False]
+    assert cal["steps"][0]["in"]["mag"][0] == cal["steps"][0]["in"]["mag"][1]
+    assert cal["steps"][-1]["out"]["q"][:4] != cal["steps"][-1]["out"]["q"][4:]
 
 
 def test_check_vector_finds_a_flipped_bit() -> None:
@@ -185,7 +190,11 @@ def test_float_and_fixed_agree_and_track_the_truth() -> None:
 def test_twin_follows_the_float_in_the_corners() -> None:
     r = twin_pass()
     assert bool(r["sane"])
-    assert r["worst"][3:].max() < 0.5, r["worst"]
+    # the dip-84° sensor with its magnet within half a degree; the 30 rad/s spin within one:
+    # there the attitude variance sits at its cap, and each D P D scaling (P kept positive)
+    # rounds apart in integers and floats a little more (0.7° at most over the run; 0.11° with
+    # the old diagonal-only clamp, which let P lose its positiveness)
+    assert r["worst"][4] < 0.5 and r["worst"][3] < 1.0, r["worst"]
 
 
 def test_a_calibrated_magnetometer_and_its_relearning_follow_the_float() -> None:
