@@ -142,13 +142,13 @@ class Tap:
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
                           fixed: np.ndarray, rates: np.ndarray, which: str,
                           q: np.ndarray | None = None,
-                          events: list[tuple[int, list[int]]] | None = None) -> np.ndarray:
+                          events: list[list[int]] | None = None) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
     tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
     the daemon's filter got them (``fixed``, (T, 17, 3) µT, and ``rates``, (T, 17, 3) rad/s:
-    calibrated as the routine went; the twin is also told, at the same samples, which
-    magnetometers the daemon had calibrated, ``events``) and calibrated as
+    calibrated as the routine went; the twin is also told, before each sample, which
+    magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
     calibration serving the samples after it; returns the 23 segments' orientations for each of
     ``seqs``."""
@@ -176,12 +176,10 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
         twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                 info.mag_lsb_ut))
         c = counts.astype(np.int64)
-        times = [tap.frames[k][0] for k in order]
-        due = {times.index(us): which_ for us, which_ in events or []}
         for k in range(len(order)):
-            if k in due:  # a magnetometer calibration, accepted before this sample was fused
-                twin.state.mag_calibrated[due[k]] = True
-                twin.relearn_field(due[k])
+            if events and events[k]:  # magnetometer calibrations accepted before this sample
+                twin.state.mag_calibrated[events[k]] = True
+                twin.relearn_field(events[k])
             twin.step(c[k, :, 3:6], c[k, :, 0:3], c[k, :, 6:9], round(1e6 / RATE))
             q[k] = twin.quaternion()
     at = {seq: i for i, seq in enumerate(order)}
@@ -221,9 +219,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
 
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
-    daemon.pipeline.mag_tap = []  # the magnetometer samples as its filter gets them
-    daemon.pipeline.gyro_tap = []  # and the gyroscope's
-    daemon.pipeline.mag_events = []  # and when each magnetometer calibration was accepted
+    daemon.pipeline.filter_tap = []  # the rates and field as its filter gets them
     daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
@@ -273,13 +269,14 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     err = np.degrees(angle_between(q_est, q_true))  # (T, 23)
     assert len(taps) == 1 and calibrations, "one connection, calibrated"
     scored = [est_seq[i] for i in idx]
-    fed = np.array([m for _, m in daemon.pipeline.mag_tap or []])
-    rates = np.array([g for _, g in daemon.pipeline.gyro_tap or []])
+    fed_in = daemon.pipeline.filter_tap or []  # one per fused frame, in the taps' order
+    rates, fed = (np.array([x[i] for x in fed_in]) for i in (1, 2))
+    accepted = [x[3] for x in fed_in]
     q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf")
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
-                                  events=daemon.pipeline.mag_events)
+                                  events=accepted)
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
     q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "rts",
                                   rts_smooth(daemon.pipeline.ekf.record))

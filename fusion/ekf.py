@@ -191,10 +191,10 @@ def _normalize4(q: Array) -> Array:
     return out
 
 
-def _mul_increment(q: Array, v: Array) -> Array:
-    """q ⊗ [1, v] for (N, 4) q and (N, 3) v (a first-order rotation increment)."""
+def _mul_increment(q: Array, v: Array, w: Array | None = None) -> Array:
+    """q ⊗ [w, v] for (N, 4) q, (N, 3) v and (N,) w (None: 1, a first-order increment)."""
     left = q[:, _L_IDX] * _L_SGN
-    out: Array = q + np.einsum("nij,nj->ni", left[:, :, 1:], v)
+    out: Array = (q if w is None else q * w[:, None]) + np.einsum("nij,nj->ni", left[:, :, 1:], v)
     return out
 
 
@@ -202,10 +202,7 @@ def _turn(q: Array, v: Array) -> Array:
     """q ⊗ [1 − |v|²/2, v (1 − |v|²/6)] for (N, 4) q and (N, 3) v = ω dt/2: the rotation by
     2|v| to the fifth order in its angle once normalised (the C core's turn_normalise)."""
     x2 = np.einsum("ni,ni->n", v, v)
-    left = q[:, _L_IDX] * _L_SGN
-    out: Array = q * (1.0 - 0.5 * x2)[:, None] + \
-        np.einsum("nij,nj->ni", left[:, :, 1:], v * (1.0 - x2 / 6.0)[:, None])
-    return out
+    return _mul_increment(q, v * (1.0 - x2 / 6.0)[:, None], 1.0 - 0.5 * x2)
 
 
 def _matrix(q: Array) -> Array:

@@ -44,16 +44,11 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import CalibrationError, MagCalibration
+from .ekf import _skew
 
 __all__ = ["GyroCalParams", "GyroCalState", "GyroCalibration", "OnlineGyroCal", "fit_gyro"]
 
 Array = npt.NDArray[np.float64]
-
-# [v×] as a linear map of v, flattened row-major: skew = v @ _SKEW_OF_V
-_SKEW_OF_V = np.zeros((3, 9))
-for _k, _row, _col, _sign in ((2, 0, 1, -1), (1, 0, 2, 1), (2, 1, 0, 1), (0, 1, 2, -1),
-                              (1, 2, 0, -1), (0, 2, 1, 1)):
-    _SKEW_OF_V[_k, 3 * _row + _col] = _sign
 
 
 @dataclass(frozen=True)
@@ -103,7 +98,7 @@ def fit_gyro(field: npt.ArrayLike, rate_rad_s: npt.ArrayLike, dt_s: float, *,
     v = np.where(ok[:, None], v / np.where(ok, norm, 1.0)[:, None], 0.0)  # unit vectors
     u = np.where(ok[:, None], u, 0.0)
     # per step i (1 … T-1): [v̄ᵢ]ₓ uᵢᵀ as a (3, 9) block over G's row-major entries
-    skew = ((0.5 * (v[:-1] + v[1:])) @ _SKEW_OF_V).reshape(-1, 3, 3)
+    skew = _skew(0.5 * (v[:-1] + v[1:]))
     rows = np.einsum("tki,tj->tkij", skew, u[1:]).reshape(-1, 3, 9) * dt_s
     m = n_win * w
     a = rows[:m].reshape(n_win, w, 3, 9).sum(axis=1)  # (windows, 3, 9)
@@ -133,7 +128,6 @@ class GyroCalState:
 
     calibration: GyroCalibration | None = None
     source: str = ""  #: "fit" (this run) or "file" (loaded), while calibrated
-    fits: int = 0  #: accepted fits this run
     refused: str = ""  #: why the latest fit was refused (empty: none refused)
 
 
@@ -150,9 +144,7 @@ class OnlineGyroCal:
         self.n = n
         self.params = params or GyroCalParams()
         self.dt_s = 0.0
-        self._next = 0  #: where the next frame goes
-        self._count = 0  #: frames held (at most the capacity)
-        self.set_rate(rate_hz)
+        self.set_rate(rate_hz)  # allocates the buffer
         self.matrix = np.tile(np.eye(3), (n, 1, 1))  #: (n, 3, 3) in use
         self.inverse = self.matrix.copy()
         self.state = [GyroCalState() for _ in range(n)]
@@ -168,7 +160,8 @@ class OnlineGyroCal:
         self._mag = np.full((cap, self.n, 3), np.nan)
         self._rate = np.full((cap, self.n, 3), np.nan)
         self._usable = np.zeros((cap, self.n), bool)
-        self._next = self._count = 0
+        self._next = 0  #: where the next frame goes
+        self._count = 0  #: frames held (at most the capacity)
 
     def feed(self, mag_raw: npt.ArrayLike, rate_raw: npt.ArrayLike, usable: npt.ArrayLike,
              gap: bool = False) -> None:
@@ -220,4 +213,3 @@ class OnlineGyroCal:
         self.inverse[sensor] = np.linalg.inv(cal.matrix)
         st = self.state[sensor]
         st.calibration, st.source, st.refused = cal, source, ""
-        st.fits += source == "fit"

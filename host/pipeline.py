@@ -166,17 +166,13 @@ class Pipeline:
         #: gyroscope scale and misalignment, fitted from the field whenever a magnetometer
         #: calibration changes (fusion/gyrocal.py); the rate is the device's, set by configure
         self.gyrocal = OnlineGyroCal(N, 100.0)
-        self.gyro_accepted: list[int] = []  #: sensors whose gyroscope calibration changed
         self._frame_no = 0
         self._gyro_still_s = np.zeros(N)  #: how long each gyroscope has read under STILL_RATE
-        #: a list to collect (device µs, the (17, 3) field samples as the filter got them):
-        #: for benchmarks that feed other filters the same input; None (the default): nothing
-        self.mag_tap: list[tuple[int, Array]] | None = None
-        #: the same for the gyroscope: (device µs, the (17, 3) rates in rad/s as the filter got
-        #: them, calibrated, bias not removed)
-        self.gyro_tap: list[tuple[int, Array]] | None = None
-        #: and the magnetometer calibrations as they were accepted: (device µs, the sensors)
-        self.mag_events: list[tuple[int, list[int]]] | None = None
+        #: a list to collect, per RAW frame fused, what the filter got: (device µs, the (17, 3)
+        #: rates in rad/s, calibrated, bias not removed; the (17, 3) field samples, calibrated;
+        #: the sensors whose magnetometer calibration was accepted just before): for benchmarks
+        #: that feed other filters the same input; None (the default): nothing
+        self.filter_tap: list[tuple[int, Array, Array, list[int]]] | None = None
         #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
         #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
         #: what an offline pass (host/reprocess.py) needs to rebuild the take; None: nothing
@@ -423,23 +419,19 @@ class Pipeline:
         accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
-            if self.mag_events is not None:
-                self.mag_events.append((t_us, list(accepted)))
+            # (a gyroscope is fitted only here, so the daemon saves it with its magnetometer)
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
             for i in accepted:
                 cal = self.magcal.state[i].calibration
-                before = gc.matrix[i].copy()
+                before = gc.inverse[i].copy()
                 if cal is not None and gc.refit(i, cal):
                     # the filter's bias is in the rates it was given: carry it over
                     b = self.ekf.state.bias
-                    b[i] = gc.matrix[i] @ np.linalg.solve(before, b[i])
-                    self.gyro_accepted.append(i)
+                    b[i] = gc.matrix[i] @ (before @ b[i])
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
-        if self.mag_tap is not None:
-            self.mag_tap.append((t_us, mag))
-        if self.gyro_tap is not None:
-            self.gyro_tap.append((t_us, gyr))
+        if self.filter_tap is not None:
+            self.filter_tap.append((t_us, gyr, mag, accepted))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

@@ -63,14 +63,15 @@ static void cross(const double a[3], const double b[3], double o[3])
 }
 
 /* q (x) [1, v], then normalised */
-static void mul_increment_normalise(double q[4], const double v[3])
+/* q <- normalise(q (x) [c, v]): c = 1 for a first-order increment (the correction) */
+static void mul_increment_normalise(double q[4], double c, const double v[3])
 {
     double r[4], n;
     int i;
-    r[0] = q[0] + ((-q[1] * v[0] + -q[2] * v[1]) + -q[3] * v[2]);
-    r[1] = q[1] + ((q[0] * v[0] + -q[3] * v[1]) + q[2] * v[2]);
-    r[2] = q[2] + ((q[3] * v[0] + q[0] * v[1]) + -q[1] * v[2]);
-    r[3] = q[3] + ((-q[2] * v[0] + q[1] * v[1]) + q[0] * v[2]);
+    r[0] = q[0] * c + ((-q[1] * v[0] + -q[2] * v[1]) + -q[3] * v[2]);
+    r[1] = q[1] * c + ((q[0] * v[0] + -q[3] * v[1]) + q[2] * v[2]);
+    r[2] = q[2] * c + ((q[3] * v[0] + q[0] * v[1]) + -q[1] * v[2]);
+    r[3] = q[3] * c + ((-q[2] * v[0] + q[1] * v[1]) + q[0] * v[2]);
     n = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]);
     for (i = 0; i < 4; i++) q[i] = r[i] / n;
 }
@@ -79,15 +80,10 @@ static void mul_increment_normalise(double q[4], const double v[3])
  * angle right to the fifth order (fusion/ekf.py _turn) */
 static void turn_normalise(double q[4], const double v[3])
 {
-    double r[4], w[3], n, x2 = (v[0] * v[0] + v[1] * v[1]) + v[2] * v[2], c = 1.0 - 0.5 * x2;
+    double w[3], x2 = (v[0] * v[0] + v[1] * v[1]) + v[2] * v[2];
     int i;
     for (i = 0; i < 3; i++) w[i] = v[i] * (1.0 - x2 / 6.0);
-    r[0] = q[0] * c + ((-q[1] * w[0] + -q[2] * w[1]) + -q[3] * w[2]);
-    r[1] = q[1] * c + ((q[0] * w[0] + -q[3] * w[1]) + q[2] * w[2]);
-    r[2] = q[2] * c + ((q[3] * w[0] + q[0] * w[1]) + -q[1] * w[2]);
-    r[3] = q[3] * c + ((-q[2] * w[0] + q[1] * w[1]) + q[0] * w[2]);
-    n = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]);
-    for (i = 0; i < 4; i++) q[i] = r[i] / n;
+    mul_increment_normalise(q, 1.0 - 0.5 * x2, w);
 }
 
 static void matrix(const double q[4], double r[3][3])
@@ -276,6 +272,8 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 const uint8_t *mag_calibrated)
 {
     const double inv_g = 1 / G;
+    const double cap[6] = {p->max_angle_var, p->max_angle_var, p->max_angle_var,
+                           p->max_bias_var, p->max_bias_var, p->max_bias_var};
     const double alpha_tau = fmin(1.0, dt / p->mag_ref_tau_s);
     int i, j, l, all_gyr_finite = 1, fresh_no_field = mag == NULL, again_no_field = mag == NULL;
     if (!(dt > 0)) {
@@ -479,7 +477,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
             for (j = 0; j < 3; j++) lp[j] = lp[j] + o[j];
         }
         for (j = 0; j < 3; j++) v[j] = 0.5 * dx[j];
-        mul_increment_normalise(q, v);
+        mul_increment_normalise(q, 1.0, v);
         for (j = 0; j < 3; j++) s->bias[i][j] = s->bias[i][j] + dx[3 + j];
         {
             /* symmetrise; a variance above its cap scales its row and column down together
@@ -487,14 +485,12 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
             double sc[6];
             int over = 0;
             for (j = 0; j < 6; j++) {
-                double hi = j < 3 ? p->max_angle_var : p->max_bias_var;
                 for (l = j + 1; l < 6; l++) {
                     double m = 0.5 * (pp[6 * j + l] + pp[6 * l + j]);
                     pp[6 * j + l] = pp[6 * l + j] = m;
                 }
-                pp[7 * j] = 0.5 * (pp[7 * j] + pp[7 * j]);
-                sc[j] = pp[7 * j] > hi ? sqrt(hi / pp[7 * j]) : 1.0;
-                over |= pp[7 * j] > hi;
+                sc[j] = pp[7 * j] > cap[j] ? sqrt(cap[j] / pp[7 * j]) : 1.0;
+                over |= pp[7 * j] > cap[j];
             }
             if (over) {
                 for (j = 0; j < 6; j++) {
@@ -502,9 +498,8 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 }
             }
             for (j = 0; j < 6; j++) {
-                double dv = pp[7 * j], hi = j < 3 ? p->max_angle_var : p->max_bias_var;
-                dv = dv < 1e-12 ? 1e-12 : dv;
-                pp[7 * j] = dv > hi ? hi : dv;
+                double dv = pp[7 * j] < 1e-12 ? 1e-12 : pp[7 * j];
+                pp[7 * j] = dv > cap[j] ? cap[j] : dv;
             }
         }
     }

@@ -26,7 +26,8 @@ from suitlink.firmware import FirmwareError, build, image_size, missing_tools
 from suitlink.fusion.ekf_fixed import EkfFixed
 from suitlink.fusion.vectors import load_vectors
 from suitlink.native import core
-from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame, SetMagCalibration
+from suitlink.protocol.catalogue import Hello, OrientationFrame, RawFrame
+from support.vectors import calibrated_magnetometers
 
 _WHY = missing_tools()
 pytestmark = [pytest.mark.realtime,
@@ -108,15 +109,11 @@ def test_the_shipped_filter_vectors_on_the_target(image, with_mag: bool) -> None
     present = np.zeros((steps, N), bool)
     slot = 0
     slots = []
-    stores = []  # a scenario's calibrated magnetometer: the host stores one count of hard iron
+    stores = []  # the scenarios' calibrated magnetometers, stored before the stream
     for sc in scenarios:  # the scenarios side by side, each in slots of its own
         n = sc["sensors"]
-        shift = np.zeros((n, 3), np.int16)  # ... added to its counts: it fuses them unchanged
-        for i, cal in enumerate(sc.get("mag_calibrated", [])):
-            if cal:
-                stores.append(SetMagCalibration(slot + i, (4900 / 32768, 0.0, 0.0),
-                                                (1, 0, 0, 0, 1, 0, 0, 0, 1)))
-                shift[i, 0] = 1
+        more, shift = calibrated_magnetometers(sc, slot)
+        stores += more
         for k, st in enumerate(sc["steps"]):
             counts[k, slot:slot + n, 0:3] = st["in"]["acc"]
             counts[k, slot:slot + n, 3:6] = st["in"]["gyr"]

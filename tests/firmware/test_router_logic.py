@@ -48,6 +48,7 @@ from suitlink.protocol.catalogue import (
 )
 from suitlink.protocol.codec import encode_raw
 from suitlink.protocol.device_session import DeviceSession, StatusRequested
+from support.vectors import calibrated_magnetometers
 
 if shutil.which("cc") is None and shutil.which("gcc") is None:
     pytest.skip("no C compiler to build the router logic for this machine",
@@ -355,21 +356,15 @@ def test_orientation_frames_are_the_fixed_filter_bit_for_bit(native: bool) -> No
 
 def test_the_shipped_filter_vectors_through_the_router() -> None:
     vectors = load_vectors()
-    lsb_ut = 4900 / 32768  # the default ±4900 µT range: one count, exact in f32
     for sc in vectors["scenarios"]:
         n = sc["sensors"]
         b = streaming_bench(mode=2)
         steps = sc["steps"]
         present = np.zeros(N, np.uint8)
         present[n:] = 1  # slots the scenario does not use: lost, zero counts
-        # a scenario's calibrated magnetometers: the router marks one calibrated when the host
-        # stores its calibration; one count of hard iron, added to the scenario's counts, leaves
-        # the samples its filter fuses as they were
-        shift = np.zeros((n, 3), np.int16)
-        for i, cal in enumerate(sc.get("mag_calibrated", [])):
-            if cal:
-                b.ask(SetMagCalibration(i, (lsb_ut, 0.0, 0.0), (1, 0, 0, 0, 1, 0, 0, 0, 1)))
-                shift[i, 0] = 1
+        stores, shift = calibrated_magnetometers(sc)
+        for msg in stores:
+            b.ask(msg)
 
         def make(i: int, steps=steps, n=n, present=present, shift=shift):  # type: ignore[no-untyped-def]
             c = np.zeros((N, 9), np.int16)
