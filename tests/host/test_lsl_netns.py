@@ -72,6 +72,7 @@ def two_hosts() -> Iterator[tuple[str, str]]:
 INLET = textwrap.dedent("""
     import json, sys, time
     import pylsl
+    from pylsl.util import TimeoutError as LslTimeout  # pylsl 1.17+ (not at the top level)
     found = pylsl.resolve_byprop("source_id", sys.argv[1], timeout=20)
     assert found, "no stream found"
     inlet = pylsl.StreamInlet(found[0], recover=True)
@@ -83,7 +84,7 @@ INLET = textwrap.dedent("""
         if ts:
             try:
                 c = inlet.time_correction(timeout=2)
-            except pylsl.TimeoutError:  # the outlet is restarting: the last correction holds
+            except LslTimeout:  # the outlet is restarting: the last correction holds
                 if not corr:
                     continue
                 c = corr[-1]
