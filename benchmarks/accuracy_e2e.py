@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,7 @@ from suitlink.fusion.skeleton import (
 from suitlink.fusion.smoother import EkfRecord, rts_smooth
 from suitlink.fusion.translation import contact_points, root_trajectory
 from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.host.pipeline import reheaded_stretches
 from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
 
@@ -142,7 +143,8 @@ class Tap:
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
                           fixed: np.ndarray, rates: np.ndarray, which: str,
                           q: np.ndarray | None = None,
-                          events: list[list[int]] | None = None) -> np.ndarray:
+                          events: list[list[int]] | None = None,
+                          fixes: Sequence[tuple[int, int, np.ndarray]] = ()) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
     tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
@@ -150,8 +152,9 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     calibrated as the routine went; the twin is also told, before each sample, which
     magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
-    calibration serving the samples after it; returns the 23 segments' orientations for each of
-    ``seqs``."""
+    calibration serving the samples after it, its mounts turned from where the daemon turned
+    its own (``fixes``: (seq, sensor, the field at the pose), host/pipeline.py); returns the
+    23 segments' orientations for each of ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
     counts = np.array([tap.frames[k][1] for k in order])  # (T, 17, 9)
     info = default_device_info(RATE)
@@ -183,12 +186,17 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
             twin.step(c[k, :, 3:6], c[k, :, 0:3], c[k, :, 6:9], round(1e6 / RATE))
             q[k] = twin.quaternion()
     at = {seq: i for i, seq in enumerate(order)}
-    cals = [(at[c], SensorToSegment.from_pose(q[at[c]], facing, "npose"))
-            for c, facing in cal_seqs]
+    starts = [at[c] for c, _ in cal_seqs] + [len(order)]
+    # each calibration's mounts turned where the daemon turned its own (a magnetometer
+    # calibrated after the pose), by what this filter's orientations at the pose say
+    moved = [(at[seq], sensor, f) for seq, sensor, f in fixes]
+    stretches = [st for (_, facing), k0, k1 in zip(cal_seqs, starts, starts[1:], strict=False)
+                 for st in reheaded_stretches(SensorToSegment.from_pose(q[k0], facing, "npose"),
+                                              q[k0], k0, k1, moved)]
     out = []
     for seq in seqs:
         k = at[seq]
-        s2s = [s for start, s in cals if start <= k][-1]
+        s2s = [s for start, _, s in stretches if start <= k][-1]
         out.append(segments_from_sensors(s2s.apply(q[k])))
     return np.array(out)
 
@@ -220,6 +228,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.filter_tap = []  # the rates and field as its filter gets them
+    daemon.pipeline.frame_tap = []  # for the mounts it turns (heading_log)
     daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
@@ -272,15 +281,18 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     fed_in = daemon.pipeline.filter_tap or []  # one per fused frame, in the taps' order
     rates, fed = (np.array([x[i] for x in fed_in]) for i in (1, 2))
     accepted = [x[3] for x in fed_in]
-    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf")
+    frames = daemon.pipeline.frame_tap
+    fixes = [(frames[k][0], sensor, f) for k, sensor, f in daemon.pipeline.heading_log]
+    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf", fixes=fixes)
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
-                                  events=accepted)
+                                  events=accepted, fixes=fixes)
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
     q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "rts",
-                                  rts_smooth(daemon.pipeline.ekf.record))
-    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf")
+                                  rts_smooth(daemon.pipeline.ekf.record), fixes=fixes)
+    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf",
+                                   fixes=fixes)
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)

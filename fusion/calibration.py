@@ -24,6 +24,7 @@ __all__ = [
     "MagCalibration",
     "SensorToSegment",
     "facing_from_poses",
+    "field_heading_error",
     "fit_hard_iron",
     "fit_magnetometer",
     "gyro_bias",
@@ -190,6 +191,16 @@ def heading_of(q: npt.ArrayLike) -> Array:
     return out
 
 
+def field_heading_error(q_sensors: npt.ArrayLike, field: npt.ArrayLike) -> Array:
+    """How far (rad, counter-clockwise about up) each orientation's heading is from the one a
+    field sample says: the field (…, 3), in sensor axes, turned into the earth frame by the
+    orientations (…, 4) points its horizontal part this far from magnetic north. Turning the
+    orientations by minus this about up (``yaw(−δ) ⊗ q``) makes them agree with the field."""
+    v = rotate(q_sensors, field)
+    out: Array = np.arctan2(-v[..., 0], v[..., 1])
+    return out
+
+
 def _yaw(psi: npt.ArrayLike) -> Array:
     return from_axis_angle(np.array([0.0, 0.0, 1.0]), np.asarray(psi, np.float64)[..., None])
 
@@ -261,6 +272,20 @@ class SensorToSegment:
     def apply(self, q_sensors: npt.ArrayLike) -> Array:
         """Segment orientations (…, N, 4) from sensor orientations (…, N, 4)."""
         return normalize(mul(q_sensors, self.segment_in_sensor))
+
+    def reheaded(self, which: npt.ArrayLike, q_pose: npt.ArrayLike,
+                 heading_error_rad: npt.ArrayLike) -> SensorToSegment:
+        """This calibration as it would have been had the sensors ``which`` (indices) been
+        ``heading_error_rad`` less far round at the pose it was taken in (``q_pose``, (N, 4):
+        the sensors' orientations then): for a sensor whose heading at the pose is known better
+        later (a magnetometer calibrated since, :func:`field_heading_error`). Its tilt, and the
+        other sensors, are kept."""
+        idx = np.asarray(which, np.intp)
+        q = normalize(np.asarray(q_pose, np.float64)[idx])
+        turned = mul(_yaw(-np.asarray(heading_error_rad, np.float64)).reshape(q.shape), q)
+        r = self.segment_in_sensor.copy()
+        r[idx] = normalize(mul(conj(turned), mul(q, r[idx])))  # the same segment, from there
+        return SensorToSegment(r)
 
 
 def heading_reset(q_reference: npt.ArrayLike, facing_rad: float = np.pi / 2) -> Array:

@@ -22,6 +22,7 @@ raised.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -31,6 +32,7 @@ import numpy.typing as npt
 from ..fusion.calibration import (
     CalibrationError,
     SensorToSegment,
+    field_heading_error,
     heading_of,
     heading_reset,
     pose_orientations,
@@ -54,7 +56,7 @@ from ..protocol.catalogue import SensorStatusBits
 from .posecal import CalibrationPlan, Stillness, npose_tilts
 
 __all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "body_in_pose",
-           "check_device_info"]
+           "check_device_info", "reheaded_stretches"]
 
 Array = npt.NDArray[np.float64]
 N = 17
@@ -63,12 +65,35 @@ _LEFT_ARM = [SENSOR_NAMES.index(s) for s in ("LeftUpperArm", "LeftForeArm", "Lef
 _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
+FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
 
 def body_in_pose(pose: str) -> Array:
     """The 17 sensed segments' orientations (body frame) in the N-pose or the T-pose."""
     return pose_orientations(N, "tpose" if pose == "tpose" else "npose", _RIGHT_ARM, _LEFT_ARM)
+
+
+def reheaded_stretches(base: SensorToSegment, q_pose: Array, k0: int, k1: int,
+                       fixes: Sequence[tuple[int, int, Array]]
+                       ) -> list[tuple[int, int, SensorToSegment]]:
+    """The body calibration ``base``, taken at frame ``k0`` with the sensors at ``q_pose``
+    and serving up to ``k1``, as the pipeline turned its mounts (:attr:`Pipeline.heading_log`:
+    (frame, sensor, field at the pose)) for any filter's orientations at the pose: the
+    stretches (start, end, calibration) it splits into."""
+    out = []
+    start, current = k0, base
+    latest: dict[int, Array] = {}
+    for k, sensor, at_pose in sorted((f for f in fixes if k0 < f[0] < k1), key=lambda f: f[0]):
+        if k > start:
+            out.append((start, k, current))
+            start = k
+        latest[sensor] = at_pose
+        which = sorted(latest)
+        delta = field_heading_error(q_pose[which], np.array([latest[w] for w in which]))
+        current = base.reheaded(which, q_pose, delta)
+    out.append((start, k1, current))
+    return out
 
 
 class DeviceInfoError(ValueError):
@@ -179,6 +204,19 @@ class Pipeline:
         self.frame_tap: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8],
                                    Array]] | None = None
         self.calibration_log: list[tuple[int, str, float, bool]] = []
+        #: with ``frame_tap``: each sensor mount turned by a magnetometer calibrated after the
+        #: body calibration it belongs to, (index in ``frame_tap`` from which it holds, sensor,
+        #: the field at that calibration's pose, corrected by the new magnetometer calibration,
+        #: in sensor axes): another filter's orientations at the pose give their own turn
+        self.heading_log: list[tuple[int, int, Array]] = []
+        #: the raw field, averaged while still (τ = FIELD_MEAN_S): what a still pose's field was
+        self._field_mean = np.full((N, 3), np.nan)
+        self._field_n = np.zeros(N, np.int64)  #: samples in it since each sensor came to rest
+        #: the pose of the body calibration in use: the sensors' orientations, the field then
+        #: (raw; NaN where absent or disturbed) and the calibration as taken there
+        self._pose_q = np.tile([1.0, 0.0, 0.0, 0.0], (N, 1))
+        self._pose_field = np.full((N, 3), np.nan)
+        self._pose_s2s: SensorToSegment | None = None
         self._mag_every = 1
         self.quality: dict[str, object] = {}  #: of the latest pose calibration
         self.facing_rad = np.pi / 2
@@ -211,6 +249,7 @@ class Pipeline:
         stillness must be seen again)."""
         self._last_us = None
         self._gyro_still_s[:] = 0.0
+        self._field_n[:] = 0
 
     def request_calibration(self, pose: str = "npose", countdown_s: float = 0.0) -> str:
         """Calibrate in the N-pose or T-pose (sensor-to-segment and heading) at the first
@@ -339,6 +378,7 @@ class Pipeline:
             facing = np.pi / 2 if abs(off) < np.radians(20.0) else mean
         self.facing_rad = facing  #: the heading the body was taken to face (magnetic frame)
         self.s2s = SensorToSegment.from_pose(q, facing, self._pose, body)
+        self._keep_pose(q)
         if self.frame_tap is not None:
             self.calibration_log.append((len(self.frame_tap) - 1, self._pose, facing,
                                          bool(refresh and old is not None)))
@@ -375,8 +415,41 @@ class Pipeline:
         the latest sample (a pose measured some other way, or an emulator's ground truth)."""
         self.s2s = SensorToSegment.from_pose(self._q_sensors, 0.0, "npose",
                                              np.asarray(q_segments17, np.float64))
+        self._keep_pose(self._q_sensors)
         self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
         self.contact.reanchor((0.0, 0.0))
+
+    def _keep_pose(self, q: Array) -> None:
+        """Remember the pose the calibration just taken was taken in (for :meth:`_rehead`)."""
+        self._pose_q = q.copy()
+        self._pose_s2s = self.s2s
+        at_pose = self._field_mean.copy()
+        at_pose[self.ekf.state.mag_disturbed] = np.nan  # the filter did not believe it then
+        self._pose_field = at_pose
+
+    def _rehead(self, accepted: list[int]) -> None:
+        """Magnetometers calibrated after the body calibration in use: the heading each sensor
+        had at its pose came from the field as it was then calibrated (or not at all), and went
+        into the sensor's mount; the filter now turns to the newly calibrated field, so the
+        mount is taken again with the heading that field gives at the pose (the field there,
+        corrected now, and the orientation's tilt then). Without it a sensor calibrated after
+        the last still N-pose carries its old heading error in its segment for the rest of the
+        take."""
+        base = self._pose_s2s
+        if base is None or self.s2s is None:
+            return
+        which = [i for i in accepted if np.isfinite(self._pose_field[i]).all()]
+        if not which:
+            return
+        corrected = self.magcal.apply(self._pose_field)[which]
+        delta = field_heading_error(self._pose_q[which], corrected)
+        turned = base.reheaded(which, self._pose_q, delta)
+        r = self.s2s.segment_in_sensor.copy()
+        r[which] = turned.segment_in_sensor[which]
+        self.s2s = SensorToSegment(r)
+        if self.frame_tap is not None:
+            self.heading_log.extend((len(self.frame_tap), i, f) for i, f in
+                                    zip(which, corrected, strict=True))
 
     def _fuse(self, samples: npt.NDArray[np.int16], present: npt.NDArray[np.bool_],
               status: npt.NDArray[np.uint8], t_us: int, info: DeviceInfo) -> Array:
@@ -411,6 +484,16 @@ class Pipeline:
         self._frame_no += 1
         if self._frame_no % self._mag_every == 0:
             self.magcal.feed(mag, present & ~saturated)
+        # the field's mean since each sensor came to rest (a moving one starts it again), an
+        # exponential one of time constant FIELD_MEAN_S from then on: a still pose's own field
+        self._field_n[rate >= STILL_RATE_RAD_S] = 0
+        fresh = present & ~saturated & np.isfinite(mag).all(axis=1)
+        if fresh.any():
+            self._field_n[fresh] += 1
+            a = np.maximum(dt_us * 1e-6 / FIELD_MEAN_S, 1.0 / self._field_n[fresh])[:, None]
+            m0 = self._field_mean
+            before = np.nan_to_num(m0[fresh])  # (NaN only before a sensor's first sample)
+            m0[fresh] = before + a * (mag[fresh] - before)
         # the gyroscope: its samples kept with the filter's bias taken off (in raw units), for
         # the fit that follows each magnetometer calibration
         gc = self.gyrocal
@@ -429,6 +512,7 @@ class Pipeline:
                     # the filter's bias is in the rates it was given: carry it over
                     b = self.ekf.state.bias
                     b[i] = gc.matrix[i] @ (before @ b[i])
+            self._rehead(accepted)
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
         if self.filter_tap is not None:

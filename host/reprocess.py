@@ -9,7 +9,9 @@ take after recording.
    sensor's orientation from all the samples, before and after.
 3. The body calibrations are taken again, at the same samples, in the same poses and facings,
    from the smoothed orientations (a calibration is only as good as the orientation it was
-   taken from), and the take is rebuilt: segments, local rotations, the root by the feet.
+   taken from), their mounts turned where the live pipeline turned them (a magnetometer
+   calibrated after the pose: :attr:`~.pipeline.Pipeline.heading_log`), and the take is
+   rebuilt: segments, local rotations, the root by the feet.
 4. The calibrated poses are written as BVH (``.bvh``, at the device's sample rate) or as a
    pose take file (``.npz``, :mod:`suitlink.formats.take`).
 
@@ -31,7 +33,7 @@ from ..fusion.smoother import EkfRecord, rts_smooth
 from ..fusion.translation import root_trajectory
 from .bvh_recorder import BvhRecorder
 from .daemon import Daemon
-from .pipeline import Pose, body_in_pose
+from .pipeline import Pose, body_in_pose, reheaded_stretches
 from .poses import PoseTake
 from .replay import replay
 
@@ -93,8 +95,12 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
         for (k0, pose, facing, refresh), k1 in zip(cal_log, starts[1:], strict=True):
             s2s = SensorToSegment.from_pose(q_s[k0], facing, "tpose" if pose == "tpose"
                                             else "npose", body_in_pose(pose))
-            q23 = segments_from_sensors(mul(yaws[k0:k1, None, :],
-                                            s2s.apply(q_s[k0:k1])))
+            # the mounts turned where the live pipeline turned them (a magnetometer calibrated
+            # after this pose), from the smoothed orientations at the pose
+            sensors = np.concatenate([
+                stretch.apply(q_s[a:b]) for a, b, stretch in
+                reheaded_stretches(s2s, q_s[k0], k0, k1, pipe.heading_log)])
+            q23 = segments_from_sensors(mul(yaws[k0:k1, None, :], sensors))
             local = local_rotations(q23)
             root = root_trajectory(q23, model, start_xy=xy if refresh else (0.0, 0.0))
             xy = root[-1, :2]

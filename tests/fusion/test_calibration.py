@@ -148,6 +148,29 @@ def test_noisy_pose_gives_bounded_error() -> None:
     assert err.max() < 3.0
 
 
+def test_a_mount_taken_with_a_heading_error_is_mended_by_the_field_at_its_pose() -> None:
+    """A sensor whose heading was ``err`` off when the body was calibrated (its magnetometer
+    not yet calibrated) carries that error in its mount; the field at the pose, corrected by a
+    later calibration, says how far, and the reheaded mount then gives the segment exactly
+    from the sensor's true orientation. The other sensors' mounts are left alone."""
+    mount = random_q(5, 70)
+    seg = qt.mul(qt.from_axis_angle([0, 0, 1], 0.4), cal.pose_orientations(5, "npose"))
+    true = sensors_for(seg, mount)
+    err = np.radians([0.0, 7.0, 0.0, -12.0, 0.0])
+    estimated = qt.mul(qt.from_axis_angle([0, 0, 1], err[:, None]).reshape(5, 4), true)
+    s2s = cal.SensorToSegment.from_pose(estimated, 0.4)
+    field = qt.rotate_inverse(true, EARTH_FIELD_UT)  # what the sensors measure, calibrated
+    delta = cal.field_heading_error(estimated, field)
+    np.testing.assert_allclose(delta, err, atol=1e-12)
+    mended = s2s.reheaded([1, 3], estimated, delta[[1, 3]])
+    later = body_motion(5, 71)
+    got = np.degrees(qt.angle_between(mended.apply(sensors_for(later, mount)), later))
+    before = np.degrees(qt.angle_between(s2s.apply(sensors_for(later, mount)), later))
+    assert got[[1, 3]].max() < 1e-6 and before[[1, 3]].min() > 3.0
+    np.testing.assert_array_equal(mended.segment_in_sensor[[0, 2, 4]],
+                                  s2s.segment_in_sensor[[0, 2, 4]])
+
+
 def test_heading_reset_turns_only_the_heading() -> None:
     q = random_q(20, 60)
     reset = cal.heading_reset(q[0], facing_rad=np.pi / 2)

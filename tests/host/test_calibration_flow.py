@@ -259,3 +259,43 @@ def test_a_router_clock_that_starts_again_restarts_the_wait() -> None:
     assert plan.due(100_000, 0.0, False, None) is None  # it rebooted: its clock is back at 0
     assert plan.request is None and "restarted" in (plan.refused or "")
     assert plan.due(1_700_000, 1.2, False, None) == "npose"  # 1.5 s on the new clock, still
+
+
+@pytest.mark.parametrize("mend", [True, False])
+def test_a_magnetometer_calibrated_after_the_pose_mends_its_mount(
+        mend: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The body calibrated in the first N-pose, the magnetometers only during the routine
+    after it, and no N-pose to refresh on: each sensor's mount is taken again with the heading
+    its newly calibrated field gives at the pose. Without that (``mend=False``: the mechanism
+    switched off, to show the test can fail) the calibrated sensors' segments keep the heading
+    errors of the uncalibrated field for the rest of the take."""
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import Suit
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.protocol import RawFrame
+
+    suit = Suit(build_script("npose:3,magcal:16,walk:4", 50.0), seed=3)
+    pipe = Pipeline(auto_calibrate_s=1.0)
+    pipe.configure(default_device_info(50))
+    pipe.frame_tap = []
+    if not mend:
+        monkeypatch.setattr(pipe, "_rehead", lambda accepted: None)
+    sensed = list(SENSOR_SEGMENTS)
+    errors = []
+    for k in range(suit.clip.frames):
+        s = suit.sample(k)
+        pose = pipe.push(RawFrame.from_slots(s.counts), k, k * 20_000, None, 0.0)
+        if k >= suit.clip.frames - 100:  # the last 2 s of the walk
+            assert pose is not None and pose.calibrated
+            errors.append(angle_between(mul(conj(pose.world), pose.q_global)[sensed],
+                                        s.q_segment[sensed]))
+    assert pipe.plan.refreshes == 0 and len(pipe.calibration_log) == 1  # one pose only
+    rmse = np.degrees(np.sqrt(np.mean(np.square(errors), axis=0)))
+    calibrated = pipe.magcal.calibrated
+    assert calibrated.sum() >= 12
+    turned = {sensor for _, sensor, _ in pipe.heading_log}
+    if mend:
+        assert turned == set(np.flatnonzero(calibrated))
+        assert np.median(rmse[calibrated]) < 2.0, np.round(rmse, 1)
+    else:
+        assert not turned and np.median(rmse[calibrated]) > 2.5, np.round(rmse, 1)
