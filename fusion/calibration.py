@@ -26,6 +26,7 @@ __all__ = [
     "facing_from_poses",
     "field_heading_error",
     "fit_hard_iron",
+    "fit_hard_iron_aided",
     "fit_magnetometer",
     "gyro_bias",
     "heading_of",
@@ -179,6 +180,52 @@ def fit_hard_iron(mag_raw: npt.ArrayLike, min_samples: int = 20) -> MagCalibrati
     dirs = v / norms[:, None]
     coverage = float(np.clip(3 * np.linalg.eigvalsh(dirs.T @ dirs / len(dirs)).min(), 0, 1))
     return MagCalibration(hard, np.eye(3), radius, residual, coverage)
+
+
+def fit_hard_iron_aided(mag_raw: npt.ArrayLike, up: npt.ArrayLike, field_ut: float,
+                        vertical_ut: float, min_samples: int = 12) -> MagCalibration:
+    """Hard iron for a sensor whose directions fill no more than a ring (the pelvis turning
+    about the vertical, a thigh): with the earth's field known from the other sensors — its
+    strength ``field_ut`` and its component along up, ``vertical_ut`` — and each sample's up
+    direction in the sensor's axes (``up``, (T, 3), from the filter's inclination), the ring
+    fixes the offset in its plane and the vertical component fixes it along the ring's axis,
+    which a sphere fit to a ring leaves open. Least squares on ``|m − h| = field_ut`` and
+    ``up·(m − h) = vertical_ut``, the first linearised about the previous estimate (a few
+    rounds). The soft iron stays the identity; ``coverage`` is the ring's: 1 for directions all
+    round the up axis, 0 for one direction."""
+    m = np.asarray(mag_raw, np.float64)
+    u = np.asarray(up, np.float64)
+    if u.shape != m.shape:
+        raise CalibrationError(f"up directions {u.shape} must match the samples {m.shape}")
+    ok = np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(u), axis=1)
+    m = _mag_samples(m[ok], min_samples)
+    u = u[ok] / np.linalg.norm(u[ok], axis=1, keepdims=True)
+    if not (field_ut > 0 and abs(vertical_ut) < field_ut):
+        raise CalibrationError(f"a field of {field_ut} µT cannot have {vertical_ut} µT along up")
+    a = np.vstack([m / field_ut, u])
+    sv = np.linalg.svd(a, compute_uv=False)
+    if sv[-1] < 1e-3 * sv[0]:
+        raise CalibrationError("the sweep is degenerate: turn the sensor round the vertical")
+    hard = np.zeros(3)
+    for _ in range(20):
+        rhs = np.concatenate([(np.sum(m * m, axis=1) - field_ut ** 2 + hard @ hard) /
+                              (2 * field_ut), np.sum(u * m, axis=1) - vertical_ut])
+        new, *_ = np.linalg.lstsq(a, rhs, rcond=None)
+        done = float(np.linalg.norm(new - hard)) < 1e-6
+        hard = new
+        if done:
+            break
+    v = m - hard
+    norms = np.linalg.norm(v, axis=1)
+    residual = float(np.sqrt(np.mean((norms / field_ut - 1.0) ** 2)) * 100)
+    # the ring: the horizontal directions' spread about the mean up (2 × the smaller
+    # eigenvalue of their 2-D covariance; 1 for a full circle)
+    mean_up = u.mean(axis=0)
+    mean_up /= np.linalg.norm(mean_up)
+    flat = v - np.outer(v @ mean_up, mean_up)
+    flat /= np.maximum(np.linalg.norm(flat, axis=1, keepdims=True), 1e-12)
+    ring = float(np.clip(2 * np.sort(np.linalg.eigvalsh(flat.T @ flat / len(flat)))[1], 0, 1))
+    return MagCalibration(hard, np.eye(3), float(field_ut), residual, ring)
 
 
 # -- sensor to segment -------------------------------------------------------------------------

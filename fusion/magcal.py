@@ -33,12 +33,20 @@ feeds samples and asks for :meth:`OnlineMagCal.update`; vectorised over the sens
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import numpy.typing as npt
 
-from .calibration import CalibrationError, MagCalibration, fit_hard_iron, fit_magnetometer
+from .calibration import (
+    CalibrationError,
+    MagCalibration,
+    fit_hard_iron,
+    fit_hard_iron_aided,
+    fit_magnetometer,
+)
 
 __all__ = ["BANDS", "CELLS", "SECTORS", "MagCalParams", "MagCalState", "OnlineMagCal",
            "cell_of"]
@@ -73,7 +81,9 @@ class MagCalState:
     """One sensor's calibration, for the status view."""
 
     calibration: MagCalibration | None = None
-    source: str = ""  #: "fit" (this run) or "file" (loaded), while calibrated
+    #: while calibrated: "fit" (this run), "aided" (this run, hard iron from the field the
+    #: other sensors agree on) or "file" (loaded)
+    source: str = ""
     fits: int = 0  #: accepted fits this run
     refused: str = ""  #: why the latest fit attempt was refused (empty: none refused)
     cells: int = 0  #: direction cells holding a sample
@@ -84,7 +94,7 @@ class MagCalState:
 class MagCalParams:
     """When a fit is tried and what it must pass to be accepted (the module docstring)."""
 
-    min_cells: int = 32  #: cells holding a sample before a fit is tried
+    min_cells: int = 32  #: cells holding a sample before an ellipsoid or sphere fit is tried
     min_coverage: float = 0.6  #: direction spread an ellipsoid fit needs (1: a whole sphere)
     min_sphere_coverage: float = 0.05  #: ... and the hard-iron sphere fit
     max_residual_pct: float = 2.0  #: samples this far off the fitted surface: disturbed
@@ -93,6 +103,12 @@ class MagCalParams:
     settle_ut: float = 1.0  #: the hard iron within this of the previous attempt's
     new_cells: int = 3  #: fit once this many cells have filled since the last try
     refit_every: int = 500  #: ... or this many samples have come (fresher cells)
+    #: a sensor that neither fit can calibrate, from the field the others agree on: once
+    #: this many cells hold a sample with its up direction ...
+    aided_min_cells: int = 16
+    aided_min_ring: float = 0.5  #: ... spread this far round the up axis (1: a full circle)
+    aided_min_sensors: int = 3  #: ... and this many other sensors are calibrated from a fit
+    aided_max_vertical_pct: float = 3.0  #: the field along up within this of the others'
 
 
 class OnlineMagCal:
@@ -103,6 +119,7 @@ class OnlineMagCal:
         self.params = params or MagCalParams()
         self._last_fit = np.full((n, 3), np.nan)  #: the previous attempt's hard iron
         self.cells = np.full((n, CELLS, 3), np.nan)
+        self.up_cells = np.full((n, CELLS, 3), np.nan)  #: up in sensor axes, per cell sample
         self.filled = np.zeros((n, CELLS), bool)
         self.state = [MagCalState() for _ in range(n)]
         self._since_fit = np.zeros(n, np.int64)  #: samples since the last attempt
@@ -116,6 +133,7 @@ class OnlineMagCal:
         calibration in use stays until a better one is fitted."""
         w = slice(None) if which is None else np.asarray(which, bool)
         self.cells[w] = np.nan
+        self.up_cells[w] = np.nan
         self.filled[w] = False
         self._since_fit[w] = 0
         self._new[w] = 0
@@ -132,9 +150,11 @@ class OnlineMagCal:
         fixed: Array = np.einsum("nij,nj->ni", self._soft, m - self._hard)
         return np.where(self.calibrated[:, None], fixed, m)
 
-    def feed(self, mag_ut: npt.ArrayLike, usable: npt.ArrayLike) -> None:
+    def feed(self, mag_ut: npt.ArrayLike, usable: npt.ArrayLike,
+             up: npt.ArrayLike | None = None) -> None:
         """Raw samples (n, 3) of this step; ``usable`` (n,) those to keep (present, finite,
-        not saturated)."""
+        not saturated); ``up`` (n, 3), where known, the up direction in each sensor's axes
+        then (from the filter's inclination; NaN where not known), for the field-aided fit."""
         m = np.asarray(mag_ut, np.float64)
         if m.shape != (self.n, 3):
             raise ValueError(f"expected ({self.n}, 3) field samples, got {m.shape}")
@@ -150,6 +170,7 @@ class OnlineMagCal:
         c = cell_of(v[good] / norm[good, None])
         self._new[idx] += ~self.filled[idx, c]
         self.cells[idx, c] = m[idx]
+        self.up_cells[idx, c] = np.nan if up is None else np.asarray(up, np.float64)[idx]
         self.filled[idx, c] = True
         self._since_fit[idx] += 1
 
@@ -165,19 +186,30 @@ class OnlineMagCal:
             st.cells = int(self.filled[s].sum())
             st.missing = [a for a, cells in zip(_AXES, _AXIS_CELLS, strict=True)
                           if not self.filled[s, cells].any()]
-            if st.cells < self.params.min_cells:
-                continue
             cells = self.cells[s, self.filled[s]]
-            why = ""
-            for fit, coverage in ((fit_magnetometer, self.params.min_coverage),
-                                  (fit_hard_iron, self.params.min_sphere_coverage)):
+            fits: list[tuple[Callable[[Array], MagCalibration], float, str]] = []
+            if st.cells >= self.params.min_cells:
+                p = self.params
+                fits = [(partial(fit_magnetometer, min_samples=p.min_cells), p.min_coverage,
+                         "fit"),
+                        (partial(fit_hard_iron, min_samples=p.min_cells),
+                         p.min_sphere_coverage, "fit")]
+            if not self.calibrated[s] or st.source == "aided":
+                aided = self._aided(int(s))
+                if aided is not None:
+                    fits.append((aided, 0.0, "aided"))
+            if not fits:
+                continue
+            why, source = "", ""
+            for fit, coverage, kind in fits:
                 try:
-                    cal = fit(cells, min_samples=self.params.min_cells)
+                    cal = fit(cells)
                 except CalibrationError as e:
                     why = str(e)
                     continue
                 why = self._refuse(cal, st.calibration, cells, coverage)
                 if not why:
+                    source = kind
                     moved = float(np.linalg.norm(cal.hard_iron_ut - self._last_fit[s]))
                     self._last_fit[s] = cal.hard_iron_ut
                     if np.isnan(moved):
@@ -190,9 +222,52 @@ class OnlineMagCal:
                 st.refused = why
                 continue
             st.refused = ""
-            self._use(int(s), cal, "fit")
+            self._use(int(s), cal, source)
             accepted.append(int(s))
         return accepted
+
+    def _aided(self, s: int) -> Callable[[Array], MagCalibration] | None:
+        """The field-aided hard-iron fit for sensor ``s``, or None while it cannot be tried:
+        too few of its cells have an up direction, or too few other sensors are calibrated
+        from a fit to say what the field is (its strength, and its component along up, each
+        the median over them)."""
+        p = self.params
+        has_up = self.filled[s] & np.all(np.isfinite(self.up_cells[s]), axis=1)
+        others = [i for i in range(self.n)
+                  if i != s and self.state[i].source in ("fit", "file")]
+        if has_up.sum() < p.aided_min_cells or len(others) < p.aided_min_sensors:
+            return None
+        strength, vertical = [], []
+        for i in others:
+            cal = self.state[i].calibration
+            ok = self.filled[i] & np.all(np.isfinite(self.up_cells[i]), axis=1)
+            if cal is None or not ok.any():
+                continue
+            strength.append(cal.field_ut)
+            up = self.up_cells[i, ok]
+            vertical.append(float(np.median(np.sum(cal.apply(self.cells[i, ok]) * up, axis=1) /
+                                            np.linalg.norm(up, axis=1))))
+        if len(strength) < p.aided_min_sensors:
+            return None
+        field_ut, vertical_ut = float(np.median(strength)), float(np.median(vertical))
+        up = self.up_cells[s, has_up]
+        mag = self.cells[s, has_up]
+
+        def fit(_cells: Array) -> MagCalibration:
+            cal = fit_hard_iron_aided(mag, up, field_ut, vertical_ut, p.aided_min_cells)
+            if cal.coverage < p.aided_min_ring:
+                raise CalibrationError(
+                    f"directions go {cal.coverage:.2f} of the way round the vertical (at least "
+                    f"{p.aided_min_ring}): turn round on the spot")
+            along = np.sum(cal.apply(mag) * up, axis=1) / np.linalg.norm(up, axis=1)
+            off = float(np.sqrt(np.mean((along - vertical_ut) ** 2))) / field_ut * 100
+            if off > p.aided_max_vertical_pct:
+                raise CalibrationError(
+                    f"the field along up is {off:.1f} % of the field off the other sensors' "
+                    f"(at most {p.aided_max_vertical_pct} %): a disturbed field, or a tilt "
+                    "the filter has wrong")
+            return cal
+        return fit
 
     def _refuse(self, cal: MagCalibration, current: MagCalibration | None, cells: Array,
                 min_coverage: float) -> str:

@@ -40,7 +40,7 @@ from ..fusion.calibration import (
 from ..fusion.ekf import GRAVITY_M_S2, Ekf
 from ..fusion.gyrocal import OnlineGyroCal
 from ..fusion.magcal import OnlineMagCal
-from ..fusion.quaternion import mul, rotate
+from ..fusion.quaternion import mul, rotate, rotate_inverse
 from ..fusion.skeleton import (
     SENSOR_NAMES,
     BodyModel,
@@ -64,6 +64,7 @@ _RIGHT_ARM = [SENSOR_NAMES.index(s) for s in ("RightUpperArm", "RightForeArm", "
 _LEFT_ARM = [SENSOR_NAMES.index(s) for s in ("LeftUpperArm", "LeftForeArm", "LeftHand")]
 _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
+_UP = np.array([0.0, 0.0, 1.0])
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
@@ -483,7 +484,10 @@ class Pipeline:
         # still N-pose refreshes the body calibration its old heading went into
         self._frame_no += 1
         if self._frame_no % self._mag_every == 0:
-            self.magcal.feed(mag, present & ~saturated)
+            st = self.ekf.state  # up in each sensor's axes, by the filter's inclination
+            up = rotate_inverse(st.q, _UP)
+            up[~st.initialised | st.reacquire] = np.nan
+            self.magcal.feed(mag, present & ~saturated, up)
         # the field's mean since each sensor came to rest (a moving one starts it again), an
         # exponential one of time constant FIELD_MEAN_S from then on: a still pose's own field
         self._field_n[rate >= STILL_RATE_RAD_S] = 0

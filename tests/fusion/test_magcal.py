@@ -109,3 +109,44 @@ def test_restart_empties_the_cells_and_keeps_the_calibration() -> None:
     assert not mc.filled[0].any() and mc.filled[1].any() and mc.calibrated.all()
     with pytest.raises(ValueError, match="expected"):
         mc.feed(np.zeros((3, 3)), np.ones(3, bool))
+
+
+def _orientations(n: int, rng: np.random.Generator, ring: bool) -> np.ndarray:
+    """Sensor → earth rotation matrices: any, or turning round the vertical with at most 5°
+    of tilt (the pelvis of a wearer turning on the spot)."""
+    from scipy.spatial.transform import Rotation
+
+    if not ring:
+        return Rotation.random(n, random_state=rng.integers(1 << 31)).as_matrix()
+    yaw = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi, (n, 1)))
+    tilt = Rotation.from_rotvec(np.column_stack([rng.uniform(-0.09, 0.09, (n, 2)),
+                                                 np.zeros(n)]))
+    return (yaw * tilt).as_matrix()
+
+
+def test_a_sensor_turned_only_round_the_vertical_gets_its_hard_iron_from_the_others() -> None:
+    """Three sensors swept through every direction, a fourth only turned round the vertical:
+    no sphere fit can place its hard iron along the ring's axis, but the field the other three
+    agree on (its strength and its component along up) does, with the up direction the
+    filter's inclination gives."""
+    rng = np.random.default_rng(7)
+    earth = FIELD * np.array([0.0, np.cos(np.radians(65.0)), -np.sin(np.radians(65.0))])
+    hard = np.array([[1.0, 0.5, -2.0], [-1.5, 2.0, 0.5], [0.5, -1.0, 1.0], [2.0, -3.0, 1.5]])
+    t = 3000
+    rot = np.stack([_orientations(t, rng, ring=s == 3) for s in range(4)], axis=1)
+    field = np.einsum("tsji,j->tsi", rot, earth)  # Rᵀ f: the field in each sensor's axes
+    up = rot[..., 2, :]  # Rᵀ ẑ
+    raw = field + hard + rng.normal(0, 0.3, field.shape)
+    for aided in (False, True):
+        mc = OnlineMagCal(4)
+        for k in range(t):
+            mc.feed(raw[k], np.ones(4, bool), up[k] if aided else None)
+            mc.update()
+        assert mc.calibrated[:3].all() and [st.source for st in mc.state[:3]] == ["fit"] * 3
+        cal = mc.state[3].calibration
+        if not aided:  # without the up directions the ring stays uncalibrated
+            assert cal is None and not mc.calibrated[3]
+            continue
+        assert cal is not None and mc.state[3].source == "aided", mc.state[3].refused
+        np.testing.assert_allclose(cal.hard_iron_ut, hard[3], atol=0.4)
+        np.testing.assert_array_equal(cal.soft_iron, np.eye(3))
