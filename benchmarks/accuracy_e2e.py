@@ -58,7 +58,7 @@ from suitlink.fusion.skeleton import (
 from suitlink.fusion.smoother import EkfRecord, rts_smooth
 from suitlink.fusion.translation import contact_points, root_trajectory
 from suitlink.host.daemon import Daemon, DaemonConfig
-from suitlink.host.pipeline import reheaded_stretches
+from suitlink.host.pipeline import SUIT_EKF_PARAMS, reheaded_stretches
 from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
 
@@ -176,8 +176,8 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
             q[:, s] = out["quat9D"]
     else:  # the integer twin, as the router's firmware runs it
         q = np.empty((len(order), 17, 4))
-        twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
-                                                info.mag_lsb_ut))
+        twin = EkfFixed(17, SUIT_EKF_PARAMS, SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
+                                                          info.mag_lsb_ut))
         c = counts.astype(np.int64)
         for k in range(len(order)):
             if events and events[k]:  # magnetometer calibrations accepted before this sample

@@ -37,7 +37,7 @@ from ..fusion.calibration import (
     heading_reset,
     pose_orientations,
 )
-from ..fusion.ekf import GRAVITY_M_S2, Ekf
+from ..fusion.ekf import GRAVITY_M_S2, Ekf, EkfParams
 from ..fusion.gyrocal import OnlineGyroCal
 from ..fusion.magcal import OnlineMagCal
 from ..fusion.quaternion import mul, rotate, rotate_inverse
@@ -55,8 +55,16 @@ from ..protocol import DeviceInfo, OrientationFrame, RawFrame
 from ..protocol.catalogue import SensorStatusBits
 from .posecal import CalibrationPlan, Stillness, npose_tilts
 
-__all__ = ["DeviceInfoError", "Pipeline", "PipelineStats", "Pose", "body_in_pose",
-           "check_device_info", "reheaded_stretches"]
+__all__ = [
+    "SUIT_EKF_PARAMS",
+    "DeviceInfoError",
+    "Pipeline",
+    "PipelineStats",
+    "Pose",
+    "body_in_pose",
+    "check_device_info",
+    "reheaded_stretches",
+]
 
 Array = npt.NDArray[np.float64]
 N = 17
@@ -66,6 +74,14 @@ _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
 _UP = np.array([0.0, 0.0, 1.0])
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
+#: The daemon's filter: the EKF's defaults (tuned on BROAD's hand-held IMUs) but for the
+#: accelerometer's earth-frame low-pass, 5 s instead of 3. A worn limb's linear acceleration is
+#: a swing repeated every stride, whose ripple through a first-order low-pass is its amplitude
+#: over ωτ: 3 m/s² at one stride a second leaves 0.16 m/s² (0.9° of tilt) at 3 s, 0.10 at 5 s;
+#: the longer average needs a gyroscope that drifts less, which the field's fit of its scale
+#: and axes gives (chosen on the CMU and procedural takes of benchmarks/accuracy_e2e.py, 3–8 s
+#: tried; on BROAD, whose gyroscopes nothing calibrates, 5 s costs 0.11°)
+SUIT_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=5.0)
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
@@ -175,7 +191,7 @@ class Pipeline:
     def __init__(self, model: BodyModel | None = None, auto_calibrate_s: float = 1.5) -> None:
         self.model = model or BodyModel.from_height(1.75)
         self.auto_calibrate_s = auto_calibrate_s
-        self.ekf = Ekf(N)
+        self.ekf = Ekf(N, SUIT_EKF_PARAMS)
         self.stats = PipelineStats()
         self.info: DeviceInfo | None = None
         self.s2s: SensorToSegment | None = None

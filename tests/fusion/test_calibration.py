@@ -189,7 +189,7 @@ def test_bad_pose_name() -> None:
 def test_the_field_aided_hard_iron_fit_refuses_what_cannot_fix_it() -> None:
     field = EARTH_FIELD_UT
     up = np.tile([0.0, 0.0, 1.0], (40, 1))
-    one_way = np.tile(field + [1.0, 2.0, 3.0], (40, 1))  # the sensor never turned
+    one_way = np.tile(field + np.array([1.0, 2.0, 3.0]), (40, 1))  # the sensor never turned
     with pytest.raises(cal.CalibrationError, match="degenerate"):
         cal.fit_hard_iron_aided(one_way, up, 49.0, float(field[2]))
     with pytest.raises(cal.CalibrationError, match="must match"):
