@@ -29,23 +29,28 @@ class ImuTrace:
 
 
 def rates_from_orientations(q: Array, dt_s: float) -> Array:
-    """Body angular rates (rad/s) that carry q[t] to q[t+1]; the last repeats."""
+    """Body angular rates (rad/s) by the device's convention (docs/emulator.md): sample t is the
+    rate over the interval that ends at t, the one that carried q[t − 1] to q[t]; the first
+    repeats the second."""
     d = mul(conj(q[:-1]), q[1:])
     w = to_rotvec(d) / dt_s
-    return np.concatenate([w, w[-1:]], axis=0)
+    return np.concatenate([w[:1], w], axis=0)
 
 
 def imu_from_rates(rates_rad_s: Array, dt_s: float, q0: Array | None = None, *,
                    gyr_noise: float = 0.0, gyr_bias: Array | None = None, acc_noise: float = 0.0,
                    mag_noise: float = 0.0, lin_acc_enu: Array | None = None,
                    field_enu: Array | None = None, seed: int = 0) -> ImuTrace:
-    """Integrate body rates from ``q0`` and produce what an ideal IMU would read."""
+    """Integrate body rates from ``q0`` and produce what an ideal IMU would read. Rate sample k
+    is the device's: the rate over the interval that ends at sample k (docs/emulator.md), so
+    ``q[k] = q[k − 1] ⊗ exp(rates[k] · dt)`` and a filter that integrates sample k reaches
+    ``q[k]`` (sample 0 only sets the start)."""
     rng = np.random.default_rng(seed)
     t = rates_rad_s.shape[0]
     q = np.zeros((t, 4))
     q[0] = normalize(q0 if q0 is not None else np.array([1.0, 0.0, 0.0, 0.0]))
     for k in range(1, t):
-        q[k] = normalize(mul(q[k - 1], from_rotvec(rates_rad_s[k - 1] * dt_s)))
+        q[k] = normalize(mul(q[k - 1], from_rotvec(rates_rad_s[k] * dt_s)))
     g = np.array([0.0, 0.0, GRAVITY_M_S2])
     f_enu = np.tile(g, (t, 1)) + (0 if lin_acc_enu is None else lin_acc_enu)
     field = EARTH_FIELD_UT if field_enu is None else field_enu

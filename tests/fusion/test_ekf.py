@@ -399,3 +399,20 @@ def test_a_re_acquisition_does_not_keep_the_linear_acceleration_of_its_sample() 
     # ... averaged away with the samples after it, not held by a 3 s low-pass (which would
     # still carry 85 % of it after half a second)
     assert tilt[280] < 0.5 and tilt[330:].max() < 0.5
+
+
+def test_the_synthetic_gyroscope_keeps_the_devices_timing() -> None:
+    """Rate sample k of a synthetic trace is the rate over the interval that ends at k (the
+    emulator's and the device's convention, docs/emulator.md), so the filter's predict step,
+    given nothing but the gyroscope, lands on the true orientation of every sample: a trace a
+    sample ahead (the forward difference) would leave it |ω|·dt behind, about a degree here."""
+    rates = wobble(4, 11, amp=3.0)
+    tr = imu_from_rates(rates, DT, qt.from_axis_angle([0, 1, 0], 0.4))
+    ekf = Ekf(1, native=False)
+    ekf.state.q[0] = tr.q_true[0]
+    ekf.state.initialised[0] = True
+    nan = np.full((1, 3), np.nan)  # no accelerometer, no magnetometer: the predict step alone
+    q = np.array([ekf.step(tr.gyr_rad_s[k][None], nan, nan, DT)[0] for k in range(1, len(rates))])
+    err = deg(qt.angle_between(q, tr.q_true[1:]))
+    ahead = deg(qt.angle_between(tr.q_true[:-1], tr.q_true[1:]))  # one sample's turn
+    assert err.max() < 0.01 and np.median(ahead) > 0.5, (err.max(), np.median(ahead))
