@@ -226,6 +226,8 @@ class Router:
         self._mag_soft[sensor] = soft
         # a zero offset and the identity clear it (SET_MAG_CALIBRATION's own words)
         self._mag_calibrated[sensor] = not (np.all(hard == 0) and np.array_equal(soft, np.eye(3)))
+        if self._fusion is not None:  # its reference and heading were learned on the old field
+            self._fusion.relearn_field([sensor])
 
     def _send_status(self, now: int, ref: int | None) -> None:
         self._last_status_us = now

@@ -335,7 +335,8 @@ class EkfFixed:
         """:meth:`Ekf.relearn_field <suitlink.fusion.ekf.Ekf.relearn_field>` in integers: the
         magnetometer of these sensors (bool mask or indices) was just calibrated, so the field
         reference is forgotten and the heading's variance (only the heading's) opened to its
-        cap. A host-side helper on this state (the reference firmware does not call it)."""
+        cap. The reference firmware does the same in C (``sl_fixed_relearn``) whenever it
+        stores a magnetometer calibration, and so does the emulated router."""
         idx = np.flatnonzero(np.asarray(which)) if np.asarray(which).dtype == bool \
             else np.asarray(which, np.intp)
         s, c = self.state, self.c

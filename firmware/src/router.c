@@ -385,6 +385,9 @@ static void store_mag(sl_router *r, uint8_t sensor, const float hard_ut[3], cons
     for (a = 0; a < 3; a++) clear = clear && hard_ut[a] == 0.0f;
     for (a = 0; a < 9; a++) clear = clear && soft[a] == (a % 4 == 0 ? 1.0f : 0.0f);
     r->mag_calibrated[sensor] = (uint8_t)!clear;
+    /* the filter's field reference and heading were learned on the field as it was: start
+     * them again, as the host's filter does on a new calibration */
+    sl_fixed_relearn(&r->coef, &r->fusion, sensor);
 }
 
 static void handle(sl_router *r, const sl_header *h, const uint8_t *payload, size_t len)

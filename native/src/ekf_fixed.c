@@ -317,6 +317,47 @@ void sl_fixed_reset(sl_fixed_state *s, int i)
 }
 
 /* The heading update of one sensor (fusion/ekf_fixed.py EkfFixed._heading). */
+void sl_fixed_relearn(const sl_fixed_coef *c, sl_fixed_state *s, int i)
+{
+    i64 q[4], r[3][3], uu[3][3], t[3][3], tp[3][3], aa[3][3], ab[3][3];
+    int a, b, j;
+    for (a = 0; a < 4; a++) q[a] = s->q[i][a];
+    matrix(q, r); /* its last row: earth-up in the sensor frame */
+    for (a = 0; a < 3; a++) {
+        for (b = 0; b < 3; b++) {
+            uu[a][b] = RS(r[2][a] * r[2][b], 30);
+            t[a][b] = (a == b ? ONE : 0) - uu[a][b];
+        }
+    }
+    for (a = 0; a < 3; a++) { /* T P_aa, T P_ab: each sum of three products, then one shift */
+        for (b = 0; b < 3; b++) {
+            i64 sa = 0, sb = 0;
+            for (j = 0; j < 3; j++) {
+                sa += t[a][j] * (i64)s->p[i][6 * j + b];
+                sb += t[a][j] * (i64)s->p[i][6 * j + 3 + b];
+            }
+            tp[a][b] = RS(sa, 30);
+            ab[a][b] = RS(sb, 30);
+        }
+    }
+    for (a = 0; a < 3; a++) { /* (T P_aa) Tᵀ + cap u uᵀ */
+        for (b = 0; b < 3; b++) {
+            i64 sum = 0;
+            for (j = 0; j < 3; j++) sum += tp[a][j] * t[b][j];
+            aa[a][b] = RS(sum, 30) + mul_shift(c->max_angle_var_q15, uu[a][b], 30);
+        }
+    }
+    for (a = 0; a < 3; a++) {
+        for (b = 0; b < 3; b++) {
+            s->p[i][6 * a + b] = word(RS(aa[a][b] + aa[b][a], 1)); /* symmetric again */
+            s->p[i][6 * a + 3 + b] = word(ab[a][b]);
+            s->p[i][6 * (3 + b) + a] = word(ab[a][b]);
+        }
+    }
+    s->mag_ref_known[i] = 0;
+    s->mag_disturbed_us[i] = 0;
+}
+
 static void heading(const sl_fixed_coef *c, sl_fixed_state *s, int i, const i64 mag[3],
                     i64 rot[3][3], const i64 up_s[3], int live, i64 dt, i64 w_norm, i64 p[36],
                     i64 dx[6])

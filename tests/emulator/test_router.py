@@ -262,6 +262,40 @@ def test_on_device_fusion_matches_the_fixed_twin_bit_for_bit() -> None:
         np.testing.assert_array_equal(o.frame.message.entries["quat"], q)
 
 
+def test_a_magnetometer_calibration_mid_stream_starts_that_filters_heading_again() -> None:
+    """SET_MAG_CALIBRATION while the router fuses: its filter forgets that sensor's field
+    reference and opens its heading (EkfFixed.relearn_field), as the firmware does; the
+    orientation frames are the twin's with the relearn at the sample the calibration took
+    effect, and no twin without it gives them."""
+    rig = Rig(mode=OutputMode.BOTH)
+    rig.run(1.0)
+    asked = len(rig.frames(RawFrame))
+    rig.host.request(SetMagCalibration(3, (1.0, 2.0, 3.0), (1, 0, 0, 0, 1, 0, 0, 0, 1)), rig.t)
+    rig.run(1.0)
+    raws, oris = rig.frames(RawFrame), rig.frames(OrientationFrame)
+    assert len(raws) == len(oris) > asked + 90
+    info = rig.router.session.info
+
+    def replay(at: int, relearn: bool) -> bool:
+        twin = EkfFixed(17, scales=SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
+                                                info.mag_lsb_ut))
+        for k, (r, o) in enumerate(zip(raws, oris, strict=True)):
+            if k == at:
+                twin.state.mag_calibrated[3] = True
+                if relearn:
+                    twin.relearn_field([3])
+            s, _, present = r.frame.message.to_slots()
+            c = np.where(present[:, None], s, 0).astype(np.int64)
+            if not np.array_equal(o.frame.message.entries["quat"],
+                                  twin.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], 10_000)):
+                return False
+        return True
+
+    candidates = range(asked, asked + 20)  # the request's round trip: a few samples
+    assert [at for at in candidates if replay(at, True)]
+    assert not [at for at in candidates if replay(at, False)]
+
+
 def test_truth_is_recorded_for_every_sample(tmp_path) -> None:  # type: ignore[no-untyped-def]
     rig = Rig(truth=True)
     rig.run(2.0)

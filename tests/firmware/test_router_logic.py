@@ -354,6 +354,42 @@ def test_orientation_frames_are_the_fixed_filter_bit_for_bit(native: bool) -> No
         np.testing.assert_array_equal(om.entries["quat"], q, err_msg=f"period {k}")
 
 
+def test_a_magnetometer_calibration_mid_stream_starts_that_filters_heading_again() -> None:
+    """SET_MAG_CALIBRATION while streaming orientations: the firmware's filter forgets that
+    sensor's field reference and opens its heading (sl_fixed_relearn), bit for bit as the
+    Python twin's relearn_field does, and the orientation frames stay the twin's; without the
+    relearn the two part (the twin is run both ways)."""
+    counts = _suit_counts(320)
+    b = streaming_bench(mode=3)
+    make = lambda i: (counts[i], None, None) if i < len(counts) else _still(i)  # noqa: E731
+    first = b.run(150, make)
+    b.ask(SetMagCalibration(2, (3.0, -2.0, 1.0), (1, 0, 0, 0, 1, 0, 0, 0, 1)))
+    second = b.run(150, make)
+    assert b.r.mag_calibrated()[2]
+
+    def frames(got: list) -> list:  # type: ignore[type-arg]
+        raw = [f.message for f in got if isinstance(f.message, RawFrame)]
+        ori = [f.message for f in got if isinstance(f.message, OrientationFrame)]
+        assert len(raw) == len(ori) >= 140
+        return list(zip(raw, ori, strict=True))
+
+    before, after = frames(first), frames(second)
+    parted = []
+    for relearn in (True, False):
+        twin = EkfFixed(N, native=False)
+        differs = 0
+        for k, (rm, om) in enumerate(before + after):
+            if k == len(before):
+                twin.state.mag_calibrated[2] = True
+                if relearn:
+                    twin.relearn_field([2])
+            c = rm.to_slots()[0].astype(np.int16)
+            q = twin.step(c[:, 3:6], c[:, 0:3], c[:, 6:9], 10_000)
+            differs += not np.array_equal(om.entries["quat"], q)
+        parted.append(differs)
+    assert parted[0] == 0 and parted[1] > 0, parted
+
+
 def test_the_shipped_filter_vectors_through_the_router() -> None:
     vectors = load_vectors()
     for sc in vectors["scenarios"]:

@@ -65,6 +65,12 @@ typedef struct {
 /* Put sensor i in its power-on state (not initialised, q identity, everything else zero). */
 void sl_fixed_reset(sl_fixed_state *s, int i);
 
+/* Sensor i's magnetometer was just calibrated (or its calibration cleared): the field reference
+ * is forgotten and the heading's variance, only the heading's, opened to its cap (P's angle
+ * block projected off earth-up, T P Tᵀ + cap u uᵀ, T = I − u uᵀ); bit for bit the Python
+ * twin's EkfFixed.relearn_field. */
+void sl_fixed_relearn(const sl_fixed_coef *c, sl_fixed_state *s, int i);
+
 /* One sample of int16 counts for n sensors: gyr, acc, mag are n x 3 (mag NULL: no
  * magnetometer this sample); dt_us in 1..999999. Returns 0, or -1 if dt_us is out of range
  * (nothing is changed then). */
