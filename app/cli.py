@@ -294,8 +294,10 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Replay a raw capture (suitlink host --capture) through "
                         "the daemon as it ran, smooth every sensor's orientation over the whole "
                         "take (an RTS pass backwards over the filter), take the body "
-                        "calibrations again on the smoothed orientations, and write the "
-                        "calibrated poses as BVH (.bvh) or a pose take file (.npz).")
+                        "calibrations again on the smoothed orientations, then replay it once "
+                        "more with each accelerometer less the linear acceleration that "
+                        "skeleton gives its sensor, and write the calibrated poses as BVH "
+                        "(.bvh) or a pose take file (.npz).")
     rs.add_argument("capture", type=Path)
     rs.add_argument("output", type=output_file, help="OUT.bvh or OUT.npz")
     rs.add_argument("--height", type=_body_height, default=1.75, metavar="METRES")

@@ -19,8 +19,9 @@ daemon received (tapped off the cable), their magnetometer and gyroscope samples
 the daemon's filter got them (its field calibration, and the gyroscope scale and misalignment
 fitted from it), calibrated as the daemon was at the same instants
 (``SensorToSegment.from_pose``, an N-pose facing as the daemon took it), their segments derived
-by the same skeleton code; the offline figures in the same way: our RTS smoother over the
-daemon's own filter (what ``suitlink reprocess`` does to a capture) and ``vqf.offlineVQF``; and
+by the same skeleton code; offline, ``suitlink reprocess`` itself on the capture the daemon
+wrote of the run (its take file scored against the truth by sequence number, as any user would),
+beside ``vqf.offlineVQF`` calibrated as the causal filters are; and
 the seed system's published figures, which measured forwarding only (the error between the BVH
 it sent and the bones Unity showed): max 1.0089°, RMSE 0.3885°.
 TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on every motion, and at
@@ -34,6 +35,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -45,6 +48,7 @@ from suitlink.emulator.motion import MotionClip, build_script
 from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
 from suitlink.formats.bvh import Bvh
+from suitlink.formats.take import load_take
 from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
@@ -55,10 +59,10 @@ from suitlink.fusion.skeleton import (
     BodyModel,
     segments_from_sensors,
 )
-from suitlink.fusion.smoother import EkfRecord, rts_smooth
 from suitlink.fusion.translation import contact_points, root_trajectory
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.host.pipeline import SUIT_EKF_PARAMS, reheaded_stretches
+from suitlink.host.reprocess import reprocess
 from suitlink.protocol import Decoder, RawFrame
 from suitlink.protocol.catalogue import SensorStatusBits
 
@@ -225,11 +229,12 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
         taps.append(Tap(cable.factory(url, **kw)))
         return taps[-1]
 
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m),
+    work = Path(tempfile.mkdtemp(prefix="suitlink-accuracy-"))
+    capture = work / "take.slcap"  # for the offline figure: suitlink reprocess on it
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m, capture=capture),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.filter_tap = []  # the rates and field as its filter gets them
     daemon.pipeline.frame_tap = []  # for the mounts it turns (heading_log)
-    daemon.pipeline.ekf.record = EkfRecord()  # for the offline smoother
     calibrations: list[tuple[int, float]] = []  # the daemon's body calibrations: (µs, facing)
     seq_index: dict[int, int] = {}
     est: dict[int, np.ndarray] = {}
@@ -289,8 +294,15 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
                                   events=accepted, fixes=fixes)
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
-    q_rts = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "rts",
-                                  rts_smooth(daemon.pipeline.ekf.record), fixes=fixes)
+    daemon.close()  # the capture complete
+    reprocess(capture, work / "offline.npz", height_m)
+    tk = load_take(work / "offline.npz")
+    row = {int(q): k for k, q in enumerate(tk["seq"]) if tk["calibrated"][k]}
+    shutil.rmtree(work)
+    q_rts = np.array([tk["q_segment"][row[q]].astype(np.float64) if q in row else
+                      np.full((23, 4), np.nan) for q in scored])
+    if np.isnan(q_rts).any():
+        print(f"(the reprocessed take lacks {int(np.isnan(q_rts[:, 0, 0]).sum())} scored poses)")
     q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf",
                                    fixes=fixes)
     err_fix = np.degrees(angle_between(q_fix, q_true))
@@ -326,13 +338,13 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
           f"({gap:+.2f}° from the float; target within 0.1°: "
           f"{'met' if abs(gap) <= 0.1 else 'MISSED'})")
     offline = {}
-    for label, qq in (("rts", q_rts), ("offline_vqf", q_ovqf)):
+    for label, qq in (("reprocess", q_rts), ("offline_vqf", q_ovqf)):
         e = np.degrees(angle_between(qq, q_true))
         offline[label] = {
             "within_range_rmse_deg": float(np.sqrt(np.mean(e[:, in_range] ** 2))),
             "rmse_deg": {SEGMENTS[s]: float(np.sqrt(np.mean(e[:, s] ** 2))) for s in sensed}}
-    o_ours, o_vqf = (offline[k]["within_range_rmse_deg"] for k in ("rts", "offline_vqf"))
-    print(f"offline, within range: our RTS smoother {o_ours:.2f}°, offline VQF {o_vqf:.2f}° "
+    o_ours, o_vqf = (offline[k]["within_range_rmse_deg"] for k in ("reprocess", "offline_vqf"))
+    print(f"offline, within range: suitlink reprocess {o_ours:.2f}°, offline VQF {o_vqf:.2f}° "
           f"(targets: ≤ 0.7°: {'met' if o_ours <= 0.7 else f'MISSED by {o_ours - 0.7:.2f}°'}; "
           f"below offline VQF: {'met' if o_ours < o_vqf else 'MISSED'})")
     reacquire: dict[str, dict[str, float | None]] = {}

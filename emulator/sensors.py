@@ -25,6 +25,7 @@ import numpy.typing as npt
 from ..fusion.ekf import GRAVITY_M_S2
 from ..fusion.quaternion import conj, from_rotvec, mul, normalize, rotate, rotate_inverse, to_rotvec
 from ..fusion.skeleton import PARENTS, SENSOR_SEGMENTS, BodyModel, forward_kinematics
+from ..fusion.translation import smooth_gaussian
 from .motion import MotionClip
 
 __all__ = ["Ranges", "SensorErrors", "Site", "Suit", "SuitSample"]
@@ -161,7 +162,7 @@ class Suit:
         # motion (BVH) carries millimetres of marker jitter, which a second difference at
         # 100 Hz would turn into tens of m/s² no body produces. A zero-phase Gaussian of
         # σ = 25 ms (about 7 Hz, the usual cut-off for human movement) keeps the real motion.
-        pos = _smooth(pos, 0.025 * clip.rate_hz)
+        pos = smooth_gaussian(pos, 0.025 * clip.rate_hz)
         acc = np.zeros_like(pos)
         acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / self.dt_s**2
         acc[0], acc[-1] = acc[1], acc[-2]
@@ -195,21 +196,6 @@ class Suit:
         saturated = np.any(np.abs(raw) > 32767, axis=1)
         counts = np.clip(raw, -32768, 32767).astype(np.int16)
         return SuitSample(counts, saturated, q_s, q_seg23, root_m)
-
-
-def _smooth(x: Array, sigma_frames: float) -> Array:
-    """Zero-phase Gaussian smoothing along axis 0, ends padded with their edge values."""
-    if sigma_frames < 0.5 or x.shape[0] < 3:
-        return x
-    half = int(np.ceil(3 * sigma_frames))
-    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
-    k /= k.sum()
-    flat = x.reshape(x.shape[0], -1)
-    padded = np.concatenate([np.repeat(flat[:1], half, 0), flat, np.repeat(flat[-1:], half, 0)])
-    out = np.empty_like(flat)
-    for j in range(flat.shape[1]):
-        out[:, j] = np.convolve(padded[:, j], k, mode="valid")
-    return out.reshape(x.shape)
 
 
 def _skewish(rng: np.random.Generator, sigma: float) -> Array:

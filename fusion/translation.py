@@ -28,10 +28,11 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .quaternion import rotate
-from .skeleton import SEGMENTS, BodyModel
+from .quaternion import rotate, rotate_inverse
+from .skeleton import PARENTS, SEGMENTS, SENSOR_SEGMENTS, BodyModel, forward_kinematics
 
-__all__ = ["CONTACT_NAMES", "FootContact", "contact_points", "root_trajectory"]
+__all__ = ["CONTACT_NAMES", "FootContact", "contact_points", "root_trajectory",
+           "sensor_accelerations", "smooth_gaussian"]
 
 Array = npt.NDArray[np.float64]
 _S = {name: i for i, name in enumerate(SEGMENTS)}
@@ -130,3 +131,49 @@ def root_trajectory(q_global: npt.ArrayLike, model: BodyModel, switch_m: float =
     pts = contact_points(q_global, model)
     tracker = FootContact(model, switch_m, start_xy)
     return np.array([tracker.advance(p) for p in pts]).reshape(-1, 3)
+
+
+def smooth_gaussian(x: npt.ArrayLike, sigma_samples: float) -> Array:
+    """Zero-phase Gaussian smoothing along axis 0 (σ in samples), ends padded with their edge
+    values; σ below half a sample leaves ``x`` as it is."""
+    a = np.asarray(x, np.float64)
+    if sigma_samples < 0.5 or a.shape[0] < 3:
+        return a
+    half = int(np.ceil(3 * sigma_samples))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_samples) ** 2)
+    k /= k.sum()
+    flat = a.reshape(a.shape[0], -1)
+    padded = np.concatenate([np.repeat(flat[:1], half, 0), flat, np.repeat(flat[-1:], half, 0)])
+    out = np.empty_like(flat)
+    for j in range(flat.shape[1]):
+        out[:, j] = np.convolve(padded[:, j], k, mode="valid")
+    return out.reshape(a.shape)
+
+
+def sensor_accelerations(q_global: npt.ArrayLike, root_m: npt.ArrayLike,
+                         q_sensors: npt.ArrayLike, model: BodyModel, rate_hz: float,
+                         smooth_s: float = 0.025) -> Array:
+    """What a take's skeleton says each sensor's linear acceleration was, (T, 17, 3) m/s² in
+    the sensor's own axes (``q_sensors``, (T, 17, 4)): each sensor taken to sit half way down
+    its segment's bone (where a suit's straps put it), its position from the segments' global
+    rotations (T, 23, 4) and the root (T, 3) by forward kinematics, smoothed (a zero-phase
+    Gaussian of ``smooth_s``: human movement is below ~7 Hz, the estimate's jitter is not) and
+    differentiated twice. Subtracted from the accelerometer, what is left is gravity and the
+    sensor's own errors: an offline pass (host/reprocess.py) can then trust the accelerometer
+    for the tilt much more than a causal filter, which cannot know the linear acceleration."""
+    q = np.asarray(q_global, np.float64)
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a positive number, got {rate_hz}")
+    segs = np.array(SENSOR_SEGMENTS)
+    half = np.zeros((len(segs), 3))
+    for s, seg in enumerate(segs):
+        children = [i for i, p in enumerate(PARENTS) if p == seg]
+        half[s] = 0.5 * (model.offsets_m[children[0]] if children else np.array([0, 0, 0.1]))
+    pos = forward_kinematics(q, model, np.asarray(root_m, np.float64))[:, segs] + \
+        rotate(q[:, segs], half)
+    pos = smooth_gaussian(pos, smooth_s * rate_hz)
+    acc = np.zeros_like(pos)
+    if len(pos) >= 3:
+        acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) * rate_hz ** 2
+    out: Array = rotate_inverse(np.asarray(q_sensors, np.float64), acc)
+    return out

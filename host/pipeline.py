@@ -56,6 +56,7 @@ from ..protocol.catalogue import SensorStatusBits
 from .posecal import CalibrationPlan, Stillness, npose_tilts
 
 __all__ = [
+    "OFFLINE_EKF_PARAMS",
     "SUIT_EKF_PARAMS",
     "DeviceInfoError",
     "Pipeline",
@@ -82,6 +83,11 @@ _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 
 #: and axes gives (chosen on the CMU and procedural takes of benchmarks/accuracy_e2e.py, 3–8 s
 #: tried; on BROAD, whose gyroscopes nothing calibrates, 5 s costs 0.11°)
 SUIT_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=5.0)
+#: The offline second pass (host/reprocess.py), whose accelerometer has the skeleton's linear
+#: acceleration taken off: what is left is gravity, so it is averaged over 1 s and not
+#: de-weighted with the rate (chosen on the CMU and procedural takes of
+#: benchmarks/accuracy_e2e.py, against the suit's own parameters)
+OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
@@ -226,6 +232,10 @@ class Pipeline:
         #: the field at that calibration's pose, corrected by the new magnetometer calibration,
         #: in sensor axes): another filter's orientations at the pose give their own turn
         self.heading_log: list[tuple[int, int, Array]] = []
+        #: (frames, 17, 3) m/s², sensor axes: a linear acceleration to take off each RAW
+        #: frame's accelerometer, by the order they are fused (an offline pass that knows it from
+        #: the skeleton, host/reprocess.py); None (the default): nothing
+        self.linear_acc: Array | None = None
         #: the raw field, averaged while still (τ = FIELD_MEAN_S): what a still pose's field was
         self._field_mean = np.full((N, 3), np.nan)
         self._field_n = np.zeros(N, np.int64)  #: samples in it since each sensor came to rest
@@ -499,6 +509,9 @@ class Pipeline:
         # calibration was accepted takes its heading from the corrected field, and the next
         # still N-pose refreshes the body calibration its old heading went into
         self._frame_no += 1
+        lin = self.linear_acc
+        if lin is not None and self._frame_no <= len(lin):  # an offline pass's own knowledge
+            acc = acc - lin[self._frame_no - 1]
         if self._frame_no % self._mag_every == 0:
             st = self.ekf.state  # up in each sensor's axes, by the filter's inclination
             up = rotate_inverse(st.q, _UP)

@@ -95,3 +95,25 @@ def test_a_stream_and_a_take_give_the_same_trajectory() -> None:
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="switch_m"):
         FootContact(MODEL, switch_m=float("nan"))
+
+
+def test_the_skeleton_gives_each_sensors_linear_acceleration() -> None:
+    """sensor_accelerations from the emulator's own truth (segments, root, sensors) against the
+    specific force its sensor model computed less gravity: exact for sensors half way down
+    their bones, and within a fifth where they sit 4 cm off the bone (the model's default,
+    which the function cannot know)."""
+    from dataclasses import replace
+
+    from suitlink.emulator.motion import build_script
+    from suitlink.emulator.sensors import SensorErrors, Suit
+    from suitlink.fusion.quaternion import rotate_inverse
+    from suitlink.fusion.translation import sensor_accelerations
+
+    clip = build_script("walk:4,arms:2", 100.0, BodyModel.from_height(1.75))
+    for offset, tol in ((0.0, 1e-6), (0.04, 0.2)):
+        suit = Suit(clip, errors=replace(SensorErrors(), mount_offset_m=offset), seed=2)
+        true = suit.force - rotate_inverse(suit.q_sensor, np.array([0.0, 0.0, 9.80665]))
+        got = sensor_accelerations(clip.q, clip.root_m, suit.q_sensor, suit.model, 100.0)
+        inner = slice(5, -5)  # the ends: one difference each way missing
+        err = np.sqrt(np.mean((got[inner] - true[inner]) ** 2))
+        assert err <= tol * np.sqrt(np.mean(true[inner] ** 2)), (offset, err)

@@ -38,6 +38,7 @@ def take(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     run_simulated(daemon, cable, clock, 11.5)
     daemon.close()
     report = reprocess(d / "take.slcap", d / "smooth.npz")
+    reprocess(d / "take.slcap", d / "first.npz", skeleton_pass=False)
     return {"dir": d, "truth": {k: np.asarray(v) for k, v in router.truth.items()},
             "report": report}
 
@@ -78,3 +79,15 @@ def test_the_command_writes_bvh_and_refuses_what_it_cannot_use(
     (tmp_path / "junk.slcap").write_bytes(b"not a capture at all")
     assert main(["reprocess", str(tmp_path / "junk.slcap"), str(tmp_path / "x.bvh")]) == 2
     assert "suitlink reprocess:" in capsys.readouterr().err
+
+
+def test_the_skeletons_linear_acceleration_makes_the_second_pass_better(
+        take: dict[str, object]) -> None:
+    """The second pass, each accelerometer less the linear acceleration the first pass's
+    skeleton gives it, against the first pass alone (``skeleton_pass=False``)."""
+    d, truth = take["dir"], take["truth"]
+    assert isinstance(d, Path) and isinstance(truth, dict)
+    first, second = _errors(d / "first.npz", truth), _errors(d / "smooth.npz", truth)
+    assert len(first) == len(second)
+    rms_first, rms_second = (float(np.sqrt(np.mean(e ** 2))) for e in (first, second))
+    assert rms_second < rms_first - 0.03, (rms_second, rms_first)
