@@ -148,11 +148,13 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
                           fixed: np.ndarray, rates: np.ndarray, which: str,
                           q: np.ndarray | None = None,
                           events: list[list[int]] | None = None,
-                          fixes: Sequence[tuple[int, int, np.ndarray]] = ()) -> np.ndarray:
+                          fixes: Sequence[tuple[int, int, np.ndarray]] = (),
+                          forces: np.ndarray | None = None) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
     tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
-    the daemon's filter got them (``fixed``, (T, 17, 3) µT, and ``rates``, (T, 17, 3) rad/s:
+    the daemon's filter got them (``fixed``, (T, 17, 3) µT, ``rates``, (T, 17, 3) rad/s, and
+    ``forces``, (T, 17, 3) m/s², the pelvis's acceleration taken off:
     calibrated as the routine went; the twin is also told, before each sample, which
     magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
@@ -164,6 +166,8 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     info = default_device_info(RATE)
     counts[..., 6:9] = np.round(fixed / info.mag_lsb_ut)
     counts[..., 3:6] = np.round(rates / np.radians(info.gyr_lsb_dps))
+    if forces is not None:  # the accelerometer as the daemon's filter got it (the pelvis's
+        counts[..., 0:3] = np.round(forces / (info.acc_lsb_g * GRAVITY_M_S2))  # acceleration off)
     if q is not None:
         pass
     elif which in ("vqf", "offline-vqf"):
@@ -284,15 +288,16 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     assert len(taps) == 1 and calibrations, "one connection, calibrated"
     scored = [est_seq[i] for i in idx]
     fed_in = daemon.pipeline.filter_tap or []  # one per fused frame, in the taps' order
-    rates, fed = (np.array([x[i] for x in fed_in]) for i in (1, 2))
+    rates, fed, acc_in = (np.array([x[i] for x in fed_in]) for i in (1, 2, 4))
     accepted = [x[3] for x in fed_in]
     frames = daemon.pipeline.frame_tap
     fixes = [(frames[k][0], sensor, f) for k, sensor, f in daemon.pipeline.heading_log]
-    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf", fixes=fixes)
+    q_vqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "vqf", fixes=fixes,
+                                  forces=acc_in)
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
-                                  events=accepted, fixes=fixes)
+                                  events=accepted, fixes=fixes, forces=acc_in)
     # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
     daemon.close()  # the capture complete
     reprocess(capture, work / "offline.npz", height_m)
@@ -304,7 +309,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     if np.isnan(q_rts).any():
         print(f"(the reprocessed take lacks {int(np.isnan(q_rts[:, 0, 0]).sum())} scored poses)")
     q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf",
-                                   fixes=fixes)
+                                   fixes=fixes, forces=acc_in)
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)

@@ -40,7 +40,7 @@ from ..fusion.calibration import (
 from ..fusion.ekf import GRAVITY_M_S2, Ekf, EkfParams
 from ..fusion.gyrocal import OnlineGyroCal
 from ..fusion.magcal import OnlineMagCal
-from ..fusion.quaternion import mul, rotate, rotate_inverse
+from ..fusion.quaternion import conj, mul, rotate, rotate_inverse
 from ..fusion.skeleton import (
     SENSOR_NAMES,
     BodyModel,
@@ -220,7 +220,7 @@ class Pipeline:
         #: rates in rad/s, calibrated, bias not removed; the (17, 3) field samples, calibrated;
         #: the sensors whose magnetometer calibration was accepted just before): for benchmarks
         #: that feed other filters the same input; None (the default): nothing
-        self.filter_tap: list[tuple[int, Array, Array, list[int]]] | None = None
+        self.filter_tap: list[tuple[int, Array, Array, list[int], Array]] | None = None
         #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
         #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
         #: what an offline pass (host/reprocess.py) needs to rebuild the take; None: nothing
@@ -236,6 +236,12 @@ class Pipeline:
         #: frame's accelerometer, by the order they are fused (an offline pass that knows it from
         #: the skeleton, host/reprocess.py); None (the default): nothing
         self.linear_acc: Array | None = None
+        #: take the pelvis's acceleration, by the feet (:meth:`_track_root`), off every sensor's
+        #: accelerometer before the filter, once the body is calibrated (an offline pass that
+        #: takes the whole skeleton's off turns it off)
+        self.pelvis_aiding = True
+        self._roots: list[tuple[int, Array]] = []  #: (device µs, root in the earth frame)
+        self._pelvis_acc: Array | None = None  #: (3,) m/s², earth frame, for the next sample
         #: the raw field, averaged while still (τ = FIELD_MEAN_S): what a still pose's field was
         self._field_mean = np.full((N, 3), np.nan)
         self._field_n = np.zeros(N, np.int64)  #: samples in it since each sensor came to rest
@@ -277,6 +283,7 @@ class Pipeline:
         self._last_us = None
         self._gyro_still_s[:] = 0.0
         self._field_n[:] = 0
+        self._forget_root()
 
     def request_calibration(self, pose: str = "npose", countdown_s: float = 0.0) -> str:
         """Calibrate in the N-pose or T-pose (sensor-to-segment and heading) at the first
@@ -359,7 +366,9 @@ class Pipeline:
                 st.calibration_failures += 1
                 self.calibration_error = str(e)
                 self._pose = "npose"
-        if not want_pose:
+        # the pelvis's acceleration for the next sample's filter wants the root of every frame
+        aid = self.pelvis_aiding and not from_device and self.s2s is not None
+        if not want_pose and not aid:
             st.poses_skipped += 1
             return None
         if self.s2s is not None:
@@ -373,6 +382,11 @@ class Pipeline:
             st.nonfinite_poses += 1  # cannot happen past the checks above; never sent if it does
             return None
         root = self.contact.step(q23) if calibrated else self.root_m
+        if aid:
+            self._track_root(device_time_us, root)
+        if not want_pose:
+            st.poses_skipped += 1
+            return None
         st.poses += 1
         return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
                     root, calibrated, from_device, present, status, self.reset_q)
@@ -411,6 +425,7 @@ class Pipeline:
                                          bool(refresh and old is not None)))
         self._pose = "npose"
         self.calibration_error = None
+        self._forget_root()
         if refresh and old is not None:
             self.contact.reanchor()
             return
@@ -436,6 +451,7 @@ class Pipeline:
         pelvis = mul(self.reset_q, self.s2s.apply(self._q_sensors))[0]
         self.reset_q = mul(heading_reset(pelvis, np.pi / 2), self.reset_q)
         self.contact.reanchor()  # the world turns about the pelvis, which stays where it is
+        self._forget_root()
 
     def calibrate_to(self, q_segments17: Array) -> None:
         """Calibrate against a known pose: the 17 sensed segments' true orientations (→ ENU) at
@@ -445,6 +461,28 @@ class Pipeline:
         self._keep_pose(self._q_sensors)
         self.reset_q = np.array([1.0, 0.0, 0.0, 0.0])
         self.contact.reanchor((0.0, 0.0))
+        self._forget_root()
+
+    def _track_root(self, t_us: int, root_m: Array) -> None:
+        """The pelvis's acceleration (earth frame) from its last three positions by the feet:
+        every sensor rides on the pelvis, and a walking pelvis bounces and sways by a few m/s²
+        that its sensors' accelerometers read as tilt. The feet give it without lag (a stance
+        foot stays where it is, and the legs' rotations are this sample's), so the filter can
+        take it off the next sample (``pelvis_aiding``)."""
+        hist = self._roots
+        hist.append((t_us, rotate(conj(self.reset_q), root_m)))
+        del hist[:-3]
+        self._pelvis_acc = None
+        if len(hist) == 3:
+            (t0, r0), (t1, r1), (t2, r2) = hist
+            d1, d2 = (t1 - t0) * 1e-6, (t2 - t1) * 1e-6
+            if d1 > 0 and d2 > 0:
+                self._pelvis_acc = 2.0 * ((r2 - r1) / d2 - (r1 - r0) / d1) / (d1 + d2)
+
+    def _forget_root(self) -> None:
+        """The root moved by a calibration, a heading reset or a gap: no acceleration from it."""
+        self._roots.clear()
+        self._pelvis_acc = None
 
     def _keep_pose(self, q: Array) -> None:
         """Remember the pose the calibration just taken was taken in (for :meth:`_rehead`)."""
@@ -548,7 +586,13 @@ class Pipeline:
             self._rehead(accepted)
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
+        if gap:
+            self._forget_root()
+        elif self._pelvis_acc is not None:  # the pelvis's acceleration, in each sensor's axes
+            es = self.ekf.state
+            lin = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
+            acc = np.where((es.initialised & present)[:, None], acc - lin, acc)
         if self.filter_tap is not None:
-            self.filter_tap.append((t_us, gyr, mag, accepted))
+            self.filter_tap.append((t_us, gyr, mag, accepted, acc))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

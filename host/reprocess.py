@@ -94,6 +94,8 @@ def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
         pipe.ekf.record = EkfRecord()
         pipe.frame_tap = []
         pipe.linear_acc = linear_acc
+        if linear_acc is not None:  # the whole skeleton's acceleration, the pelvis's included
+            pipe.pelvis_aiding = False
         holder.append(daemon)
 
     report = replay(capture, height_m=height_m, prepare=prepare)

@@ -327,3 +327,41 @@ def test_the_suits_filter_averages_a_walking_limbs_swing_out_longer() -> None:
         tilt[params.acc_lowpass_tau_s] = float(np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2))))
     assert SUIT_EKF_PARAMS.acc_lowpass_tau_s == 5.0
     assert tilt[5.0] < 0.85 * tilt[3.0], tilt
+
+
+@pytest.mark.parametrize("aiding", [True, False])
+def test_the_pelvis_acceleration_by_the_feet_comes_off_every_accelerometer(
+        aiding: bool) -> None:
+    """A walk with ideal sensors (what is left is the filter's own error): once the body is
+    calibrated, the pipeline takes the pelvis's acceleration, from the last three roots the feet
+    gave, off each sensor's accelerometer before the filter, and the sensors' tilt error falls
+    well below what the same walk leaves without it (``pelvis_aiding=False``)."""
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import SensorErrors, Suit
+    from suitlink.fusion.quaternion import rotate_inverse
+    from suitlink.host.pipeline import Pipeline
+    from suitlink.protocol import RawFrame
+
+    suit = Suit(build_script("npose:2,walk:10", 100.0), errors=SensorErrors.ideal(), seed=5)
+    pipe = Pipeline(auto_calibrate_s=1.0)
+    pipe.configure(default_device_info(100))
+    pipe.pelvis_aiding = aiding
+    pipe.filter_tap = []
+    up = np.array([0.0, 0.0, 1.0])
+    tilt = []
+    for k in range(suit.clip.frames):
+        s = suit.sample(k)
+        pipe.push(RawFrame.from_slots(s.counts), k, k * 10_000, None, 0.0)
+        if k >= 500:  # the walk, from its fourth second
+            est = rotate_inverse(pipe.ekf.state.q, up)
+            true = rotate_inverse(s.q_sensor, up)
+            tilt.append(np.arccos(np.clip(np.sum(est * true, axis=1), -1.0, 1.0)))
+    rms = float(np.degrees(np.sqrt(np.mean(np.square(tilt)))))
+    taken = np.array([x[4] for x in pipe.filter_tap[300:]])  # the accelerometer as filtered
+    raw = np.array([RawFrame.from_slots(suit.sample(k).counts).to_slots()[0][:, 0:3]
+                    for k in range(300, suit.clip.frames)], np.float64)
+    moved = np.abs(taken - raw * default_device_info(100).acc_lsb_g * 9.80665).max()
+    if aiding:  # 0.16° here
+        assert moved > 1.0 and rms < 0.3, (moved, rms)  # m/s² taken off; degrees
+    else:  # 0.76°
+        assert moved == 0.0 and rms > 0.6, (moved, rms)
