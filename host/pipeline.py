@@ -75,14 +75,13 @@ _NONE = np.zeros(N, bool)
 _NONE.flags.writeable = False
 _UP = np.array([0.0, 0.0, 1.0])
 _UNIT_TOLERANCE = 0.01  #: |‖q‖ − 1| allowed in an ORIENTATION_FRAME (Q30 rounding is ~1e-9)
-#: The daemon's filter: the EKF's defaults (tuned on BROAD's hand-held IMUs) but for the
-#: accelerometer's earth-frame low-pass, 5 s instead of 3. A worn limb's linear acceleration is
-#: a swing repeated every stride, whose ripple through a first-order low-pass is its amplitude
-#: over ωτ: 3 m/s² at one stride a second leaves 0.16 m/s² (0.9° of tilt) at 3 s, 0.10 at 5 s;
-#: the longer average needs a gyroscope that drifts less, which the field's fit of its scale
-#: and axes gives (chosen on the CMU and procedural takes of benchmarks/accuracy_e2e.py, 3–8 s
-#: tried; on BROAD, whose gyroscopes nothing calibrates, 5 s costs 0.11°)
-SUIT_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=5.0)
+#: The daemon's filter: the EKF's defaults (tuned on BROAD's hand-held IMUs). Without the
+#: pelvis's acceleration taken off (``Pipeline.pelvis_aiding``) a worn suit wanted its
+#: accelerometer averaged longer, 5 s: a swing repeated every stride leaves a ripple through
+#: the low-pass that goes as 1/(ωτ); with it, the 3 s default is best again (2.5–8 s tried on
+#: the CMU and procedural takes of benchmarks/accuracy_e2e.py), and the daemon's filter is the
+#: router's
+SUIT_EKF_PARAMS = EkfParams()
 #: The offline second pass (host/reprocess.py), whose accelerometer has the skeleton's linear
 #: acceleration taken off: what is left is gravity, so it is averaged over 1 s and not
 #: de-weighted with the rate (chosen on the CMU and procedural takes of

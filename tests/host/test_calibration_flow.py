@@ -301,34 +301,6 @@ def test_a_magnetometer_calibrated_after_the_pose_mends_its_mount(
         assert not turned and np.median(rmse[calibrated]) > 2.5, np.round(rmse, 1)
 
 
-def test_the_suits_filter_averages_a_walking_limbs_swing_out_longer() -> None:
-    """The daemon's filter low-passes the accelerometer over 5 s, not the EKF's default 3 s:
-    on a walk with ideal sensors (so what is left is the filter's own) the swing's ripple
-    leaves less tilt error on the limbs."""
-    from suitlink.emulator.router import default_device_info
-    from suitlink.emulator.sensors import SensorErrors, Suit
-    from suitlink.fusion.ekf import GRAVITY_M_S2, Ekf, EkfParams
-    from suitlink.fusion.quaternion import rotate_inverse
-    from suitlink.host.pipeline import SUIT_EKF_PARAMS
-
-    suit = Suit(build_script("npose:2,walk:12", 100.0), errors=SensorErrors.ideal(), seed=5)
-    info = default_device_info(100)
-    c = np.array([suit.sample(k).counts for k in range(suit.clip.frames)], np.float64)
-    acc = c[..., 0:3] * info.acc_lsb_g * GRAVITY_M_S2
-    gyr = np.radians(c[..., 3:6] * info.gyr_lsb_dps)
-    mag = c[..., 6:9] * info.mag_lsb_ut
-    up = np.array([0.0, 0.0, 1.0])
-    true_up = rotate_inverse(suit.q_sensor[600:suit.clip.frames], up)
-    tilt = {}
-    for params in (EkfParams(), SUIT_EKF_PARAMS):
-        ekf = Ekf(17, params)
-        q = np.array([ekf.step(gyr[k], acc[k], mag[k], 0.01) for k in range(len(c))])[600:]
-        cos = np.clip(np.sum(rotate_inverse(q, up) * true_up, axis=-1), -1.0, 1.0)
-        tilt[params.acc_lowpass_tau_s] = float(np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2))))
-    assert SUIT_EKF_PARAMS.acc_lowpass_tau_s == 5.0
-    assert tilt[5.0] < 0.85 * tilt[3.0], tilt
-
-
 @pytest.mark.parametrize("aiding", [True, False])
 def test_the_pelvis_acceleration_by_the_feet_comes_off_every_accelerometer(
         aiding: bool) -> None:
