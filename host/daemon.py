@@ -326,7 +326,7 @@ class Daemon:
         self.stats.frames += 1
         pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
                                   arrival, want_pose=want_pose)
-        if self.pipeline.mag_accepted or self._cal_pending:
+        if self.pipeline.mag_accepted or self.pipeline.gyro_accepted or self._cal_pending:
             self._save_calibrations(now)
         if pose is None:
             return
@@ -369,7 +369,9 @@ class Daemon:
         improves them fit after fit, and at the end."""
         pl = self.pipeline
         self._cal_pending.update(pl.mag_accepted)
+        self._cal_pending.update(pl.gyro_accepted)
         pl.mag_accepted.clear()
+        pl.gyro_accepted.clear()
         path, serial = self.config.calibration_file, self.calfile["serial"]
         if path is None or serial is None or not self._cal_pending or \
                 (not force and now - self._cal_saved_at < 2.0):

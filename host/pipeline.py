@@ -87,6 +87,7 @@ SUIT_EKF_PARAMS = EkfParams()
 #: de-weighted with the rate (chosen on the CMU and procedural takes of
 #: benchmarks/accuracy_e2e.py, against the suit's own parameters)
 OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
+GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope is fitted again
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
@@ -210,6 +211,10 @@ class Pipeline:
         self.magcal = OnlineMagCal(N)
         self.ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
+        #: sensors whose gyroscope fit changed with their magnetometer's unchanged: every
+        #: GYRO_REFIT_S the buffer holds newer motion, and a fit that knows more is taken
+        self.gyro_accepted: list[int] = []
+        self._gyro_refit_us: int | None = None  #: device time of the next periodic refit
         #: gyroscope scale and misalignment, fitted from the field whenever a magnetometer
         #: calibration changes (fusion/gyrocal.py); the rate is the device's, set by configure
         self.gyrocal = OnlineGyroCal(N, 100.0)
@@ -283,6 +288,7 @@ class Pipeline:
         self._gyro_still_s[:] = 0.0
         self._field_n[:] = 0
         self._forget_root()
+        self._gyro_refit_us = None  # the device's clock may have started again
 
     def request_calibration(self, pose: str = "npose", countdown_s: float = 0.0) -> str:
         """Calibrate in the N-pose or T-pose (sensor-to-segment and heading) at the first
@@ -483,6 +489,18 @@ class Pipeline:
         self._roots.clear()
         self._pelvis_acc = None
 
+    def _refit_gyro(self, sensor: int) -> bool:
+        """Fit the sensor's gyroscope on the buffered samples with its magnetometer calibration
+        (kept only if it knows every entry at least as well as the fit in use)."""
+        gc = self.gyrocal
+        cal = self.magcal.state[sensor].calibration
+        before = gc.inverse[sensor].copy()
+        if cal is None or not gc.refit(sensor, cal):
+            return False
+        b = self.ekf.state.bias  # the filter's bias is in the rates it was given: carry it over
+        b[sensor] = gc.matrix[sensor] @ (before @ b[sensor])
+        return True
+
     def _keep_pose(self, q: Array) -> None:
         """Remember the pose the calibration just taken was taken in (for :meth:`_rehead`)."""
         self._pose_q = q.copy()
@@ -576,13 +594,15 @@ class Pipeline:
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
             for i in accepted:
-                cal = self.magcal.state[i].calibration
-                before = gc.inverse[i].copy()
-                if cal is not None and gc.refit(i, cal):
-                    # the filter's bias is in the rates it was given: carry it over
-                    b = self.ekf.state.bias
-                    b[i] = gc.matrix[i] @ (before @ b[i])
+                self._refit_gyro(i)
             self._rehead(accepted)
+        if self._gyro_refit_us is None:
+            self._gyro_refit_us = int(t_us) + round(GYRO_REFIT_S * 1e6)
+        elif t_us >= self._gyro_refit_us:  # the buffer has moved on: maybe a better fit now
+            self._gyro_refit_us = int(t_us) + round(GYRO_REFIT_S * 1e6)
+            for sensor in np.flatnonzero(self.magcal.calibrated).tolist():
+                if self._refit_gyro(sensor):
+                    self.gyro_accepted.append(sensor)
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
         if gap:

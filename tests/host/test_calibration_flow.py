@@ -337,3 +337,36 @@ def test_the_pelvis_acceleration_by_the_feet_comes_off_every_accelerometer(
         assert moved > 1.0 and rms < 0.5, (moved, rms)  # m/s² taken off; degrees
     else:  # 1.02°
         assert moved == 0.0 and rms > 0.8, (moved, rms)
+
+
+def test_a_gyroscope_is_fitted_again_as_the_buffer_holds_more_of_the_routine(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every GYRO_REFIT_S the calibrated sensors' gyroscopes are fitted again on the buffered
+    samples; a fit is kept only if it knows every entry at least as well, so a sensor fitted
+    early in the routine (little turned yet) ends better known than it would without: against
+    the same run with the refits switched off (the interval made endless); a sensor whose first
+    fit was refused gets one."""
+    from suitlink.emulator.router import default_device_info
+    from suitlink.emulator.sensors import Suit
+    from suitlink.host import pipeline as pl
+    from suitlink.protocol import RawFrame
+
+    suit = Suit(build_script("npose:3,magcal:16,npose:4", 50.0), seed=2)
+    frames = [RawFrame.from_slots(suit.sample(k).counts) for k in range(suit.clip.frames)]
+    sigma = {}
+    refitted: set[int] = set()
+    on, off = pl.GYRO_REFIT_S, 1e9  # off: never within the take
+    for every in (on, off):
+        monkeypatch.setattr(pl, "GYRO_REFIT_S", every)
+        pipe = pl.Pipeline(auto_calibrate_s=1.0)
+        pipe.configure(default_device_info(50))
+        for k, f in enumerate(frames):
+            pipe.push(f, k, k * 20_000, None, 0.0)
+        sigma[every] = {i: st.calibration.sigma_max for i, st in enumerate(pipe.gyrocal.state)
+                        if st.calibration is not None}
+        if every == on:
+            refitted = set(pipe.gyro_accepted)
+    # (a sensor whose first fit turned too little gets one later, too)
+    assert refitted and sigma[off].keys() <= sigma[on].keys()
+    assert all(sigma[on][i] < sigma[off][i] for i in refitted & sigma[off].keys())
+    assert refitted & sigma[off].keys()
