@@ -31,8 +31,9 @@ rotation too: the gyroscope is then made consistent with the magnetometer, which
 filter compares it with. The sensor-to-segment calibration takes up the constant part.
 
 :class:`OnlineGyroCal` keeps the newest ``buffer_s`` seconds of every sensor's raw field and
-bias-corrected rate, and fits a sensor whenever its magnetometer calibration changes (the fit
-uses the new calibration on the buffered raw samples). Sans-IO and clockless, like
+bias-corrected rate, and fits a sensor when asked (:meth:`OnlineGyroCal.refit`: the daemon asks
+whenever its magnetometer calibration changes, and every 10 s; the fit uses the calibration on
+the buffered raw samples). Sans-IO and clockless, like
 :mod:`.magcal`.
 """
 
