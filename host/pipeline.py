@@ -244,7 +244,7 @@ class Pipeline:
         #: accelerometer before the filter, once the body is calibrated (an offline pass that
         #: takes the whole skeleton's off turns it off)
         self.pelvis_aiding = True
-        self._roots: list[tuple[int, Array]] = []  #: (device µs, root in the earth frame)
+        self._roots: list[tuple[int, Array]] = []  #: (device µs, root in the output frame)
         self._pelvis_acc: Array | None = None  #: (3,) m/s², earth frame, for the next sample
         #: the raw field, averaged while still (τ = FIELD_MEAN_S): what a still pose's field was
         self._field_mean = np.full((N, 3), np.nan)
@@ -371,9 +371,7 @@ class Pipeline:
                 st.calibration_failures += 1
                 self.calibration_error = str(e)
                 self._pose = "npose"
-        # the pelvis's acceleration for the next sample's filter wants the root of every frame
-        aid = self.pelvis_aiding and not from_device and self.s2s is not None
-        if not want_pose and not aid:
+        if not want_pose:  # (the feet, and the pelvis's acceleration, wait for a posed frame)
             st.poses_skipped += 1
             return None
         if self.s2s is not None:
@@ -387,11 +385,8 @@ class Pipeline:
             st.nonfinite_poses += 1  # cannot happen past the checks above; never sent if it does
             return None
         root = self.contact.step(q23) if calibrated else self.root_m
-        if aid:
+        if calibrated and self.pelvis_aiding and not from_device:
             self._track_root(device_time_us, root)
-        if not want_pose:
-            st.poses_skipped += 1
-            return None
         st.poses += 1
         return Pose(seq, device_time_us, host_time_s, arrival_s, q23, local_rotations(q23),
                     root, calibrated, from_device, present, status, self.reset_q)
@@ -469,20 +464,22 @@ class Pipeline:
         self._forget_root()
 
     def _track_root(self, t_us: int, root_m: Array) -> None:
-        """The pelvis's acceleration (earth frame) from its last three positions by the feet:
-        every sensor rides on the pelvis, and a walking pelvis bounces and sways by a few m/s²
-        that its sensors' accelerometers read as tilt. The feet give it without lag (a stance
-        foot stays where it is, and the legs' rotations are this sample's), so the filter can
-        take it off the next sample (``pelvis_aiding``)."""
+        """The pelvis's acceleration (earth frame) from its last three positions by the feet
+        (posed frames: under a backlog they are further apart, which the differences allow
+        for): every sensor rides on the pelvis, and a walking pelvis bounces and sways by a few
+        m/s² that its sensors' accelerometers read as tilt. The feet give it without lag (a
+        stance foot stays where it is, and the legs' rotations are this sample's), so the
+        filter can take it off the next sample (``pelvis_aiding``)."""
         hist = self._roots
-        hist.append((t_us, rotate(conj(self.reset_q), root_m)))
+        hist.append((t_us, root_m))  # in the output frame, which is fixed until forgotten
         del hist[:-3]
         self._pelvis_acc = None
         if len(hist) == 3:
             (t0, r0), (t1, r1), (t2, r2) = hist
             d1, d2 = (t1 - t0) * 1e-6, (t2 - t1) * 1e-6
             if d1 > 0 and d2 > 0:
-                self._pelvis_acc = 2.0 * ((r2 - r1) / d2 - (r1 - r0) / d1) / (d1 + d2)
+                a = 2.0 * ((r2 - r1) / d2 - (r1 - r0) / d1) / (d1 + d2)
+                self._pelvis_acc = rotate(conj(self.reset_q), a)
 
     def _forget_root(self) -> None:
         """The root moved by a calibration, a heading reset or a gap: no acceleration from it."""
