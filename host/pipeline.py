@@ -10,7 +10,10 @@ into the stream is taken as an N-pose (the emulator's scripts and the usual stud
 so), a requested one waits for stillness in its pose, and once a magnetometer calibration is
 accepted (:mod:`suitlink.fusion.magcal`, fed every raw sample) the next still N-pose refreshes
 it; until the first, poses carry ``calibrated=False`` and the sensors' orientations stand in
-for the segments'.
+for the segments'. A magnetometer calibrated after the body calibration in use mends its
+sensor's mount at once (:meth:`Pipeline._rehead`), and once calibrated the pelvis's
+acceleration by the feet comes off every accelerometer before the filter
+(:meth:`Pipeline._track_root`).
 
 The pipeline is the daemon's validation boundary: nothing non-finite leaves it. A DEVICE_INFO
 whose scales disagree with its ranges is refused (:class:`DeviceInfoError`, no poses until a
