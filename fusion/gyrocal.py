@@ -31,9 +31,10 @@ rotation too: the gyroscope is then made consistent with the magnetometer, which
 filter compares it with. The sensor-to-segment calibration takes up the constant part.
 
 :class:`OnlineGyroCal` keeps the newest ``buffer_s`` seconds of every sensor's raw field and
-bias-corrected rate, and fits a sensor when asked (:meth:`OnlineGyroCal.refit`: the daemon asks
-whenever its magnetometer calibration changes, and every 10 s; the fit uses the calibration on
-the buffered raw samples). Sans-IO and clockless, like
+bias-corrected rate, and fits a sensor when asked (:meth:`OnlineGyroCal.refit`, whenever its
+magnetometer calibration changes: the calibration on the buffered raw samples) or updates the
+fit in use with the samples since it (:meth:`OnlineGyroCal.update`, the daemon every 10 s: a
+sequential Bayesian step, the fit the prior). Sans-IO and clockless, like
 :mod:`.magcal`.
 """
 
@@ -60,6 +61,9 @@ class GyroCalibration:
     sigma: Array  #: (3, 3) posterior standard deviation of each entry
     windows: int  #: windows the fit used
     turned_rad: float  #: the rotation they held, summed
+    #: (9, 9) posterior information (inverse covariance) of G's row-major entries; None for a
+    #: matrix from elsewhere (then its σ stands for it)
+    information: Array | None = None
 
     @property
     def sigma_max(self) -> float:
@@ -75,12 +79,14 @@ class GyroCalParams:
 
 
 def fit_gyro(field: npt.ArrayLike, rate_rad_s: npt.ArrayLike, dt_s: float, *,
-             usable: npt.ArrayLike | None = None, params: GyroCalParams | None = None
-             ) -> GyroCalibration:
+             usable: npt.ArrayLike | None = None, params: GyroCalParams | None = None,
+             prior: GyroCalibration | None = None) -> GyroCalibration:
     """Fit ``G`` from consecutive samples of one sensor: ``field`` (T, 3) calibrated (any unit),
     ``rate_rad_s`` (T, 3) bias-corrected raw rates, ``dt_s`` the sample period; ``usable`` (T,)
     marks samples to trust (a window holding any other is left out: a gap, a saturated or a
-    missing sample). Raises :class:`CalibrationError` when the windows turned too little."""
+    missing sample); ``prior`` (default: the identity ± ``prior_sigma``) a fit these samples
+    update (their windows must not be the ones it was fitted on). Raises
+    :class:`CalibrationError` when the windows turned too little."""
     p = params or GyroCalParams()
     v = np.asarray(field, np.float64)
     u = np.asarray(rate_rad_s, np.float64)
@@ -117,10 +123,19 @@ def fit_gyro(field: npt.ArrayLike, rate_rad_s: npt.ArrayLike, dt_s: float, *,
     e0 = np.linalg.lstsq(a, y, rcond=None)[0]
     # the equations' own noise, from their residual (floored: noise-free data fits exactly)
     noise = max(float(np.mean((y - a @ e0) ** 2)), 1e-20)
-    h = a.T @ a / noise + np.eye(9) / p.prior_sigma ** 2
-    e = np.linalg.solve(h, a.T @ y / noise)
+    if prior is None:
+        h0, e_prior = np.eye(9) / p.prior_sigma ** 2, np.zeros(9)
+    else:
+        h0 = prior.information if prior.information is not None else \
+            np.eye(9) / prior.sigma_max ** 2
+        e_prior = (prior.matrix - np.eye(3)).reshape(9)
+    h = a.T @ a / noise + h0
+    e = np.linalg.solve(h, a.T @ y / noise + h0 @ e_prior)
     sigma = np.sqrt(np.diag(np.linalg.inv(h))).reshape(3, 3)
-    return GyroCalibration(np.eye(3) + e.reshape(3, 3), sigma, int(win_ok.sum()), turned)
+    windows, turned_all = int(win_ok.sum()), turned
+    if prior is not None:
+        windows, turned_all = windows + prior.windows, turned + prior.turned_rad
+    return GyroCalibration(np.eye(3) + e.reshape(3, 3), sigma, windows, turned_all, h)
 
 
 @dataclass
@@ -136,9 +151,9 @@ class OnlineGyroCal:
     """Per sensor: the newest samples, and the gyroscope matrix in use (identity until fitted).
 
     Feed every frame with :meth:`feed`; call :meth:`refit` for a sensor whose magnetometer
-    calibration changed. A fit replaces the one in use only if it knows every entry at least as
-    well (its largest posterior σ no larger): a later fit from ordinary motion does not undo
-    the routine's.
+    calibration changed — such a fit replaces the one in use only if it knows every entry at
+    least as well (its largest posterior σ no larger) — and :meth:`update` now and then to take
+    the newer samples into the fit in use.
     """
 
     def __init__(self, n: int, rate_hz: float, params: GyroCalParams | None = None) -> None:
@@ -163,6 +178,8 @@ class OnlineGyroCal:
         self._usable = np.zeros((cap, self.n), bool)
         self._next = 0  #: where the next frame goes
         self._count = 0  #: frames held (at most the capacity)
+        self._fed = 0  #: frames fed since the buffer was made
+        self._fitted_at = np.full(self.n, -1, np.int64)  #: ``_fed`` at each sensor's fit
 
     def feed(self, mag_raw: npt.ArrayLike, rate_raw: npt.ArrayLike, usable: npt.ArrayLike,
              gap: bool = False) -> None:
@@ -175,6 +192,7 @@ class OnlineGyroCal:
         self._usable[i] = np.asarray(usable, bool) & ~gap
         self._next = (i + 1) % len(self._mag)
         self._count = min(self._count + 1, len(self._mag))
+        self._fed += 1
 
     def apply(self, gyr: Array) -> Array:
         """Raw rates (n, 3) → calibrated (n, 3)."""
@@ -193,19 +211,42 @@ class OnlineGyroCal:
     def refit(self, sensor: int, mag: MagCalibration) -> bool:
         """Fit ``sensor`` over the buffered samples with its new magnetometer calibration;
         returns whether the fit was taken into use (see :class:`OnlineGyroCal`)."""
+        return self._fit(sensor, mag, None)
+
+    def update(self, sensor: int, mag: MagCalibration) -> bool:
+        """The fit in use updated with the samples buffered since it (the magnetometer
+        calibration unchanged since): a sequential Bayesian step, the fit in use the prior, so
+        no sample counts twice and newer motion tempers the fit instead of overruling it.
+        Without a fit from this run, as :meth:`refit`. Returns whether it changed the fit."""
         st = self.state[sensor]
-        order = (np.arange(self._count) + self._next - self._count) % len(self._mag)
+        since = self._fed - int(self._fitted_at[sensor])
+        if st.calibration is None or st.source != "fit" or self._fitted_at[sensor] < 0:
+            return self.refit(sensor, mag)
+        if since < 2:
+            return False
+        return self._fit(sensor, mag, st.calibration, min(since, self._count))
+
+    def _fit(self, sensor: int, mag: MagCalibration, prior: GyroCalibration | None,
+             newest: int | None = None) -> bool:
+        st = self.state[sensor]
+        count = self._count if newest is None else newest
+        order = (np.arange(count) + self._next - count) % len(self._mag)
         field = mag.apply(self._mag[order, sensor])
         try:
             cal = fit_gyro(field, self._rate[order, sensor], self.dt_s,
-                           usable=self._usable[order, sensor], params=self.params)
+                           usable=self._usable[order, sensor], params=self.params, prior=prior)
         except CalibrationError as e:
             st.refused = str(e)
             return False
+        if prior is not None:  # more information, never less: taken
+            self._fitted_at[sensor] = self._fed
+            self._use(sensor, cal, "fit")
+            return True
         if st.calibration is not None and cal.sigma_max > st.calibration.sigma_max:
             st.refused = (f"less well known than the calibration in use (σ {100 * cal.sigma_max:.2f} "
                           f"% against {100 * st.calibration.sigma_max:.2f} %)")
             return False
+        self._fitted_at[sensor] = self._fed
         self._use(sensor, cal, "fit")
         return True
 

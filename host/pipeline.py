@@ -90,7 +90,7 @@ SUIT_EKF_PARAMS = EkfParams()
 #: de-weighted with the rate (chosen on the CMU and procedural takes of
 #: benchmarks/accuracy_e2e.py, against the suit's own parameters)
 OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
-GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope is fitted again
+GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope fit takes in the newer samples
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
 
@@ -215,7 +215,7 @@ class Pipeline:
         self.ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         #: sensors whose gyroscope fit changed with their magnetometer's unchanged: every
-        #: GYRO_REFIT_S the buffer holds newer motion, and a fit that knows more is taken
+        #: GYRO_REFIT_S the fit in use is updated with the samples buffered since it
         self.gyro_accepted: list[int] = []
         self._gyro_refit_us: int | None = None  #: device time of the next periodic refit
         #: gyroscope scale and misalignment, fitted from the field whenever a magnetometer
@@ -489,13 +489,14 @@ class Pipeline:
         self._roots.clear()
         self._pelvis_acc = None
 
-    def _refit_gyro(self, sensor: int) -> bool:
+    def _refit_gyro(self, sensor: int, update: bool = False) -> bool:
         """Fit the sensor's gyroscope on the buffered samples with its magnetometer calibration
-        (kept only if it knows every entry at least as well as the fit in use)."""
+        (kept only if it knows every entry at least as well as the fit in use), or with
+        ``update`` the fit in use updated with the samples since it."""
         gc = self.gyrocal
         cal = self.magcal.state[sensor].calibration
         before = gc.inverse[sensor].copy()
-        if cal is None or not gc.refit(sensor, cal):
+        if cal is None or not (gc.update(sensor, cal) if update else gc.refit(sensor, cal)):
             return False
         b = self.ekf.state.bias  # the filter's bias is in the rates it was given: carry it over
         b[sensor] = gc.matrix[sensor] @ (before @ b[sensor])
@@ -601,7 +602,7 @@ class Pipeline:
         elif t_us >= self._gyro_refit_us:  # the buffer has moved on: maybe a better fit now
             self._gyro_refit_us = int(t_us) + round(GYRO_REFIT_S * 1e6)
             for sensor in np.flatnonzero(self.magcal.calibrated).tolist():
-                if self._refit_gyro(sensor):
+                if self._refit_gyro(sensor, update=True):
                     self.gyro_accepted.append(sensor)
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)

@@ -138,3 +138,29 @@ def test_a_fit_that_knows_less_does_not_replace_the_one_in_use() -> None:
     for k in range(len(w)):
         gc.feed(field[k:k + 1], (d @ w[k])[None], np.ones(1, bool))
     assert gc.refit(0, cal) and gc.state[0].source == "fit"
+
+
+def test_an_update_with_newer_samples_is_the_fit_on_all_of_them() -> None:
+    """OnlineGyroCal.update: the fit in use as the prior, only the samples since it as data —
+    the result agrees with one fit on all the samples (to the noise estimate's difference), is
+    better known than either part, and a second update with nothing new changes nothing."""
+    w, field = _turning(20.0, seed=8)
+    d = _distortion(9, 0.005)
+    raw = w @ d.T
+    noisy = field + np.random.default_rng(10).normal(0, 0.3, field.shape)
+    mag = MagCalibration(np.zeros(3), np.eye(3), 48.0, 0.0, 1.0)  # the field as measured
+    gc = OnlineGyroCal(1, RATE, GyroCalParams(buffer_s=20.0))
+    half = len(w) // 2
+    for k in range(half):
+        gc.feed(noisy[k][None], raw[k][None], np.ones(1, bool))
+    assert gc.refit(0, mag)
+    first = gc.state[0].calibration
+    for k in range(half, len(w)):
+        gc.feed(noisy[k][None], raw[k][None], np.ones(1, bool))
+    assert gc.update(0, mag)
+    updated = gc.state[0].calibration
+    whole = fit_gyro(noisy, raw, 1 / RATE)
+    assert first is not None and updated is not None
+    assert updated.sigma_max < first.sigma_max and updated.windows > first.windows
+    assert np.abs(updated.matrix - whole.matrix).max() < 0.5 * whole.sigma_max
+    assert not gc.update(0, mag) and gc.state[0].calibration is updated

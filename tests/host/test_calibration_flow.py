@@ -341,10 +341,10 @@ def test_the_pelvis_acceleration_by_the_feet_comes_off_every_accelerometer(
 
 def test_a_gyroscope_is_fitted_again_as_the_buffer_holds_more_of_the_routine(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every GYRO_REFIT_S the calibrated sensors' gyroscopes are fitted again on the buffered
-    samples; a fit is kept only if it knows every entry at least as well, so a sensor fitted
-    early in the routine (little turned yet) ends better known than it would without: against
-    the same run with the refits switched off (the interval made endless); a sensor whose first
+    """Every GYRO_REFIT_S each calibrated sensor's gyroscope fit is updated with the samples
+    buffered since it (a Bayesian step, the fit in use as the prior), so a sensor fitted early
+    in the routine (little turned yet) ends better known than it would without: against the
+    same run with the updates switched off (the interval made endless); a sensor whose first
     fit was refused gets one."""
     from suitlink.emulator.router import default_device_info
     from suitlink.emulator.sensors import Suit
@@ -368,5 +368,7 @@ def test_a_gyroscope_is_fitted_again_as_the_buffer_holds_more_of_the_routine(
             refitted = set(pipe.gyro_accepted)
     # (a sensor whose first fit turned too little gets one later, too)
     assert refitted and sigma[off].keys() <= sigma[on].keys()
-    assert all(sigma[on][i] < sigma[off][i] for i in refitted & sigma[off].keys())
-    assert refitted & sigma[off].keys()
+    both = refitted & sigma[off].keys()
+    # information only grows (a direction the newer samples did not excite keeps its σ)
+    assert all(sigma[on][i] <= sigma[off][i] * (1 + 1e-6) for i in both)
+    assert sum(sigma[on][i] < 0.95 * sigma[off][i] for i in both) >= 3
