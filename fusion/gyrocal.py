@@ -214,10 +214,11 @@ class OnlineGyroCal:
         return self._fit(sensor, mag, None)
 
     def update(self, sensor: int, mag: MagCalibration) -> bool:
-        """The fit in use updated with the samples buffered since it (the magnetometer
-        calibration unchanged since): a sequential Bayesian step, the fit in use the prior, so
-        no sample counts twice and newer motion tempers the fit instead of overruling it.
-        Without a fit from this run, as :meth:`refit`. Returns whether it changed the fit."""
+        """The fit in use updated with the samples buffered since it, their field calibrated
+        with ``mag``: a sequential Bayesian step, the fit in use the prior, so no sample counts
+        twice and newer motion tempers the fit instead of overruling it. Without a fit from
+        this run (none yet, or one from the file), as :meth:`refit`. Returns whether it
+        changed the fit."""
         st = self.state[sensor]
         since = self._fed - int(self._fitted_at[sensor])
         if st.calibration is None or st.source != "fit" or self._fitted_at[sensor] < 0:
