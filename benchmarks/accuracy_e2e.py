@@ -146,15 +146,14 @@ class Tap:
 
 def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, float]],
                           fixed: np.ndarray, rates: np.ndarray, which: str,
-                          q: np.ndarray | None = None,
                           events: list[list[int]] | None = None,
                           fixes: Sequence[tuple[int, int, np.ndarray]] = (),
                           forces: np.ndarray | None = None) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
-    for all 17 (``fixed``), or given sensor orientations (``q``: our smoother's), over the
-    tapped samples (in arrival order), given the magnetometer and gyroscope samples exactly as
-    the daemon's filter got them (``fixed``, (T, 17, 3) µT, ``rates``, (T, 17, 3) rad/s, and
-    ``forces``, (T, 17, 3) m/s², the pelvis's acceleration taken off:
+    for all 17 (``fixed``), over the tapped samples (in arrival order), given the magnetometer
+    and gyroscope samples exactly as the daemon's filter got them (``fixed``, (T, 17, 3) µT,
+    ``rates``, (T, 17, 3) rad/s, and ``forces``, (T, 17, 3) m/s², the pelvis's acceleration
+    taken off:
     calibrated as the routine went; the twin is also told, before each sample, which
     magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
@@ -168,9 +167,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     counts[..., 3:6] = np.round(rates / np.radians(info.gyr_lsb_dps))
     if forces is not None:  # the accelerometer as the daemon's filter got it (the pelvis's
         counts[..., 0:3] = np.round(forces / (info.acc_lsb_g * GRAVITY_M_S2))  # acceleration off)
-    if q is not None:
-        pass
-    elif which in ("vqf", "offline-vqf"):
+    if which in ("vqf", "offline-vqf"):
         from vqf import VQF, offlineVQF
 
         q = np.empty((len(order), 17, 4))
@@ -298,7 +295,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
                                   events=accepted, fixes=fixes, forces=acc_in)
-    # offline: our smoother over the daemon's own filter, and offline VQF, on the same samples
+    # offline: suitlink reprocess on the capture the daemon wrote, and offline VQF on the
+    # samples its filter got
     daemon.close()  # the capture complete
     reprocess(capture, work / "offline.npz", height_m)
     tk = load_take(work / "offline.npz")

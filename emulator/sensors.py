@@ -23,9 +23,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ..fusion.ekf import GRAVITY_M_S2
-from ..fusion.quaternion import conj, from_rotvec, mul, normalize, rotate, rotate_inverse, to_rotvec
-from ..fusion.skeleton import PARENTS, SENSOR_SEGMENTS, BodyModel, forward_kinematics
-from ..fusion.translation import smooth_gaussian
+from ..fusion.quaternion import conj, from_rotvec, mul, normalize, rotate_inverse, to_rotvec
+from ..fusion.skeleton import SENSOR_SEGMENTS, BodyModel
+from ..fusion.synthetic import rates_from_orientations
+from ..fusion.translation import bone_midpoints, point_accelerations
 from .motion import MotionClip
 
 __all__ = ["Ranges", "SensorErrors", "Site", "Suit", "SuitSample"]
@@ -114,7 +115,7 @@ class Suit:
         angle = np.radians(e.mount_max_deg) * rng.uniform(0, 1, (N_SENSORS, 1))
         self.mount = from_rotvec(axis * angle)  #: (17, 4) sensor → segment
         seg_idx = np.array(SENSOR_SEGMENTS)
-        self.mount_pos_m = self._mount_positions(seg_idx, rng)  #: (17, 3) in segment frames
+        self.mount_pos_m = self._mount_positions(rng)  #: (17, 3) in segment frames
         self.gyr_bias = rng.normal(0, e.gyr_bias_sigma, (N_SENSORS, 3))
         self.acc_bias = rng.normal(0, e.acc_bias_sigma, (N_SENSORS, 3))
         self.hard_iron = rng.normal(0, e.mag_hard_iron_sigma_ut, (N_SENSORS, 3))
@@ -129,30 +130,26 @@ class Suit:
         self._lsb9 = np.repeat(np.array(self.ranges.lsb), 3)  # acc, gyr, mag × x y z
         self._precompute(seg_idx)
 
-    def _mount_positions(self, seg_idx: npt.NDArray[np.intp], rng: np.random.Generator) -> Array:
-        pos = np.zeros((N_SENSORS, 3))
-        for s, seg in enumerate(seg_idx):
-            children = [i for i, p in enumerate(PARENTS) if p == seg]
-            bone = self.model.offsets_m[children[0]] if children else np.array([0, 0, 0.1])
+    def _mount_positions(self, rng: np.random.Generator) -> Array:
+        """Each sensor half way down its bone, a few centimetres off it to one side."""
+        pos = bone_midpoints(self.model)
+        for s in range(N_SENSORS):
+            bone = 2.0 * pos[s]
             side = rng.standard_normal(3)
             side -= bone * (side @ bone) / max(float(bone @ bone), 1e-12)
             side *= self.errors.mount_offset_m / max(float(np.linalg.norm(side)), 1e-12)
-            pos[s] = 0.5 * bone + side
+            pos[s] += side
         return pos
 
     def _precompute(self, seg_idx: npt.NDArray[np.intp]) -> None:
         clip = self.clip
         q_seg = clip.q[:, seg_idx]  # (T, 17, 4)
         self.q_sensor = normalize(mul(q_seg, self.mount))  # (T, 17, 4) sensor → ENU
-        fk = forward_kinematics(clip.q, self.model, clip.root_m)  # (T, 23, 3)
-        pos = fk[:, seg_idx] + rotate(q_seg, self.mount_pos_m)  # (T, 17, 3)
         # Body rate, by the convention of docs/emulator.md: sample k is the mean rate over the
         # interval that ends at frame k (the rotation from frame k−1 to k, in the sensor frame),
         # so a filter that integrates sample k over dt reaches frame k. Sample 0 has no interval
         # behind it and repeats sample 1.
-        d = mul(conj(self.q_sensor[:-1]), self.q_sensor[1:])
-        w = to_rotvec(d) / self.dt_s
-        self.rate = np.concatenate([w[:1], w], axis=0)
+        self.rate = rates_from_orientations(self.q_sensor, self.dt_s)
         # Into the next loop, frame 0 follows the last frame turned by the loop's heading: the
         # rotation between them is the rate of that first interval.
         yaw, _ = clip.loop_offset()
@@ -162,10 +159,8 @@ class Suit:
         # motion (BVH) carries millimetres of marker jitter, which a second difference at
         # 100 Hz would turn into tens of m/s² no body produces. A zero-phase Gaussian of
         # σ = 25 ms (about 7 Hz, the usual cut-off for human movement) keeps the real motion.
-        pos = smooth_gaussian(pos, 0.025 * clip.rate_hz)
-        acc = np.zeros_like(pos)
-        acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / self.dt_s**2
-        acc[0], acc[-1] = acc[1], acc[-2]
+        acc = point_accelerations(clip.q, clip.root_m, self.mount_pos_m, self.model,
+                                  clip.rate_hz, 0.025)
         acc[..., 2] += GRAVITY_M_S2
         self.force = rotate_inverse(self.q_sensor, acc)  # specific force, sensor axes
 

@@ -229,8 +229,8 @@ class OnlineMagCal:
     def _aided(self, s: int) -> Callable[[Array], MagCalibration] | None:
         """The field-aided hard-iron fit for sensor ``s``, or None while it cannot be tried:
         too few of its cells have an up direction, or too few other sensors are calibrated
-        from a fit to say what the field is (its strength, and its component along up, each
-        the median over them)."""
+        (from a fit or the file) to say what the field is (its strength, and its component
+        along up, each the median over them)."""
         p = self.params
         has_up = self.filled[s] & np.all(np.isfinite(self.up_cells[s]), axis=1)
         others = [i for i in range(self.n)

@@ -31,8 +31,8 @@ import numpy.typing as npt
 from .quaternion import rotate, rotate_inverse
 from .skeleton import PARENTS, SEGMENTS, SENSOR_SEGMENTS, BodyModel, forward_kinematics
 
-__all__ = ["CONTACT_NAMES", "FootContact", "contact_points", "root_trajectory",
-           "sensor_accelerations", "smooth_gaussian"]
+__all__ = ["CONTACT_NAMES", "FootContact", "bone_midpoints", "contact_points",
+           "point_accelerations", "root_trajectory", "sensor_accelerations", "smooth_gaussian"]
 
 Array = npt.NDArray[np.float64]
 _S = {name: i for i, name in enumerate(SEGMENTS)}
@@ -150,30 +150,48 @@ def smooth_gaussian(x: npt.ArrayLike, sigma_samples: float) -> Array:
     return out.reshape(a.shape)
 
 
-def sensor_accelerations(q_global: npt.ArrayLike, root_m: npt.ArrayLike,
-                         q_sensors: npt.ArrayLike, model: BodyModel, rate_hz: float,
-                         smooth_s: float = 0.025) -> Array:
-    """What a take's skeleton says each sensor's linear acceleration was, (T, 17, 3) m/s² in
-    the sensor's own axes (``q_sensors``, (T, 17, 4)): each sensor taken to sit half way down
-    its segment's bone (where a suit's straps put it), its position from the segments' global
-    rotations (T, 23, 4) and the root (T, 3) by forward kinematics, smoothed (a zero-phase
-    Gaussian of ``smooth_s``: human movement is below ~7 Hz, the estimate's jitter is not) and
-    differentiated twice. Subtracted from the accelerometer, what is left is gravity and the
-    sensor's own errors: an offline pass (host/reprocess.py) can then trust the accelerometer
-    for the tilt much more than a causal filter, which cannot know the linear acceleration."""
+def bone_midpoints(model: BodyModel) -> Array:
+    """Where a suit's straps put each of the 17 sensors, in its segment's frame (17, 3): half way
+    down the segment's bone (a segment with no child: 5 cm along its z)."""
+    out = np.zeros((len(SENSOR_SEGMENTS), 3))
+    for s, seg in enumerate(SENSOR_SEGMENTS):
+        children = [i for i, p in enumerate(PARENTS) if p == seg]
+        out[s] = 0.5 * (model.offsets_m[children[0]] if children else np.array([0, 0, 0.1]))
+    return out
+
+
+def point_accelerations(q_global: npt.ArrayLike, root_m: npt.ArrayLike, points: npt.ArrayLike,
+                        model: BodyModel, rate_hz: float, smooth_s: float = 0.025) -> Array:
+    """The linear acceleration (T, 17, 3), m/s² in the earth frame, of a point fixed on each
+    sensed segment (``points``, (17, 3) in the segments' frames), from the segments' global
+    rotations (T, 23, 4) and the root (T, 3) by forward kinematics: the positions smoothed (a
+    zero-phase Gaussian of ``smooth_s``: human movement is below ~7 Hz, a recording's or an
+    estimate's jitter is not) and differentiated twice, the first and last sample repeating
+    their neighbours'. The emulator's accelerometers and the offline pass's estimate of them
+    both come from here."""
     q = np.asarray(q_global, np.float64)
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz}")
     segs = np.array(SENSOR_SEGMENTS)
-    half = np.zeros((len(segs), 3))
-    for s, seg in enumerate(segs):
-        children = [i for i, p in enumerate(PARENTS) if p == seg]
-        half[s] = 0.5 * (model.offsets_m[children[0]] if children else np.array([0, 0, 0.1]))
     pos = forward_kinematics(q, model, np.asarray(root_m, np.float64))[:, segs] + \
-        rotate(q[:, segs], half)
+        rotate(q[:, segs], np.asarray(points, np.float64))
     pos = smooth_gaussian(pos, smooth_s * rate_hz)
     acc = np.zeros_like(pos)
     if len(pos) >= 3:
-        acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) * rate_hz ** 2
+        acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / (1.0 / rate_hz) ** 2
+        acc[0], acc[-1] = acc[1], acc[-2]
+    return acc
+
+
+def sensor_accelerations(q_global: npt.ArrayLike, root_m: npt.ArrayLike,
+                         q_sensors: npt.ArrayLike, model: BodyModel, rate_hz: float,
+                         smooth_s: float = 0.025) -> Array:
+    """What a take's skeleton says each sensor's linear acceleration was, (T, 17, 3) m/s² in
+    the sensor's own axes (``q_sensors``, (T, 17, 4)): each sensor taken to sit at its
+    segment's :func:`bone_midpoints`, its acceleration by :func:`point_accelerations`.
+    Subtracted from the accelerometer, what is left is gravity and the sensor's own errors: an
+    offline pass (host/reprocess.py) can then trust the accelerometer for the tilt much more
+    than a causal filter, which cannot know the linear acceleration."""
+    acc = point_accelerations(q_global, root_m, bone_midpoints(model), model, rate_hz, smooth_s)
     out: Array = rotate_inverse(np.asarray(q_sensors, np.float64), acc)
     return out

@@ -200,7 +200,6 @@ class Pipeline:
     def __init__(self, model: BodyModel | None = None, auto_calibrate_s: float = 1.5) -> None:
         self.model = model or BodyModel.from_height(1.75)
         self.auto_calibrate_s = auto_calibrate_s
-        self.ekf = Ekf(N, SUIT_EKF_PARAMS)
         self.stats = PipelineStats()
         self.info: DeviceInfo | None = None
         self.s2s: SensorToSegment | None = None
@@ -212,7 +211,7 @@ class Pipeline:
         self.plan = CalibrationPlan(auto_calibrate_s)
         self.stillness = Stillness(N)
         self.magcal = OnlineMagCal(N)
-        self.ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
+        self.ekf = self._filter(SUIT_EKF_PARAMS)
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         #: sensors whose gyroscope fit changed with their magnetometer's unchanged: every
         #: GYRO_REFIT_S the fit in use is updated with the samples buffered since it
@@ -225,8 +224,9 @@ class Pipeline:
         self._gyro_still_s = np.zeros(N)  #: how long each gyroscope has read under STILL_RATE
         #: a list to collect, per RAW frame fused, what the filter got: (device µs, the (17, 3)
         #: rates in rad/s, calibrated, bias not removed; the (17, 3) field samples, calibrated;
-        #: the sensors whose magnetometer calibration was accepted just before): for benchmarks
-        #: that feed other filters the same input; None (the default): nothing
+        #: the sensors whose magnetometer calibration was accepted just before; the (17, 3)
+        #: specific force in m/s², the pelvis's acceleration taken off): for benchmarks that
+        #: feed other filters the same input; None (the default): nothing
         self.filter_tap: list[tuple[int, Array, Array, list[int], Array]] | None = None
         #: a list to collect, per RAW frame fused: (seq, device µs, present, status, the output
         #: frame's yaw); and the body calibrations, (index in that list, pose, facing, refresh):
@@ -282,6 +282,16 @@ class Pipeline:
         # the magnetometer calibration takes a sample in 25 ms: plenty for its direction cells
         self._mag_every = max(1, round(info.rate_hz / 40))
         self.gyrocal.set_rate(info.rate_hz)
+
+    def set_filter_params(self, params: EkfParams) -> None:
+        """A new filter with these parameters (before the first frame: an offline pass runs its
+        own, host/reprocess.py), seeing the magnetometer calibrations as the old one did."""
+        self.ekf = self._filter(params)
+
+    def _filter(self, params: EkfParams) -> Ekf:
+        ekf = Ekf(N, params)
+        ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
+        return ekf
 
     def restart(self) -> None:
         """After a link loss or a reboot: keep the calibration, forget the timing (the
@@ -591,7 +601,6 @@ class Pipeline:
         accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
-            # (a gyroscope is fitted only here, so the daemon saves it with its magnetometer)
             self.mag_accepted.extend(accepted)
             self.plan.refresh_pending = True
             for i in accepted:
@@ -610,8 +619,8 @@ class Pipeline:
             self._forget_root()
         elif self._pelvis_acc is not None:  # the pelvis's acceleration, in each sensor's axes
             es = self.ekf.state
-            lin = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
-            acc = np.where((es.initialised & present)[:, None], acc - lin, acc)
+            pelvis = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
+            acc = np.where((es.initialised & present)[:, None], acc - pelvis, acc)
         if self.filter_tap is not None:
             self.filter_tap.append((t_us, gyr, mag, accepted, acc))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()

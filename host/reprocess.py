@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..fusion.calibration import SensorToSegment
-from ..fusion.ekf import Ekf, EkfParams
+from ..fusion.ekf import EkfParams
 from ..fusion.quaternion import conj, mul, rotate
 from ..fusion.skeleton import BodyModel, local_rotations, segments_from_sensors
 from ..fusion.smoother import EkfRecord, rts_smooth
@@ -75,22 +75,21 @@ class _Pass:
 
     frames: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8], Array]]
     calibrations: int
+    yaws: Array  #: (T, 4) the output frame's yaw at each frame
     q23: Array  #: (T, 23, 4) the segments, by the output frame
-    local: Array  #: (T, 23, 4)
     root: Array  #: (T, 3)
     q_sensors: Array  #: (T, 17, 4) smoothed
     calibrated: npt.NDArray[np.bool_]  #: (T,) frames a body calibration serves
     rate_hz: int | None
 
 
-def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
+def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
                    linear_acc: Array | None = None) -> _Pass:
     holder: list[Daemon] = []
 
     def prepare(daemon: Daemon) -> None:
         pipe = daemon.pipeline
-        pipe.ekf = Ekf(pipe.ekf.n, params)
-        pipe.ekf.mag_calibrated = pipe.magcal.calibrated  # one array, as the pipeline has it
+        pipe.set_filter_params(params)
         pipe.ekf.record = EkfRecord()
         pipe.frame_tap = []
         pipe.linear_acc = linear_acc
@@ -98,7 +97,7 @@ def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
             pipe.pelvis_aiding = False
         holder.append(daemon)
 
-    report = replay(capture, height_m=height_m, prepare=prepare)
+    report = replay(capture, height_m=model.height_m, prepare=prepare)
     pipe = holder[0].pipeline
     frames, cal_log = pipe.frame_tap or [], pipe.calibration_log
     record = pipe.ekf.record
@@ -110,7 +109,6 @@ def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
                              "moment): nothing to rebuild")
     assert isinstance(record, EkfRecord) and len(record) == len(frames)
     q_s = rts_smooth(record)
-    model = BodyModel.from_height(height_m)
     rate = report.rate_hz
     # the take in stretches, each served by one calibration: rotations for a whole stretch at
     # once, the root by the feet carried on from stretch to stretch unless a calibration put it
@@ -118,7 +116,7 @@ def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
     yaws = np.array([np.reshape(w, 4) for *_, w in frames])
     starts = [k for k, _, _, _ in cal_log] + [len(frames)]
     t = len(frames)
-    q23, local = np.tile([1.0, 0.0, 0.0, 0.0], (t, 23, 1)), np.zeros((t, 23, 4))
+    q23 = np.tile([1.0, 0.0, 0.0, 0.0], (t, 23, 1))
     root = np.zeros((t, 3))
     calibrated = np.zeros(t, bool)
     xy = np.zeros(2)
@@ -131,12 +129,11 @@ def _smoothed_pass(capture: Path, height_m: float, params: EkfParams,
             stretch.apply(q_s[a:b]) for a, b, stretch in
             reheaded_stretches(s2s, q_s[k0], k0, k1, pipe.heading_log)])
         q23[k0:k1] = segments_from_sensors(mul(yaws[k0:k1, None, :], sensors))
-        local[k0:k1] = local_rotations(q23[k0:k1])
         root[k0:k1] = root_trajectory(q23[k0:k1], model,
                                       start_xy=xy if refresh else (0.0, 0.0))
         calibrated[k0:k1] = True
         xy = root[k1 - 1, :2]
-    return _Pass(frames, len(cal_log), q23, local, root, q_s, calibrated, rate)
+    return _Pass(frames, len(cal_log), yaws, q23, root, q_s, calibrated, rate)
 
 
 def reprocess(capture: Path, out: Path, height_m: float = 1.75,
@@ -146,10 +143,11 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
     :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
     if out.suffix not in (".bvh", ".npz"):
         raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
-    first = _smoothed_pass(capture, height_m, SUIT_EKF_PARAMS)
     model = BodyModel.from_height(height_m)
-    take = first if not skeleton_pass else _skeleton_pass(capture, height_m, model, first)
+    first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS)
+    take = first if not skeleton_pass else _skeleton_pass(capture, model, first)
     rate = take.rate_hz
+    local = local_rotations(take.q23)
     sink = BvhRecorder(out, model, float(rate or 100), bvh_names) if out.suffix == ".bvh" \
         else PoseTake(out, height_m)
     poses = 0
@@ -157,7 +155,7 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
         for k, (seq, t_us, present, status, world) in enumerate(take.frames):
             if not take.calibrated[k]:
                 continue
-            sink.on_pose(Pose(seq, t_us, None, 0.0, take.q23[k], take.local[k], take.root[k],
+            sink.on_pose(Pose(seq, t_us, None, 0.0, take.q23[k], local[k], take.root[k],
                               True, False, present, status, world), 0.0, 0)
             poses += 1
     finally:
@@ -165,15 +163,14 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
     return ReprocessReport(len(take.frames), poses, take.calibrations, rate)
 
 
-def _skeleton_pass(capture: Path, height_m: float, model: BodyModel, first: _Pass) -> _Pass:
+def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass) -> _Pass:
     """The capture again, each accelerometer sample less the linear acceleration the first
     pass's skeleton gives that sensor, through a filter that then trusts it more."""
     # what the first pass's skeleton says each sensor's linear acceleration was (in the output
     # frame, whose yaw the sensors' orientations do not carry: turned back first)
-    yaws = np.array([np.reshape(w, 4) for *_, w in first.frames])
-    q_earth = mul(conj(yaws)[:, None, :], first.q23)
-    root_earth = rotate(conj(yaws), first.root)
+    q_earth = mul(conj(first.yaws)[:, None, :], first.q23)
+    root_earth = rotate(conj(first.yaws), first.root)
     lin = sensor_accelerations(q_earth, root_earth, first.q_sensors, model,
                                float(first.rate_hz or 100))
     lin[~first.calibrated] = 0.0  # no skeleton before the first calibration
-    return _smoothed_pass(capture, height_m, OFFLINE_EKF_PARAMS, lin)
+    return _smoothed_pass(capture, model, OFFLINE_EKF_PARAMS, lin)
