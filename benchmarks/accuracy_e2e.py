@@ -28,7 +28,11 @@ TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on ev
 or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
 are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
-    python benchmarks/accuracy_e2e.py [--json FILE]
+    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--json FILE]
+
+One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
+biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
+way to judge a change to the fusion.
 """
 
 from __future__ import annotations
@@ -209,12 +213,49 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1, help="the suit's draw (the held-out take's "
+                    "is this + 2)")
+    ap.add_argument("--seeds", type=lambda text: [int(x) for x in text.split(",")],
+                    help="several suits, e.g. 1,11,21: each run as --seed would, then a summary "
+                    "over all of them")
     args = ap.parse_args()
-    results = [run(source, name, args.seed + offset, height, phases)
-               for source, name, height, phases, offset in motions()]
+    seeds = args.seeds or [args.seed]
+    results = {seed: [run(source, name, seed + offset, height, phases)
+                      for source, name, height, phases, offset in motions()] for seed in seeds}
+    if len(seeds) > 1:
+        summary(results)
     if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+        args.json.write_text(json.dumps(results if len(seeds) > 1 else results[seeds[0]],
+                                        indent=1))
+
+
+def summary(results: dict[int, list[dict[str, Any]]]) -> None:
+    """Every suit-and-motion pair's within-range figures, and how many meet each target."""
+    print("summary over suits (within the gyro's range, degrees): causal ours, VQF on the same "
+          "samples, twin; offline reprocess, offline VQF")
+    print(f"{'seed':>4}  {'motion':11s}{'ours':>7}{'VQF':>7}{'twin':>7}{'offline':>9}"
+          f"{'off VQF':>9}")
+    rows = []
+    for seed, takes in results.items():
+        for r in takes:
+            motion = r["motion"]
+            short = "CMU walk" if motion.startswith("BVH") else \
+                "held out" if motion.startswith("held out") else "procedural"
+            row = (r["within_range_rmse_deg"], r["vqf"]["within_range_rmse_deg"],
+                   r["fixed_within_range_rmse_deg"],
+                   r["offline"]["reprocess"]["within_range_rmse_deg"],
+                   r["offline"]["offline_vqf"]["within_range_rmse_deg"])
+            rows.append(row)
+            print(f"{seed:>4}  {short:11s}" + "".join(f"{x:>7.2f}" for x in row[:3]) +
+                  "".join(f"{x:>9.2f}" for x in row[3:]))
+    a = np.array(rows)
+    n = len(a)
+    print(f"causal ≤ 1°: {int((a[:, 0] <= 1.0).sum())} of {n} (mean {a[:, 0].mean():.2f}°, worst "
+          f"{a[:, 0].max():.2f}°); at or below VQF: {int((a[:, 0] <= a[:, 1]).sum())} of {n}; "
+          f"twin within 0.1°: {int((np.abs(a[:, 2] - a[:, 0]) <= 0.1).sum())} of {n}")
+    print(f"offline ≤ 0.7°: {int((a[:, 3] <= 0.7).sum())} of {n} (mean {a[:, 3].mean():.2f}°, "
+          f"best {a[:, 3].min():.2f}°); below offline VQF: {int((a[:, 3] < a[:, 4]).sum())} of "
+          f"{n}")
 
 
 def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: float,
