@@ -576,29 +576,58 @@ def test_the_power_up_settings_come_from_the_bench_only_before_a_session() -> No
 FUZZ = Path(__file__).resolve().parents[2] / "firmware" / "tests" / "fuzz_router.c"
 
 
-def _fuzz_build(tmp_path: Path, router_c: Path | None = None) -> Path:
+_SANITIZE = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
+             "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-DSL_FIXED_STATE_INT32"]
+
+
+def _compile(cc: str, source: Path, out: Path) -> Path:
+    """One source to an object under the sanitizers (skips where the compiler has no runtime
+    for them)."""
+    from suitlink.firmware import NATIVE_DIR, SOURCE_DIR
+
+    cmd = [cc, *_SANITIZE, f"-I{SOURCE_DIR / 'include'}", f"-I{SOURCE_DIR / 'src'}",
+           f"-I{NATIVE_DIR / 'include'}", f"-I{NATIVE_DIR / 'src'}", "-c", str(source),
+           "-o", str(out)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    if run.returncode != 0 and ("asan" in run.stderr.lower() or "ubsan" in run.stderr.lower()):
+        pytest.skip(f"this compiler has no sanitizer runtime: {run.stderr.strip()[:200]}")
+    assert run.returncode == 0, run.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def sanitized_objects(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The router harness's sources compiled once for the module's tests: the harness, the
+    request handler and the native core, and the router itself."""
     from suitlink.firmware import NATIVE_DIR, SOURCE_DIR
     from suitlink.firmware.host import CORE
 
     cc = shutil.which("cc") or shutil.which("gcc")
     assert cc is not None
+    out = tmp_path_factory.mktemp("sanitized")
+    sources = [FUZZ, SOURCE_DIR / "src" / "router.c", SOURCE_DIR / "src" / "requests.c",
+               *[NATIVE_DIR / "src" / f"{m}.c" for m in CORE]]
+    return {src.name: _compile(cc, src, out / f"{src.stem}.o") for src in sources}
+
+
+def _fuzz_build(objects: dict[str, Path], tmp_path: Path, router_c: Path | None = None) -> Path:
+    """The harness linked under the sanitizers, with ``router_c`` in place of the router."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None
+    parts = dict(objects)
+    if router_c is not None:
+        parts["router.c"] = _compile(cc, router_c, tmp_path / "router.o")
     exe = tmp_path / "fuzz_router"
-    src = SOURCE_DIR / "src"
-    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
-           "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
-           "-DSL_FIXED_STATE_INT32", f"-I{SOURCE_DIR / 'include'}", f"-I{src}",
-           f"-I{NATIVE_DIR / 'include'}", f"-I{NATIVE_DIR / 'src'}", str(FUZZ),
-           str(router_c or src / "router.c"), str(src / "requests.c"),
-           *[str(NATIVE_DIR / "src" / f"{m}.c") for m in CORE], "-o", str(exe)]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
-    if run.returncode != 0 and ("asan" in run.stderr.lower() or "ubsan" in run.stderr.lower()):
-        pytest.skip(f"this compiler has no sanitizer runtime: {run.stderr.strip()[:200]}")
+    run = subprocess.run([cc, "-fsanitize=address,undefined", *map(str, parts.values()), "-o",
+                          str(exe)], capture_output=True, text=True, timeout=300, check=False)
     assert run.returncode == 0, run.stderr
     return exe
 
 
-def test_the_router_is_clean_under_the_sanitizers_whatever_it_is_fed(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    exe = _fuzz_build(tmp_path)
+@pytest.mark.xdist_group("sanitized-router")  # one build of the objects, on one worker
+def test_the_router_is_clean_under_the_sanitizers_whatever_it_is_fed(  # type: ignore[no-untyped-def]
+        sanitized_objects, tmp_path) -> None:
+    exe = _fuzz_build(sanitized_objects, tmp_path)
     env = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"}
     for seed in (1, 2):
         run = subprocess.run([str(exe), "150", str(seed)], capture_output=True, text=True,
@@ -607,7 +636,9 @@ def test_the_router_is_clean_under_the_sanitizers_whatever_it_is_fed(tmp_path) -
         assert run.stdout.strip() == "150 scripts"
 
 
-def test_the_router_harness_catches_an_overfull_queue(tmp_path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.xdist_group("sanitized-router")  # one build of the objects, on one worker
+def test_the_router_harness_catches_an_overfull_queue(  # type: ignore[no-untyped-def]
+        sanitized_objects, tmp_path) -> None:
     """The harness can fail: a queue of held replies that takes one more than it holds is
     caught."""
     from suitlink.firmware import SOURCE_DIR
@@ -617,7 +648,7 @@ def test_the_router_harness_catches_an_overfull_queue(tmp_path) -> None:  # type
     assert bad in text
     broken = tmp_path / "router.c"
     broken.write_text(text.replace(bad, "if (r->held_n == FW_HELD + 1u ||"), encoding="utf-8")
-    exe = _fuzz_build(tmp_path, broken)
+    exe = _fuzz_build(sanitized_objects, tmp_path, broken)
     run = subprocess.run([str(exe), "150", "1"], capture_output=True, text=True, timeout=300,
                          check=False)
     assert run.returncode != 0 and ("check failed" in run.stderr or "runtime error" in run.stderr)
