@@ -293,15 +293,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "or a pose take file",
                         description="Replay a raw capture (suitlink host --capture) through "
                         "the daemon as it ran, smooth every sensor's orientation over the whole "
-                        "take (an RTS pass backwards over the filter), take the body "
-                        "calibrations again on the smoothed orientations, then replay it once "
-                        "more with each accelerometer less the linear acceleration that "
-                        "skeleton gives its sensor, and write the calibrated poses as BVH "
-                        "(.bvh) or a pose take file (.npz).")
+                        "take (an RTS pass backwards over the filter), fit every magnetometer "
+                        "and gyroscope again on the whole take with that tilt, replay and smooth "
+                        "it again with those calibrations from the first sample, take the body "
+                        "calibrations again on the smoothed orientations, and write the "
+                        "calibrated poses as BVH (.bvh) or a pose take file (.npz).")
     rs.add_argument("capture", type=Path)
     rs.add_argument("output", type=output_file, help="OUT.bvh or OUT.npz")
     rs.add_argument("--height", type=_body_height, default=1.75, metavar="METRES")
     rs.add_argument("--bvh-names", choices=tuple(BVH_PRESETS), default="xsens")
+    rs.add_argument("--keep-calibration", action="store_true",
+                    help="keep the sensor calibrations the live run learnt (no refit on the "
+                    "whole take)")
+    rs.add_argument("--skeleton-pass", action="store_true",
+                    help="replay once more with each accelerometer less the linear "
+                    "acceleration the smoothed skeleton gives its sensor")
     co.add_argument("url")
     co.add_argument("--json", type=output_file, help="write the report here")
     co.add_argument("--stream-seconds", type=_positive_float, default=3.0)
@@ -407,7 +413,8 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.command == "reprocess":
         from .hosting import run_reprocess
 
-        return run_reprocess(args.capture, args.output, args.height, args.bvh_names)
+        return run_reprocess(args.capture, args.output, args.height, args.bvh_names,
+                             not args.keep_calibration, args.skeleton_pass)
     if args.command == "studio":
         from .hosting import run_studio
 

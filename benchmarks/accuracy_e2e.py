@@ -339,7 +339,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     # offline: suitlink reprocess on the capture the daemon wrote, and offline VQF on the
     # samples its filter got
     daemon.close()  # the capture complete
-    reprocess(capture, work / "offline.npz", height_m)
+    offline_cals = reprocess(capture, work / "offline.npz", height_m).sensors
     tk = load_take(work / "offline.npz")
     row = {int(q): k for k, q in enumerate(tk["seq"]) if tk["calibrated"][k]}
     shutil.rmtree(work)
@@ -347,8 +347,21 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
                       np.full((23, 4), np.nan) for q in scored])
     if np.isnan(q_rts).any():
         print(f"(the reprocessed take lacks {int(np.isnan(q_rts[:, 0, 0]).sum())} scored poses)")
-    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "offline-vqf",
-                                   fixes=fixes, forces=acc_in)
+    # offline VQF on the samples as reprocess calibrated them (the whole take's fits, from the
+    # first sample: no mount to mend), or as the daemon's filter got them
+    ovqf_field, ovqf_rates, ovqf_fixes = fed, rates, fixes
+    if offline_cals is not None:
+        counts = np.array([taps[0].frames[k][1] for k in taps[0].frames], np.float64)
+        info = default_device_info(RATE)
+        ovqf_field = counts[..., 6:9] * info.mag_lsb_ut
+        for s, cal in enumerate(offline_cals.mag):
+            if cal is not None:
+                ovqf_field[:, s] = cal.apply(ovqf_field[:, s])
+        ovqf_rates = np.einsum("nij,tnj->tni", offline_cals.gyro,
+                               counts[..., 3:6] * np.radians(info.gyr_lsb_dps))
+        ovqf_fixes = []
+    q_ovqf = other_filter_segments(taps[0], scored, cal_seqs, ovqf_field, ovqf_rates,
+                                   "offline-vqf", fixes=ovqf_fixes, forces=acc_in)
     err_fix = np.degrees(angle_between(q_fix, q_true))
     saturated = np.array([sat[i] for i in idx])  # (T, 17)
     sensed = list(SENSOR_SEGMENTS)

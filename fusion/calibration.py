@@ -183,26 +183,42 @@ def fit_hard_iron(mag_raw: npt.ArrayLike, min_samples: int = 20) -> MagCalibrati
 
 
 def fit_hard_iron_aided(mag_raw: npt.ArrayLike, up: npt.ArrayLike, field_ut: float,
-                        vertical_ut: float, min_samples: int = 12) -> MagCalibration:
-    """Hard iron for a sensor whose directions fill no more than a ring (the pelvis turning
-    about the vertical, a thigh): with the earth's field known from the other sensors — its
-    strength ``field_ut`` and its component along up, ``vertical_ut`` — and each sample's up
-    direction in the sensor's axes (``up``, (T, 3), from the filter's inclination), the ring
-    fixes the offset in its plane and the vertical component fixes it along the ring's axis,
-    which a sphere fit to a ring leaves open. Least squares on ``|m − h| = field_ut`` and
-    ``up·(m − h) = vertical_ut``, the first linearised about the previous estimate (a few
-    rounds). The soft iron stays the identity; ``coverage`` is the ring's: 1 for directions all
-    round the up axis, 0 for one direction."""
+                        vertical_ut: float, min_samples: int = 12, *,
+                        weights: npt.ArrayLike | None = None, soft_sigma: float = 0.0,
+                        noise_ut: float = 0.3, vertical_noise_ut: float = 1.0) -> MagCalibration:
+    """Hard iron (and, with ``soft_sigma`` > 0, soft iron) for a sensor whose directions need
+    not cover the sphere (the pelvis turning about the vertical, a thigh): with the earth's
+    field known from the other sensors — its strength ``field_ut`` and its component along up,
+    ``vertical_ut`` — and each sample's up direction in the sensor's axes (``up``, (T, 3), from
+    the filter's inclination), a ring of directions fixes the offset in its plane and the
+    vertical component fixes it along the ring's axis, which a sphere fit to a ring leaves open.
+
+    Least squares on ``|m − h| = field_ut`` and ``up·(m − h) = vertical_ut``, the first
+    linearised about the previous estimate (a few rounds), each sample weighted by ``weights``
+    (default: all alike; giving each direction cell one sample's worth, however many it holds,
+    makes their sum the cells', and it is against that many samples that the prior below is
+    weighed). With ``soft_sigma`` > 0 the soft iron S (symmetric) is fitted too, by
+    Gauss–Newton on ``|S(m − h)| = field_ut`` (noise ``noise_ut``) and ``up·S(m − h) =
+    vertical_ut`` (noise ``vertical_noise_ut``: a degree of tilt is 0.8 µT of it), each entry
+    of S − I held to zero by a prior of σ ``soft_sigma``: the directions swept fix the soft
+    iron's part along them — for a ring, the part a heading is made of — and leave the rest to
+    the prior, where a free ellipsoid fit to a ring has no answer. ``coverage`` is the ring's:
+    1 for directions all round the up axis, 0 for one direction."""
     m = np.asarray(mag_raw, np.float64)
     u = np.asarray(up, np.float64)
     if u.shape != m.shape:
         raise CalibrationError(f"up directions {u.shape} must match the samples {m.shape}")
-    ok = np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(u), axis=1)
+    w = np.ones(len(m)) if weights is None else np.asarray(weights, np.float64)
+    if w.shape != (len(m),) or not np.all(w >= 0):
+        raise CalibrationError(f"weights {w.shape} must be one per sample, none negative")
+    ok = np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(u), axis=1) & (w > 0)
+    w = w[ok]
     m = _mag_samples(m[ok], min_samples)
     u = u[ok] / np.linalg.norm(u[ok], axis=1, keepdims=True)
     if not (field_ut > 0 and abs(vertical_ut) < field_ut):
         raise CalibrationError(f"a field of {field_ut} µT cannot have {vertical_ut} µT along up")
-    a = np.vstack([m / field_ut, u])
+    sw = np.sqrt(np.concatenate([w, w]))
+    a = np.vstack([m / field_ut, u]) * sw[:, None]
     sv = np.linalg.svd(a, compute_uv=False)
     if sv[-1] < 1e-3 * sv[0]:
         raise CalibrationError("the sweep is degenerate: turn the sensor round the vertical")
@@ -210,22 +226,60 @@ def fit_hard_iron_aided(mag_raw: npt.ArrayLike, up: npt.ArrayLike, field_ut: flo
     for _ in range(20):
         rhs = np.concatenate([(np.sum(m * m, axis=1) - field_ut ** 2 + hard @ hard) /
                               (2 * field_ut), np.sum(u * m, axis=1) - vertical_ut])
-        new, *_ = np.linalg.lstsq(a, rhs, rcond=None)
+        new, *_ = np.linalg.lstsq(a, rhs * sw, rcond=None)
         done = float(np.linalg.norm(new - hard)) < 1e-6
         hard = new
         if done:
             break
-    v = m - hard
-    norms = np.linalg.norm(v, axis=1)
-    residual = float(np.sqrt(np.mean((norms / field_ut - 1.0) ** 2)) * 100)
     # the ring: the horizontal directions' spread about the mean up (2 × the smaller
-    # eigenvalue of their 2-D covariance; 1 for a full circle)
+    # eigenvalue of their 2-D covariance; 1 for a full circle), about the hard iron alone
+    v = m - hard
     mean_up = u.mean(axis=0)
     mean_up /= np.linalg.norm(mean_up)
     flat = v - np.outer(v @ mean_up, mean_up)
     flat /= np.maximum(np.linalg.norm(flat, axis=1, keepdims=True), 1e-12)
-    ring = float(np.clip(2 * np.sort(np.linalg.eigvalsh(flat.T @ flat / len(flat)))[1], 0, 1))
-    return MagCalibration(hard, np.eye(3), float(field_ut), residual, ring)
+    spread = (flat * w[:, None]).T @ flat / w.sum()
+    ring = float(np.clip(2 * np.sort(np.linalg.eigvalsh(spread))[1], 0, 1))
+    soft = np.eye(3)
+    if soft_sigma > 0:
+        hard, soft = _soft_iron_aided(m, u, w, field_ut, vertical_ut, hard, soft_sigma,
+                                      noise_ut, vertical_noise_ut)
+    norms = np.linalg.norm((m - hard) @ soft.T, axis=1)
+    residual = float(np.sqrt(np.average((norms / field_ut - 1.0) ** 2, weights=w)) * 100)
+    return MagCalibration(hard, soft, float(field_ut), residual, ring)
+
+
+#: the symmetric 3×3 matrices' basis: the six entries a soft iron has
+_SYM = np.zeros((6, 3, 3))
+for _k, (_a, _b) in enumerate([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]):
+    _SYM[_k, _a, _b] = _SYM[_k, _b, _a] = 1.0
+
+
+def _soft_iron_aided(m: Array, u: Array, w: Array, field_ut: float, vertical_ut: float,
+                     hard: Array, sigma: float, noise_ut: float,
+                     vertical_noise_ut: float) -> tuple[Array, Array]:
+    """Hard iron h and soft iron S = I + Σ sₖ Eₖ (Eₖ the symmetric basis) for raw samples
+    ``m`` (T, 3) with unit up directions ``u`` and weights ``w``: Gauss–Newton on
+    |S(m − h)| = field and u·S(m − h) = vertical with a prior sₖ ~ N(0, σ²) (h free), started
+    from the hard iron alone."""
+    x = np.concatenate([hard, np.zeros(6)])
+    prior = np.concatenate([np.zeros(3), np.full(6, 1.0 / sigma**2)])
+    scale = np.sqrt(np.concatenate([w / noise_ut**2, w / vertical_noise_ut**2]))
+    for _ in range(20):
+        s = np.eye(3) + np.einsum("k,kij->ij", x[3:], _SYM)
+        v = m - x[:3]
+        y = v @ s.T
+        ny = np.linalg.norm(y, axis=1)
+        yh = y / ny[:, None]
+        dy = np.einsum("kij,tj->tki", _SYM, v)  # ∂y/∂sₖ, (T, 6, 3)
+        jac = np.vstack([np.hstack([-yh @ s, np.einsum("ti,tki->tk", yh, dy)]),
+                         np.hstack([-u @ s, np.einsum("ti,tki->tk", u, dy)])]) * scale[:, None]
+        r = np.concatenate([ny - field_ut, np.sum(u * y, axis=1) - vertical_ut]) * scale
+        step = np.linalg.solve(jac.T @ jac + np.diag(prior), -(jac.T @ r + prior * x))
+        x = x + step
+        if float(np.linalg.norm(step)) < 1e-9 * max(1.0, float(np.linalg.norm(x))):
+            break
+    return x[:3], np.eye(3) + np.einsum("k,kij->ij", x[3:], _SYM)
 
 
 # -- sensor to segment -------------------------------------------------------------------------

@@ -234,6 +234,15 @@ class Pipeline:
         self.frame_tap: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8],
                                    Array]] | None = None
         self.calibration_log: list[tuple[int, str, float, bool]] = []
+        #: a list to collect, per RAW frame fused, the raw samples the sensor calibrations work
+        #: on: (the (17, 3) raw field in µT, the (17, 3) raw rate less the filter's bias in raw
+        #: units, the (17,) sensors whose samples are usable); None (the default): nothing
+        self.sample_tap: list[tuple[Array, Array, npt.NDArray[np.bool_]]] | None = None
+        #: calibrate magnetometers and gyroscopes from the stream (the default); False keeps
+        #: the calibrations loaded before the first frame (an offline pass that fitted them on
+        #: the whole take, host/reprocess.py)
+        self.calibrate_online = True
+        self._accepted: list[int] = []  #: magnetometer calibrations accepted at this frame
         #: with ``frame_tap``: each sensor mount turned by a magnetometer calibrated after the
         #: body calibration it belongs to, (index in ``frame_tap`` from which it holds, sensor,
         #: the field at that calibration's pose, corrected by the new magnetometer calibration,
@@ -578,7 +587,7 @@ class Pipeline:
         lin = self.linear_acc
         if lin is not None and self._frame_no <= len(lin):  # an offline pass's own knowledge
             acc = acc - lin[self._frame_no - 1]
-        if self._frame_no % self._mag_every == 0:
+        if self.calibrate_online and self._frame_no % self._mag_every == 0:
             st = self.ekf.state  # up in each sensor's axes, by the filter's inclination
             up = rotate_inverse(st.q, _UP)
             up[~st.initialised | st.reacquire] = np.nan
@@ -596,9 +605,30 @@ class Pipeline:
         # the gyroscope: its samples kept with the filter's bias taken off (in raw units), for
         # the fit that follows each magnetometer calibration
         gc = self.gyrocal
-        gc.feed(mag, gyr - np.einsum("nij,nj->ni", gc.inverse, self.ekf.state.bias),
-                present & ~saturated, gap)
-        accepted = self.magcal.update()
+        rate_raw = gyr - np.einsum("nij,nj->ni", gc.inverse, self.ekf.state.bias)
+        if self.sample_tap is not None:
+            self.sample_tap.append((mag.copy(), rate_raw, present & ~saturated))
+        if self.calibrate_online:
+            self._calibrate(mag, rate_raw, present & ~saturated, gap, t_us)
+        mag = self.magcal.apply(mag)
+        gyr = gc.apply(gyr)
+        if gap:
+            self._forget_root()
+        elif self._pelvis_acc is not None:  # the pelvis's acceleration, in each sensor's axes
+            es = self.ekf.state
+            pelvis = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
+            acc = np.where((es.initialised & present)[:, None], acc - pelvis, acc)
+        if self.filter_tap is not None:
+            self.filter_tap.append((t_us, gyr, mag, self._accepted, acc))
+        return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
+
+    def _calibrate(self, mag: Array, rate_raw: Array, usable: npt.NDArray[np.bool_], gap: bool,
+                   t_us: int) -> None:
+        """This frame's raw samples into the magnetometer and gyroscope calibrations, and
+        whatever they accept from them taken into use."""
+        gc = self.gyrocal
+        gc.feed(mag, rate_raw, usable, gap)
+        accepted = self._accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
             self.mag_accepted.extend(accepted)
@@ -613,15 +643,4 @@ class Pipeline:
             for sensor in np.flatnonzero(self.magcal.calibrated).tolist():
                 if self._refit_gyro(sensor, update=True):
                     self.gyro_accepted.append(sensor)
-        mag = self.magcal.apply(mag)
-        gyr = gc.apply(gyr)
-        if gap:
-            self._forget_root()
-        elif self._pelvis_acc is not None:  # the pelvis's acceleration, in each sensor's axes
-            es = self.ekf.state
-            pelvis = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
-            acc = np.where((es.initialised & present)[:, None], acc - pelvis, acc)
-        if self.filter_tap is not None:
-            self.filter_tap.append((t_us, gyr, mag, accepted, acc))
-        return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 

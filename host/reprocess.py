@@ -4,23 +4,28 @@ take after recording.
 
 1. The capture is replayed through the daemon's own reader, pipeline and calibration logic
    (:func:`~.replay.replay`), with the filter recording every step (:class:`EkfRecord`) and the
-   pipeline noting every fused frame and every body calibration.
+   pipeline noting every fused frame, every body calibration and every raw sample.
 2. :func:`~suitlink.fusion.smoother.rts_smooth` runs backwards over the filter's steps: each
    sensor's orientation from all the samples, before and after.
-3. The body calibrations are taken again, at the same samples, in the same poses and facings,
-   from the smoothed orientations (a calibration is only as good as the orientation it was
-   taken from), their mounts turned where the live pipeline turned them (a magnetometer
-   calibrated after the pose: :attr:`~.pipeline.Pipeline.heading_log`), and the take is
-   rebuilt: segments, local rotations, the root by the feet.
-4. A second pass: the skeleton so rebuilt says where each sensor was at every sample, hence
-   its linear acceleration (:func:`~suitlink.fusion.translation.sensor_accelerations`: the
-   sensor half way down its bone, the root by the feet); the capture is replayed again with
-   that taken off every accelerometer sample and a filter that, its accelerometer now nearly
-   gravity alone, averages it over 1 s and no longer de-weights it in a swing
-   (:data:`~.pipeline.OFFLINE_EKF_PARAMS`), then smoothed and rebuilt as above. A causal
-   filter cannot do this: the linear acceleration it would need comes from the very poses it
-   is making, and a swing's is known only once it is over.
-5. The calibrated poses are written as BVH (``.bvh``, at the device's sample rate) or as a
+3. Every magnetometer and gyroscope is calibrated again on the whole take
+   (:func:`sensor_calibrations`), with the tilt the smoothed orientations give every sample;
+   the capture is replayed and smoothed again with those calibrations from the first sample
+   on (``recalibrate=False`` keeps the live run's instead).
+4. The body calibrations are taken again, at the first pass's samples, in the same poses and
+   facings, from the smoothed orientations (a calibration is only as good as the orientation
+   it was taken from; with the live calibrations, their mounts turned where the live pipeline
+   turned them: :attr:`~.pipeline.Pipeline.heading_log`), and the take is rebuilt: segments,
+   local rotations, the root by the feet.
+5. With ``skeleton_pass``: the skeleton so rebuilt says where each sensor was at every
+   sample, hence its linear acceleration (:func:`~suitlink.fusion.translation.
+   sensor_accelerations`: the sensor half way down its bone, the root by the feet); the
+   capture is replayed again with that taken off every accelerometer sample and a filter that,
+   its accelerometer now nearly gravity alone, averages it over 1 s and no longer de-weights
+   it in a swing (:data:`~.pipeline.OFFLINE_EKF_PARAMS`), then smoothed and rebuilt as above.
+   A causal filter cannot do this: the linear acceleration it would need comes from the very
+   poses it is making. It helps a take whose magnetometers were never calibrated; after a
+   routine and step 3 it does not, so it is off by default.
+6. The calibrated poses are written as BVH (``.bvh``, at the device's sample rate) or as a
    pose take file (``.npz``, :mod:`suitlink.formats.take`).
 
 Raw mode only (a capture of ORIENTATION_FRAMEs has no samples to smooth).
@@ -34,9 +39,16 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from ..fusion.calibration import SensorToSegment
+from ..fusion.calibration import (
+    CalibrationError,
+    MagCalibration,
+    SensorToSegment,
+    fit_hard_iron_aided,
+)
 from ..fusion.ekf import EkfParams
-from ..fusion.quaternion import conj, mul, rotate
+from ..fusion.gyrocal import fit_gyro
+from ..fusion.magcal import CELLS, cell_of
+from ..fusion.quaternion import conj, mul, rotate, rotate_inverse
 from ..fusion.skeleton import BodyModel, local_rotations, segments_from_sensors
 from ..fusion.smoother import EkfRecord, rts_smooth
 from ..fusion.translation import root_trajectory, sensor_accelerations
@@ -52,7 +64,8 @@ from .pipeline import (
 from .poses import PoseTake
 from .replay import replay
 
-__all__ = ["ReprocessError", "ReprocessReport", "reprocess"]
+__all__ = ["ReprocessError", "ReprocessReport", "SensorCalibrations", "reprocess",
+           "sensor_calibrations"]
 
 Array = npt.NDArray[np.float64]
 
@@ -67,6 +80,28 @@ class ReprocessReport:
     poses: int  #: calibrated poses written
     calibrations: int  #: body calibrations taken again on the smoothed orientations
     rate_hz: int | None
+    #: the sensors' calibrations fitted on the whole take (None: ``recalibrate=False``)
+    sensors: SensorCalibrations | None = None
+
+
+#: the whole take's magnetometer fit: σ of each soft-iron entry about the identity, and of the
+#: field along up (the smoothed tilt's error in it)
+OFFLINE_SOFT_SIGMA = 0.01
+OFFLINE_VERTICAL_NOISE_UT = 1.0
+
+
+@dataclass(frozen=True)
+class SensorCalibrations:
+    """Every sensor's magnetometer and gyroscope calibration, fitted on the whole take."""
+
+    mag: list[MagCalibration | None]  #: None: the sensor's field is left as it is
+    gyro: Array  #: (17, 3, 3) ω = gyro @ (ω_raw − bias)
+    #: the sensors whose fit on the whole take failed, and why (they keep the live calibration,
+    #: or, for a gyroscope, the identity)
+    kept: dict[str, str]
+
+
+_Fixed = tuple[SensorCalibrations, list[tuple[int, str, float, bool]]]
 
 
 @dataclass
@@ -74,6 +109,9 @@ class _Pass:
     """One replay of the capture with its filter recorded, smoothed and rebuilt."""
 
     frames: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8], Array]]
+    cal_log: list[tuple[int, str, float, bool]]
+    samples: list[tuple[Array, Array, npt.NDArray[np.bool_]]]  #: the pipeline's sample tap
+    live_mag: list[MagCalibration | None]  #: the magnetometer calibrations at the end
     calibrations: int
     yaws: Array  #: (T, 4) the output frame's yaw at each frame
     q23: Array  #: (T, 23, 4) the segments, by the output frame
@@ -84,7 +122,10 @@ class _Pass:
 
 
 def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
-                   linear_acc: Array | None = None) -> _Pass:
+                   linear_acc: Array | None = None, fixed: _Fixed | None = None) -> _Pass:
+    """The capture replayed with ``params``; with ``fixed``, with those calibrations from the
+    first sample on (none learnt from the stream) and its body calibrations taken at the
+    given frames (the first pass's: the same poses)."""
     holder: list[Daemon] = []
 
     def prepare(daemon: Daemon) -> None:
@@ -92,7 +133,16 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
         pipe.set_filter_params(params)
         pipe.ekf.record = EkfRecord()
         pipe.frame_tap = []
+        pipe.sample_tap = []
         pipe.linear_acc = linear_acc
+        if fixed is not None:
+            cals = fixed[0]
+            pipe.calibrate_online = False
+            for i, cal in enumerate(cals.mag):
+                if cal is not None:
+                    pipe.magcal.load(i, cal)
+            pipe.gyrocal.matrix[:] = cals.gyro
+            pipe.gyrocal.inverse[:] = np.linalg.inv(cals.gyro)
         if linear_acc is not None:  # the whole skeleton's acceleration, the pelvis's included
             pipe.pelvis_aiding = False
         holder.append(daemon)
@@ -100,6 +150,9 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
     report = replay(capture, height_m=model.height_m, prepare=prepare)
     pipe = holder[0].pipeline
     frames, cal_log = pipe.frame_tap or [], pipe.calibration_log
+    heading_log = pipe.heading_log
+    if fixed is not None:  # the first pass's poses; the field calibrated there already
+        cal_log, heading_log = fixed[1], []
     record = pipe.ekf.record
     if not frames:
         raise ReprocessError(f"{capture}: no raw frames to smooth (a capture of the router's "
@@ -127,25 +180,34 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
         # after this pose), from the smoothed orientations at the pose
         sensors = np.concatenate([
             stretch.apply(q_s[a:b]) for a, b, stretch in
-            reheaded_stretches(s2s, q_s[k0], k0, k1, pipe.heading_log)])
+            reheaded_stretches(s2s, q_s[k0], k0, k1, heading_log)])
         q23[k0:k1] = segments_from_sensors(mul(yaws[k0:k1, None, :], sensors))
         root[k0:k1] = root_trajectory(q23[k0:k1], model,
                                       start_xy=xy if refresh else (0.0, 0.0))
         calibrated[k0:k1] = True
         xy = root[k1 - 1, :2]
-    return _Pass(frames, len(cal_log), yaws, q23, root, q_s, calibrated, rate)
+    return _Pass(frames, list(cal_log), pipe.sample_tap or [],
+                 [st.calibration for st in pipe.magcal.state], len(cal_log), yaws, q23, root,
+                 q_s, calibrated, rate)
 
 
 def reprocess(capture: Path, out: Path, height_m: float = 1.75,
-              bvh_names: str = "xsens", skeleton_pass: bool = True) -> ReprocessReport:
-    """Reprocess ``capture`` into ``out`` (.bvh or .npz); ``skeleton_pass=False`` stops after
-    the first pass. Raises :class:`ReprocessError`, or
-    :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
+              bvh_names: str = "xsens", recalibrate: bool = True,
+              skeleton_pass: bool = False) -> ReprocessReport:
+    """Reprocess ``capture`` into ``out`` (.bvh or .npz); ``recalibrate=False`` keeps the
+    sensor calibrations the live run learnt, ``skeleton_pass=True`` adds the skeleton's pass.
+    Raises :class:`ReprocessError`, or :class:`~suitlink.formats.capture.CaptureError` for a
+    file that is no capture."""
     if out.suffix not in (".bvh", ".npz"):
         raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
     model = BodyModel.from_height(height_m)
-    first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS)
-    take = first if not skeleton_pass else _skeleton_pass(capture, model, first)
+    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS)
+    fixed = None
+    if recalibrate:
+        fixed = (sensor_calibrations(first), first.cal_log)
+        take = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, fixed=fixed)
+    if skeleton_pass:
+        take = _skeleton_pass(capture, model, take, fixed)
     rate = take.rate_hz
     local = local_rotations(take.q23)
     sink = BvhRecorder(out, model, float(rate or 100), bvh_names) if out.suffix == ".bvh" \
@@ -160,10 +222,69 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
             poses += 1
     finally:
         sink.close()
-    return ReprocessReport(len(take.frames), poses, take.calibrations, rate)
+    return ReprocessReport(len(take.frames), poses, take.calibrations, rate,
+                           None if fixed is None else fixed[0])
 
 
-def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass) -> _Pass:
+def sensor_calibrations(first: _Pass) -> SensorCalibrations:
+    """Every sensor's magnetometer, then gyroscope, fitted on the whole take, with the tilt
+    the smoothed pass gives every sample (the live run fitted them on the routine's cells
+    alone, with the causal filter's tilt).
+
+    The field: soft and hard iron by :func:`~suitlink.fusion.calibration.fit_hard_iron_aided`
+    on every usable sample (each direction cell weighing one sample, however many it holds),
+    the field's strength and its part along up the medians over the sensors the live run
+    calibrated; a sensor whose fit fails keeps its live calibration. The gyroscope:
+    :func:`~suitlink.fusion.gyrocal.fit_gyro` on every sample with that field."""
+    mag_raw = np.array([m for m, _, _ in first.samples])  # (T, 17, 3)
+    rate_raw = np.array([r for _, r, _ in first.samples])
+    usable = np.array([u for _, _, u in first.samples]) & np.isfinite(mag_raw).all(axis=2) & \
+        np.isfinite(rate_raw).all(axis=2)
+    up = rotate_inverse(first.q_sensors, np.broadcast_to([0.0, 0.0, 1.0],
+                                                         (*first.q_sensors.shape[:-1], 3)))
+    live = first.live_mag
+    known = [(i, c) for i, c in enumerate(live) if c is not None and usable[:, i].any()]
+    n = mag_raw.shape[1]
+    gyro = np.tile(np.eye(3), (n, 1, 1))
+    if not known:  # nothing says what the field is: the live run's (none) stands
+        return SensorCalibrations(list(live), gyro,
+                                  {"all": "no magnetometer was calibrated in the live run"})
+    strength = float(np.median([c.field_ut for _, c in known]))
+    vertical = float(np.median([np.median(np.sum(c.apply(mag_raw[usable[:, i], i]) *
+                                                 up[usable[:, i], i], axis=1))
+                                for i, c in known]))
+    mags: list[MagCalibration | None] = list(live)
+    kept: dict[str, str] = {}
+    dt_s = 1.0 / float(first.rate_hz or 100)
+    for i in range(n):
+        ok = usable[:, i]
+        m, u = mag_raw[ok, i], up[ok, i]
+        was = live[i]
+        if not len(m):
+            kept[f"magnetometer {i}"] = "no usable sample"
+            continue
+        centre = was.hard_iron_ut if was is not None else np.median(m, axis=0)
+        cells = cell_of((m - centre) / np.maximum(
+            np.linalg.norm(m - centre, axis=1, keepdims=True), 1e-9))
+        weights = 1.0 / np.bincount(cells, minlength=CELLS)[cells]
+        try:
+            mags[i] = fit_hard_iron_aided(
+                m, u, strength, vertical, weights=weights, soft_sigma=OFFLINE_SOFT_SIGMA,
+                vertical_noise_ut=OFFLINE_VERTICAL_NOISE_UT)
+        except CalibrationError as e:  # the live calibration stands
+            kept[f"magnetometer {i}"] = str(e)
+        cal = mags[i]
+        if cal is not None:
+            try:
+                gyro[i] = fit_gyro(cal.apply(mag_raw[:, i]), rate_raw[:, i], dt_s,
+                                   usable=ok).matrix
+            except CalibrationError as e:  # turned too little: the identity
+                kept[f"gyroscope {i}"] = str(e)
+    return SensorCalibrations(mags, gyro, kept)
+
+
+def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass,
+                   fixed: _Fixed | None = None) -> _Pass:
     """The capture again, each accelerometer sample less the linear acceleration the first
     pass's skeleton gives that sensor, through a filter that then trusts it more."""
     # what the first pass's skeleton says each sensor's linear acceleration was (in the output
@@ -173,4 +294,4 @@ def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass) -> _Pass:
     lin = sensor_accelerations(q_earth, root_earth, first.q_sensors, model,
                                float(first.rate_hz or 100))
     lin[~first.calibrated] = 0.0  # no skeleton before the first calibration
-    return _smoothed_pass(capture, model, OFFLINE_EKF_PARAMS, lin)
+    return _smoothed_pass(capture, model, OFFLINE_EKF_PARAMS, lin, fixed)

@@ -196,3 +196,47 @@ def test_the_field_aided_hard_iron_fit_refuses_what_cannot_fix_it() -> None:
         cal.fit_hard_iron_aided(one_way, up[:5], 49.0, float(field[2]))
     with pytest.raises(cal.CalibrationError, match="along up"):
         cal.fit_hard_iron_aided(one_way, up, 49.0, -60.0)
+
+
+def test_the_aided_fit_takes_a_rings_soft_iron_too() -> None:
+    """A sensor turned round the vertical (at most 8° of tilt) with 1 % of soft iron in its
+    plane and the up the filter would give it (0.5° off): the hard-iron-only fit leaves the
+    field's heading wandering with the turn, the fit with soft iron (held to the identity by
+    its prior where the ring says nothing) takes most of that out."""
+    rng = np.random.default_rng(11)
+    n = 1500
+    yaw = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi, (n, 1)))
+    tilt = Rotation.from_rotvec(np.column_stack([rng.uniform(-0.14, 0.14, (n, 2)), np.zeros(n)]))
+    rot = (yaw * tilt).as_matrix()  # sensor → earth
+    field = np.einsum("tji,j->ti", rot, EARTH_FIELD_UT)  # in the sensor's axes
+    distortion = np.array([[1.012, 0.006, 0.0], [0.006, 0.991, 0.0], [0.0, 0.0, 1.0]])
+    hard = np.array([3.0, -2.0, 1.5])
+    clean = field @ distortion.T + hard
+    raw = clean + rng.normal(0, 0.3, (n, 3))
+    up_err = Rotation.from_rotvec(rng.normal(0, np.radians(0.5) / np.sqrt(2), (n, 3)))
+    up = up_err.apply(rot[:, 2, :])  # Rᵀ ẑ, a little off
+    strength = float(np.linalg.norm(EARTH_FIELD_UT))
+
+    def heading_wander(c: cal.MagCalibration) -> float:
+        """How far the heading the calibrated field gives wanders as the sensor turns (the
+        noise-free field: the calibration's own error)."""
+        m_e = np.einsum("tij,tj->ti", rot, c.apply(clean))
+        psi = np.degrees(np.arctan2(m_e[:, 0], m_e[:, 1]))
+        return float(np.std(psi))
+
+    hard_only = cal.fit_hard_iron_aided(raw, up, strength, float(EARTH_FIELD_UT[2]))
+    # weighed as the online cells would be: 100 cells' worth of samples against the prior
+    soft = cal.fit_hard_iron_aided(raw, up, strength, float(EARTH_FIELD_UT[2]),
+                                   weights=np.full(n, 100 / n), soft_sigma=0.01)
+    np.testing.assert_array_equal(hard_only.soft_iron, np.eye(3))
+    assert heading_wander(hard_only) > 0.4
+    assert heading_wander(soft) < 0.35 * heading_wander(hard_only), heading_wander(soft)
+    assert soft.residual_pct < hard_only.residual_pct
+    # what the turn shows, and a heading is made of: the distortion's anisotropy in the ring's
+    # plane (its overall scale there is the field strength's), a third of it left at most
+    left = soft.soft_iron @ distortion
+    assert abs(left[0, 0] - left[1, 1]) < abs(distortion[0, 0] - distortion[1, 1]) / 3
+    assert abs(left[0, 1]) < abs(distortion[0, 1]) / 3
+    with pytest.raises(cal.CalibrationError, match="one per sample"):
+        cal.fit_hard_iron_aided(raw, up, strength, float(EARTH_FIELD_UT[2]),
+                                weights=np.ones(5))

@@ -1,6 +1,6 @@
-"""Offline reprocessing: a raw capture smoothed over the whole take beats the causal filter on
-the same samples, scored against the emulator's truth; the command writes BVH and take files
-and refuses what it cannot use."""
+"""Offline reprocessing: a raw capture, its sensors calibrated again on the whole take and
+smoothed over it, beats the causal filter on the same samples, scored against the emulator's
+truth; the command writes BVH and take files and refuses what it cannot use."""
 
 from __future__ import annotations
 
@@ -19,28 +19,46 @@ from suitlink.formats.take import load_take
 from suitlink.fusion.quaternion import angle_between
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
-from suitlink.host.reprocess import ReprocessError, reprocess
+from suitlink.host.reprocess import ReprocessError, ReprocessReport, reprocess
 from support.hosting import run_simulated
 
 pytestmark = pytest.mark.xdist_group("reprocess")
 RATE = 50
 
 
-@pytest.fixture(scope="module")
-def take(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
-    d = tmp_path_factory.mktemp("reprocess")
-    router = Router(lambda r: build_script("npose:2.5,walk:4,arms:4,npose:1", r),
-                    RouterConfig(rate_hz=RATE, seed=7, record_truth=True))
+def _record(d: Path, script: str, seed: int, seconds: float) -> dict[str, np.ndarray]:
+    """The daemon on the emulated suit playing ``script``, its capture and live poses written
+    to ``d`` (take.slcap, live.npz); returns the emulator's truth."""
+    router = Router(lambda r: build_script(script, r),
+                    RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
     cable, clock = SimulatedCable(router), [0.0]
     daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, capture=d / "take.slcap",
                                  poses=d / "live.npz"),
                     clock=lambda: clock[0], link_factory=cable.factory)
-    run_simulated(daemon, cable, clock, 11.5)
+    run_simulated(daemon, cable, clock, seconds)
     daemon.close()
-    report = reprocess(d / "take.slcap", d / "smooth.npz")
-    reprocess(d / "take.slcap", d / "first.npz", skeleton_pass=False)
-    return {"dir": d, "truth": {k: np.asarray(v) for k, v in router.truth.items()},
-            "report": report}
+    return {k: np.asarray(v) for k, v in router.truth.items()}
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """A short take with no magnetometer routine, reprocessed on the live calibrations."""
+    d = tmp_path_factory.mktemp("reprocess")
+    truth = _record(d, "npose:2.5,walk:4,arms:4,npose:1", 7, 11.5)
+    reprocess(d / "take.slcap", d / "first.npz", recalibrate=False)
+    reprocess(d / "take.slcap", d / "skeleton.npz", recalibrate=False, skeleton_pass=True)
+    return {"dir": d, "truth": truth}
+
+
+@pytest.fixture(scope="module")
+def routine(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """A take after a (short) magnetometer routine: the live run calibrates the field from the
+    routine's cells; reprocess fits it again on the whole take."""
+    d = tmp_path_factory.mktemp("routine")
+    truth = _record(d, "npose:2,magcal:14,npose:2,walk:4,arms:3", 3, 25.5)
+    kept = reprocess(d / "take.slcap", d / "kept.npz", recalibrate=False)
+    refit = reprocess(d / "take.slcap", d / "refit.npz")
+    return {"dir": d, "truth": truth, "kept": kept, "refit": refit}
 
 
 def _errors(take_file: Path, truth: dict[str, np.ndarray]) -> np.ndarray:
@@ -52,15 +70,13 @@ def _errors(take_file: Path, truth: dict[str, np.ndarray]) -> np.ndarray:
     return np.degrees(angle_between(q_est, q_true))[:, list(SENSOR_SEGMENTS)]
 
 
-def test_the_smoothed_take_beats_the_causal_filter(take: dict[str, object]) -> None:
-    d, truth = take["dir"], take["truth"]
+def test_the_smoothed_take_beats_the_causal_filter(routine: dict[str, object]) -> None:
+    """After the routine: the live poses against reprocess's (its default: the sensors
+    calibrated again on the whole take, then smoothed)."""
+    d, truth = routine["dir"], routine["truth"]
     assert isinstance(d, Path) and isinstance(truth, dict)
-    live, smooth = _errors(d / "live.npz", truth), _errors(d / "smooth.npz", truth)
-    assert len(smooth) >= 0.9 * len(live) > 350  # the same take, calibrated from the same sample
-    rms_live, rms_smooth = (float(np.sqrt(np.mean(e ** 2))) for e in (live, smooth))
-    # most of either error here is the heading the uncalibrated magnetometers gave the calibration
-    # (no routine in so short a take), the same for both; what the smoother removes is the rest
-    assert rms_smooth < rms_live - 0.03, (rms_smooth, rms_live)
+    rms_live, rms_smooth = (_late_rms(d / name, truth) for name in ("live.npz", "refit.npz"))
+    assert rms_smooth < rms_live - 0.1, (rms_smooth, rms_live)
 
 
 def test_the_command_writes_bvh_and_refuses_what_it_cannot_use(
@@ -84,10 +100,40 @@ def test_the_command_writes_bvh_and_refuses_what_it_cannot_use(
 def test_the_skeletons_linear_acceleration_makes_the_second_pass_better(
         take: dict[str, object]) -> None:
     """The second pass, each accelerometer less the linear acceleration the first pass's
-    skeleton gives it, against the first pass alone (``skeleton_pass=False``)."""
+    skeleton gives it, against the first pass alone (both with the live calibrations)."""
     d, truth = take["dir"], take["truth"]
     assert isinstance(d, Path) and isinstance(truth, dict)
-    first, second = _errors(d / "first.npz", truth), _errors(d / "smooth.npz", truth)
+    first, second = _errors(d / "first.npz", truth), _errors(d / "skeleton.npz", truth)
     assert len(first) == len(second)
     rms_first, rms_second = (float(np.sqrt(np.mean(e ** 2))) for e in (first, second))
     assert rms_second < rms_first - 0.03, (rms_second, rms_first)
+
+
+def test_the_whole_takes_sensor_calibrations_beat_the_routines(
+        routine: dict[str, object]) -> None:
+    """Refitting every magnetometer and gyroscope on the whole take, with the smoothed tilt,
+    then replaying with them from the first sample, against the same smoother on the
+    calibrations the live run learnt from the routine: scored after the routine."""
+    d, truth, kept, refit = (routine[k] for k in ("dir", "truth", "kept", "refit"))
+    assert isinstance(d, Path) and isinstance(truth, dict)
+    assert isinstance(kept, ReprocessReport) and isinstance(refit, ReprocessReport)
+    assert kept.sensors is None
+    sensors = refit.sensors
+    assert sensors is not None and sum(c is not None for c in sensors.mag) >= 12, sensors.kept
+    assert sensors.gyro.shape == (17, 3, 3) and not np.allclose(sensors.gyro, np.eye(3))
+    rms_kept, rms_refit = (_late_rms(d / name, truth) for name in ("kept.npz", "refit.npz"))
+    assert rms_refit < rms_kept - 0.05, (rms_refit, rms_kept)
+
+
+def _late_rms(take_file: Path, truth: dict[str, np.ndarray]) -> float:
+    """RMS error over the sensed segments of a take file's poses after the routine and the
+    N-pose that follows it (19.5 s into the ``routine`` take)."""
+    tk = load_take(take_file)
+    after = int(truth["time_us"][0]) + 19_500_000
+    row = {int(s): i for i, s in enumerate(truth["seq"])}
+    keep = [k for k in np.flatnonzero(tk["calibrated"])
+            if int(tk["seq"][k]) in row and int(tk["time_us"][k]) > after]
+    assert len(keep) > 250, len(keep)
+    q_true = truth["q_segment"][[row[int(tk["seq"][k])] for k in keep]]
+    e = np.degrees(angle_between(tk["q_segment"][keep].astype(np.float64), q_true))
+    return float(np.sqrt(np.mean(e[:, list(SENSOR_SEGMENTS)] ** 2)))
