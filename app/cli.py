@@ -305,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--keep-calibration", action="store_true",
                     help="keep the sensor calibrations the live run learnt (no refit on the "
                     "whole take)")
+    rs.add_argument("--save-calibration", type=output_file, metavar="FILE",
+                    help="store the whole take's calibrations in this calibration file (for "
+                    "the capture's router: suitlink host --calibration FILE starts with them)")
     rs.add_argument("--skeleton-pass", action="store_true",
                     help="replay once more with each accelerometer less the linear "
                     "acceleration the smoothed skeleton gives its sensor")
@@ -414,7 +417,8 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         from .hosting import run_reprocess
 
         return run_reprocess(args.capture, args.output, args.height, args.bvh_names,
-                             not args.keep_calibration, args.skeleton_pass)
+                             not args.keep_calibration, args.skeleton_pass,
+                             args.save_calibration)
     if args.command == "studio":
         from .hosting import run_studio
 

@@ -338,12 +338,14 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
 
 
 def run_reprocess(capture: Path, out: Path, height_m: float, bvh_names: str,
-                  recalibrate: bool = True, skeleton_pass: bool = False) -> int:
+                  recalibrate: bool = True, skeleton_pass: bool = False,
+                  save_calibration: Path | None = None) -> int:
     from .formats.capture import CaptureError
     from .host.reprocess import ReprocessError, reprocess
 
     try:
-        r = reprocess(capture, out, height_m, bvh_names, recalibrate, skeleton_pass)
+        r = reprocess(capture, out, height_m, bvh_names, recalibrate, skeleton_pass,
+                      save_calibration)
     except (CaptureError, ReprocessError, OSError) as e:
         print(f"suitlink reprocess: {e}", file=sys.stderr)
         return 2

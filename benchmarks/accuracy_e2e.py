@@ -28,7 +28,7 @@ TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on ev
 or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
 are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
-    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--json FILE]
+    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take] [--json FILE]
 
 One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
@@ -218,11 +218,25 @@ def main() -> None:
     ap.add_argument("--seeds", type=lambda text: [int(x) for x in text.split(",")],
                     help="several suits, e.g. 1,11,21: each run as --seed would, then a summary "
                     "over all of them")
+    ap.add_argument("--second-take", action="store_true",
+                    help="each take again, the daemon started from the calibration file "
+                    "suitlink reprocess --save-calibration wrote of the first (a studio that "
+                    "calibrated yesterday): its causal figure beside the first's")
     args = ap.parse_args()
     seeds = args.seeds or [args.seed]
-    results = {seed: [run(source, name, seed + offset, height, phases)
-                      for source, name, height, phases, offset in motions()] for seed in seeds}
-    if len(seeds) > 1:
+    results: dict[int, list[dict[str, Any]]] = {}
+    for seed in seeds:
+        results[seed] = []
+        for source, name, height, phases, offset in motions():
+            cal = Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
+            r = run(source, name, seed + offset, height, phases,
+                    save_calibration=cal if args.second_take else None)
+            if args.second_take:
+                again = run(source, name, seed + offset, height, phases, calibration_file=cal)
+                r["second_take_within_range_rmse_deg"] = again["within_range_rmse_deg"]
+                shutil.rmtree(cal.parent)
+            results[seed].append(r)
+    if len(seeds) > 1 or args.second_take:
         summary(results)
     if args.json:
         args.json.write_text(json.dumps(results if len(seeds) > 1 else results[seeds[0]],
@@ -233,8 +247,9 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
     """Every suit-and-motion pair's within-range figures, and how many meet each target."""
     print("summary over suits (within the gyro's range, degrees): causal ours, VQF on the same "
           "samples, twin; offline reprocess, offline VQF")
+    second = any("second_take_within_range_rmse_deg" in r for rr in results.values() for r in rr)
     print(f"{'seed':>4}  {'motion':11s}{'ours':>7}{'VQF':>7}{'twin':>7}{'offline':>9}"
-          f"{'off VQF':>9}")
+          f"{'off VQF':>9}" + (f"{'2nd take':>10}" if second else ""))
     rows = []
     for seed, takes in results.items():
         for r in takes:
@@ -244,10 +259,12 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
             row = (r["within_range_rmse_deg"], r["vqf"]["within_range_rmse_deg"],
                    r["fixed_within_range_rmse_deg"],
                    r["offline"]["reprocess"]["within_range_rmse_deg"],
-                   r["offline"]["offline_vqf"]["within_range_rmse_deg"])
+                   r["offline"]["offline_vqf"]["within_range_rmse_deg"],
+                   r.get("second_take_within_range_rmse_deg", float("nan")))
             rows.append(row)
             print(f"{seed:>4}  {short:11s}" + "".join(f"{x:>7.2f}" for x in row[:3]) +
-                  "".join(f"{x:>9.2f}" for x in row[3:]))
+                  "".join(f"{x:>9.2f}" for x in row[3:5]) +
+                  (f"{row[5]:>10.2f}" if np.isfinite(row[5]) else ""))
     a = np.array(rows)
     n = len(a)
     print(f"causal ≤ 1°: {int((a[:, 0] <= 1.0).sum())} of {n} (mean {a[:, 0].mean():.2f}°, worst "
@@ -256,11 +273,18 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
     print(f"offline ≤ 0.7°: {int((a[:, 3] <= 0.7).sum())} of {n} (mean {a[:, 3].mean():.2f}°, "
           f"best {a[:, 3].min():.2f}°); below offline VQF: {int((a[:, 3] < a[:, 4]).sum())} of "
           f"{n}")
+    if second:
+        print(f"second take, from the first's saved calibrations: causal ≤ 1°: "
+              f"{int((a[:, 5] <= 1.0).sum())} of {n} (mean {a[:, 5].mean():.2f}°, worst "
+              f"{a[:, 5].max():.2f}°)")
 
 
 def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: float,
-        phases: tuple[Any, ...]) -> dict[str, Any]:
-    """One motion through the emulated suit and the daemon; prints its table, returns it."""
+        phases: tuple[Any, ...], calibration_file: Path | None = None,
+        save_calibration: Path | None = None) -> dict[str, Any]:
+    """One motion through the emulated suit and the daemon (starting from
+    ``calibration_file`` if given); prints its table, returns it; ``save_calibration``:
+    where reprocess stores the whole take's sensor calibrations."""
     router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
     duration = router.suit.clip.duration_s
     cable = SimulatedCable(router)
@@ -273,7 +297,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
 
     work = Path(tempfile.mkdtemp(prefix="suitlink-accuracy-"))
     capture = work / "take.slcap"  # for the offline figure: suitlink reprocess on it
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m, capture=capture),
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, height_m=height_m, capture=capture,
+                                 calibration_file=calibration_file),
                     clock=lambda: clock[0], link_factory=tapped)  # type: ignore[arg-type]
     daemon.pipeline.filter_tap = []  # the rates and field as its filter gets them
     daemon.pipeline.frame_tap = []  # for the mounts it turns (heading_log)
@@ -339,7 +364,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     # offline: suitlink reprocess on the capture the daemon wrote, and offline VQF on the
     # samples its filter got
     daemon.close()  # the capture complete
-    offline_cals = reprocess(capture, work / "offline.npz", height_m).sensors
+    offline_cals = reprocess(capture, work / "offline.npz", height_m,
+                             save_calibration=save_calibration).sensors
     tk = load_take(work / "offline.npz")
     row = {int(q): k for k, q in enumerate(tk["seq"]) if tk["calibrated"][k]}
     shutil.rmtree(work)

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from ..formats.calfile import CalibrationFileError, save_calibrations
 from ..fusion.calibration import (
     CalibrationError,
     MagCalibration,
@@ -49,7 +50,7 @@ from ..fusion.ekf import EkfParams
 from ..fusion.gyrocal import fit_gyro
 from ..fusion.magcal import CELLS, cell_of
 from ..fusion.quaternion import conj, mul, rotate, rotate_inverse
-from ..fusion.skeleton import BodyModel, local_rotations, segments_from_sensors
+from ..fusion.skeleton import SENSOR_NAMES, BodyModel, local_rotations, segments_from_sensors
 from ..fusion.smoother import EkfRecord, rts_smooth
 from ..fusion.translation import root_trajectory, sensor_accelerations
 from .bvh_recorder import BvhRecorder
@@ -96,6 +97,7 @@ class SensorCalibrations:
 
     mag: list[MagCalibration | None]  #: None: the sensor's field is left as it is
     gyro: Array  #: (17, 3, 3) ω = gyro @ (ω_raw − bias)
+    gyro_sigma: Array  #: (17,) each gyroscope fit's largest posterior σ (NaN: not fitted)
     #: the sensors whose fit on the whole take failed, and why (they keep the live calibration,
     #: or, for a gyroscope, the identity)
     kept: dict[str, str]
@@ -109,6 +111,7 @@ class _Pass:
     """One replay of the capture with its filter recorded, smoothed and rebuilt."""
 
     frames: list[tuple[int, int, npt.NDArray[np.bool_], npt.NDArray[np.uint8], Array]]
+    serial: int | None  #: the router's, from its DEVICE_INFO
     cal_log: list[tuple[int, str, float, bool]]
     samples: list[tuple[Array, Array, npt.NDArray[np.bool_]]]  #: the pipeline's sample tap
     live_mag: list[MagCalibration | None]  #: the magnetometer calibrations at the end
@@ -186,18 +189,25 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
                                       start_xy=xy if refresh else (0.0, 0.0))
         calibrated[k0:k1] = True
         xy = root[k1 - 1, :2]
-    return _Pass(frames, list(cal_log), pipe.sample_tap or [],
+    return _Pass(frames, None if pipe.info is None else pipe.info.serial, list(cal_log),
+                 pipe.sample_tap or [],
                  [st.calibration for st in pipe.magcal.state], len(cal_log), yaws, q23, root,
                  q_s, calibrated, rate)
 
 
 def reprocess(capture: Path, out: Path, height_m: float = 1.75,
               bvh_names: str = "xsens", recalibrate: bool = True,
-              skeleton_pass: bool = False) -> ReprocessReport:
+              skeleton_pass: bool = False, save_calibration: Path | None = None
+              ) -> ReprocessReport:
     """Reprocess ``capture`` into ``out`` (.bvh or .npz); ``recalibrate=False`` keeps the
-    sensor calibrations the live run learnt, ``skeleton_pass=True`` adds the skeleton's pass.
-    Raises :class:`ReprocessError`, or :class:`~suitlink.formats.capture.CaptureError` for a
-    file that is no capture."""
+    sensor calibrations the live run learnt, ``skeleton_pass=True`` adds the skeleton's pass,
+    ``save_calibration`` stores the whole take's calibrations in that calibration file (for the
+    capture's router, as ``suitlink host --calibration`` reads it: the next run starts with
+    them). Raises :class:`ReprocessError`, or :class:`~suitlink.formats.capture.CaptureError`
+    for a file that is no capture."""
+    if save_calibration is not None and not recalibrate:
+        raise ReprocessError("--save-calibration stores the whole take's calibrations: not "
+                             "with --keep-calibration")
     if out.suffix not in (".bvh", ".npz"):
         raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
     model = BodyModel.from_height(height_m)
@@ -205,6 +215,8 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
     fixed = None
     if recalibrate:
         fixed = (sensor_calibrations(first), first.cal_log)
+        if save_calibration is not None:
+            _save(save_calibration, first.serial, fixed[0])
         take = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, fixed=fixed)
     if skeleton_pass:
         take = _skeleton_pass(capture, model, take, fixed)
@@ -224,6 +236,19 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
         sink.close()
     return ReprocessReport(len(take.frames), poses, take.calibrations, rate,
                            None if fixed is None else fixed[0])
+
+
+def _save(path: Path, serial: int | None, cals: SensorCalibrations) -> None:
+    if serial is None:
+        raise ReprocessError(f"{path}: the capture names no router (no DEVICE_INFO): nothing "
+                             "to store the calibrations under")
+    mags = {i: c for i, c in enumerate(cals.mag) if c is not None}
+    gyro = {i: (cals.gyro[i], float(cals.gyro_sigma[i])) for i in mags
+            if np.isfinite(cals.gyro_sigma[i])}
+    try:
+        save_calibrations(path, serial, mags, SENSOR_NAMES, gyro)
+    except CalibrationFileError as e:
+        raise ReprocessError(str(e)) from None
 
 
 def sensor_calibrations(first: _Pass) -> SensorCalibrations:
@@ -246,8 +271,9 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
     known = [(i, c) for i, c in enumerate(live) if c is not None and usable[:, i].any()]
     n = mag_raw.shape[1]
     gyro = np.tile(np.eye(3), (n, 1, 1))
+    gyro_sigma = np.full(n, np.nan)
     if not known:  # nothing says what the field is: the live run's (none) stands
-        return SensorCalibrations(list(live), gyro,
+        return SensorCalibrations(list(live), gyro, gyro_sigma,
                                   {"all": "no magnetometer was calibrated in the live run"})
     strength = float(np.median([c.field_ut for _, c in known]))
     vertical = float(np.median([np.median(np.sum(c.apply(mag_raw[usable[:, i], i]) *
@@ -276,11 +302,11 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
         cal = mags[i]
         if cal is not None:
             try:
-                gyro[i] = fit_gyro(cal.apply(mag_raw[:, i]), rate_raw[:, i], dt_s,
-                                   usable=ok).matrix
+                g = fit_gyro(cal.apply(mag_raw[:, i]), rate_raw[:, i], dt_s, usable=ok)
+                gyro[i], gyro_sigma[i] = g.matrix, g.sigma_max
             except CalibrationError as e:  # turned too little: the identity
                 kept[f"gyroscope {i}"] = str(e)
-    return SensorCalibrations(mags, gyro, kept)
+    return SensorCalibrations(mags, gyro, gyro_sigma, kept)
 
 
 def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass,

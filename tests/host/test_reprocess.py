@@ -13,8 +13,9 @@ from bvh import Bvh
 
 from suitlink.cli import main
 from suitlink.emulator.motion import build_script
-from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
+from suitlink.formats.calfile import load_calibrations, load_gyro_calibrations
 from suitlink.formats.take import load_take
 from suitlink.fusion.quaternion import angle_between
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
@@ -57,7 +58,7 @@ def routine(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     d = tmp_path_factory.mktemp("routine")
     truth = _record(d, "npose:2,magcal:14,npose:2,walk:4,arms:3", 3, 25.5)
     kept = reprocess(d / "take.slcap", d / "kept.npz", recalibrate=False)
-    refit = reprocess(d / "take.slcap", d / "refit.npz")
+    refit = reprocess(d / "take.slcap", d / "refit.npz", save_calibration=d / "cal.json")
     return {"dir": d, "truth": truth, "kept": kept, "refit": refit}
 
 
@@ -137,3 +138,37 @@ def _late_rms(take_file: Path, truth: dict[str, np.ndarray]) -> float:
     q_true = truth["q_segment"][[row[int(tk["seq"][k])] for k in keep]]
     e = np.degrees(angle_between(tk["q_segment"][keep].astype(np.float64), q_true))
     return float(np.sqrt(np.mean(e[:, list(SENSOR_SEGMENTS)] ** 2)))
+
+
+def test_the_whole_takes_calibrations_are_saved_for_the_next_run(
+        routine: dict[str, object], tmp_path: Path) -> None:
+    """--save-calibration writes them to the calibration file under the capture's router, as
+    the daemon reads it; a daemon started with that file begins the next take with them."""
+    d, refit = routine["dir"], routine["refit"]
+    assert isinstance(d, Path) and isinstance(refit, ReprocessReport)
+    sensors = refit.sensors
+    assert sensors is not None
+    serial = default_device_info(RATE).serial
+    mags, gyros = load_calibrations(d / "cal.json", serial), \
+        load_gyro_calibrations(d / "cal.json", serial)
+    want = {i for i, c in enumerate(sensors.mag) if c is not None}
+    assert set(mags) == want and set(gyros) <= want and len(gyros) >= 12
+    for i in want:
+        np.testing.assert_allclose(mags[i].soft_iron, sensors.mag[i].soft_iron, atol=1e-6)
+    for i, (g, sigma) in gyros.items():
+        np.testing.assert_allclose(g, sensors.gyro[i], atol=1e-6)
+        assert sigma == pytest.approx(sensors.gyro_sigma[i], abs=1e-6)
+    # the next run: loaded before the first sample
+    router = Router(lambda r: build_script("npose:2", r), RouterConfig(rate_hz=RATE, seed=3))
+    cable, clock = SimulatedCable(router), [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=d / "cal.json"),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    run_simulated(daemon, cable, clock, 1.0)
+    daemon.close()
+    states = daemon.pipeline.magcal.state
+    assert {i for i, st in enumerate(states) if st.source == "file"} == want
+    np.testing.assert_allclose(daemon.pipeline.gyrocal.matrix[sorted(gyros)],
+                               sensors.gyro[sorted(gyros)], atol=1e-6)
+    with pytest.raises(ReprocessError, match="keep-calibration"):
+        reprocess(d / "take.slcap", tmp_path / "x.npz", recalibrate=False,
+                  save_calibration=tmp_path / "c.json")
