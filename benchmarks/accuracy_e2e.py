@@ -220,22 +220,35 @@ def main() -> None:
                     "over all of them")
     ap.add_argument("--second-take", action="store_true",
                     help="each take again, the daemon started from the calibration file "
-                    "suitlink reprocess --save-calibration wrote of the first (a studio that "
-                    "calibrated yesterday): its causal figure beside the first's")
+                    "suitlink reprocess --save-calibration wrote of another take of the same "
+                    "suit (a studio that calibrated yesterday): its causal figure beside the "
+                    "first's")
     args = ap.parse_args()
     seeds = args.seeds or [args.seed]
     results: dict[int, list[dict[str, Any]]] = {}
     for seed in seeds:
-        results[seed] = []
-        for source, name, height, phases, offset in motions():
-            cal = Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
-            r = run(source, name, seed + offset, height, phases,
-                    save_calibration=cal if args.second_take else None)
-            if args.second_take:
-                again = run(source, name, seed + offset, height, phases, calibration_file=cal)
-                r["second_take_within_range_rmse_deg"] = again["within_range_rmse_deg"]
-                shutil.rmtree(cal.parent)
-            results[seed].append(r)
+        takes = motions()
+        cals = [Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
+                for _ in takes]
+        results[seed] = [run(source, name, seed + offset, height, phases,
+                             save_calibration=cal if args.second_take else None)
+                         for (source, name, height, phases, offset), cal in zip(takes, cals,
+                                                                               strict=True)]
+        if args.second_take:
+            # each take again, from the calibration file another take of the same suit left
+            # (the CMU and procedural takes share one: each is calibrated from the other's), or
+            # where no other take has that suit, its own
+            for j, (source, name, height, phases, offset) in enumerate(takes):
+                other = [k for k, t in enumerate(takes) if t[4] == offset and k != j]
+                src = other[0] if other else j
+                again = run(source, name, seed + offset, height, phases,
+                            calibration_file=cals[src])
+                results[seed][j]["second_take_within_range_rmse_deg"] = \
+                    again["within_range_rmse_deg"]
+                results[seed][j]["second_take_calibrated_from"] = \
+                    "another take" if other else "the same take"
+        for cal in cals:
+            shutil.rmtree(cal.parent)
     if len(seeds) > 1 or args.second_take:
         summary(results)
     if args.json:
@@ -264,7 +277,8 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
             rows.append(row)
             print(f"{seed:>4}  {short:11s}" + "".join(f"{x:>7.2f}" for x in row[:3]) +
                   "".join(f"{x:>9.2f}" for x in row[3:5]) +
-                  (f"{row[5]:>10.2f}" if np.isfinite(row[5]) else ""))
+                  (f"{row[5]:>10.2f}  (from {r['second_take_calibrated_from']})"
+                   if np.isfinite(row[5]) else ""))
     a = np.array(rows)
     n = len(a)
     print(f"causal ≤ 1°: {int((a[:, 0] <= 1.0).sum())} of {n} (mean {a[:, 0].mean():.2f}°, worst "
