@@ -28,7 +28,8 @@ TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on ev
 or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
 are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
-    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take] [--json FILE]
+    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take]
+                                      [--skeleton-pass] [--json FILE]
 
 One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
@@ -141,6 +142,11 @@ class Tap:
                 self.frames[fr.seq] = (fr.time_us, samples.astype(np.float64), present)
         return data
 
+    def counts(self) -> np.ndarray:
+        """(T, 17, 9) the frames' raw counts, in arrival order: the order the daemon fused
+        them in."""
+        return np.array([c for _, c, _ in self.frames.values()])
+
     def write(self, data: bytes) -> None:
         self.link.write(data)
 
@@ -165,7 +171,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     its own (``fixes``: (seq, sensor, the field at the pose), host/pipeline.py); returns the
     23 segments' orientations for each of ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
-    counts = np.array([tap.frames[k][1] for k in order])  # (T, 17, 9)
+    counts = tap.counts()
     info = default_device_info(RATE)
     counts[..., 6:9] = np.round(fixed / info.mag_lsb_ut)
     counts[..., 3:6] = np.round(rates / np.radians(info.gyr_lsb_dps))
@@ -223,15 +229,18 @@ def main() -> None:
                     "suitlink reprocess --save-calibration wrote of another take of the same "
                     "suit (a studio that calibrated yesterday): its causal figure beside the "
                     "first's")
+    ap.add_argument("--skeleton-pass", action="store_true",
+                    help="the offline figure with suitlink reprocess --skeleton-pass")
     args = ap.parse_args()
     seeds = args.seeds or [args.seed]
     results: dict[int, list[dict[str, Any]]] = {}
     for seed in seeds:
         takes = motions()
-        cals = [Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
-                for _ in takes]
+        cals: list[Path | None] = [
+            Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
+            if args.second_take else None for _ in takes]
         results[seed] = [run(source, name, seed + offset, height, phases,
-                             save_calibration=cal if args.second_take else None)
+                             save_calibration=cal, skeleton_pass=args.skeleton_pass)
                          for (source, name, height, phases, offset), cal in zip(takes, cals,
                                                                                strict=True)]
         if args.second_take:
@@ -242,13 +251,14 @@ def main() -> None:
                 other = [k for k, t in enumerate(takes) if t[4] == offset and k != j]
                 src = other[0] if other else j
                 again = run(source, name, seed + offset, height, phases,
-                            calibration_file=cals[src])
+                            calibration_file=cals[src], skeleton_pass=args.skeleton_pass)
                 results[seed][j]["second_take_within_range_rmse_deg"] = \
                     again["within_range_rmse_deg"]
                 results[seed][j]["second_take_calibrated_from"] = \
                     "another take" if other else "the same take"
         for cal in cals:
-            shutil.rmtree(cal.parent)
+            if cal is not None:
+                shutil.rmtree(cal.parent)
     if len(seeds) > 1 or args.second_take:
         summary(results)
     if args.json:
@@ -295,10 +305,11 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
 
 def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: float,
         phases: tuple[Any, ...], calibration_file: Path | None = None,
-        save_calibration: Path | None = None) -> dict[str, Any]:
+        save_calibration: Path | None = None, skeleton_pass: bool = False) -> dict[str, Any]:
     """One motion through the emulated suit and the daemon (starting from
     ``calibration_file`` if given); prints its table, returns it; ``save_calibration``:
-    where reprocess stores the whole take's sensor calibrations."""
+    where reprocess stores the whole take's sensor calibrations; ``skeleton_pass``: its
+    option of that name."""
     router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
     duration = router.suit.clip.duration_s
     cable = SimulatedCable(router)
@@ -379,6 +390,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     # samples its filter got
     daemon.close()  # the capture complete
     offline_cals = reprocess(capture, work / "offline.npz", height_m,
+                             skeleton_pass=skeleton_pass,
                              save_calibration=save_calibration).sensors
     tk = load_take(work / "offline.npz")
     row = {int(q): k for k, q in enumerate(tk["seq"]) if tk["calibrated"][k]}
@@ -391,7 +403,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     # first sample: no mount to mend), or as the daemon's filter got them
     ovqf_field, ovqf_rates, ovqf_fixes = fed, rates, fixes
     if offline_cals is not None:
-        counts = np.array([taps[0].frames[k][1] for k in taps[0].frames], np.float64)
+        counts = taps[0].counts()
         info = default_device_info(RATE)
         ovqf_field = counts[..., 6:9] * info.mag_lsb_ut
         for s, cal in enumerate(offline_cals.mag):

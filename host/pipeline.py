@@ -242,7 +242,6 @@ class Pipeline:
         #: the calibrations loaded before the first frame (an offline pass that fitted them on
         #: the whole take, host/reprocess.py)
         self.calibrate_online = True
-        self._accepted: list[int] = []  #: magnetometer calibrations accepted at this frame
         #: with ``frame_tap``: each sensor mount turned by a magnetometer calibrated after the
         #: body calibration it belongs to, (index in ``frame_tap`` from which it holds, sensor,
         #: the field at that calibration's pose, corrected by the new magnetometer calibration,
@@ -608,8 +607,8 @@ class Pipeline:
         rate_raw = gyr - np.einsum("nij,nj->ni", gc.inverse, self.ekf.state.bias)
         if self.sample_tap is not None:
             self.sample_tap.append((mag.copy(), rate_raw, present & ~saturated))
-        if self.calibrate_online:
-            self._calibrate(mag, rate_raw, present & ~saturated, gap, t_us)
+        accepted = self._calibrate(mag, rate_raw, present & ~saturated, gap, t_us) \
+            if self.calibrate_online else []
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
         if gap:
@@ -619,16 +618,16 @@ class Pipeline:
             pelvis = rotate_inverse(es.q, np.broadcast_to(self._pelvis_acc, (N, 3)))
             acc = np.where((es.initialised & present)[:, None], acc - pelvis, acc)
         if self.filter_tap is not None:
-            self.filter_tap.append((t_us, gyr, mag, self._accepted, acc))
+            self.filter_tap.append((t_us, gyr, mag, accepted, acc))
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 
     def _calibrate(self, mag: Array, rate_raw: Array, usable: npt.NDArray[np.bool_], gap: bool,
-                   t_us: int) -> None:
+                   t_us: int) -> list[int]:
         """This frame's raw samples into the magnetometer and gyroscope calibrations, and
-        whatever they accept from them taken into use."""
-        gc = self.gyrocal
-        gc.feed(mag, rate_raw, usable, gap)
-        accepted = self._accepted = self.magcal.update()
+        whatever they accept from them taken into use; returns the sensors whose magnetometer
+        calibration was accepted."""
+        self.gyrocal.feed(mag, rate_raw, usable, gap)
+        accepted = self.magcal.update()
         if accepted:
             self.ekf.relearn_field(np.array(accepted))
             self.mag_accepted.extend(accepted)
@@ -643,4 +642,5 @@ class Pipeline:
             for sensor in np.flatnonzero(self.magcal.calibrated).tolist():
                 if self._refit_gyro(sensor, update=True):
                     self.gyro_accepted.append(sensor)
+        return accepted
 

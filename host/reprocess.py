@@ -115,7 +115,6 @@ class _Pass:
     cal_log: list[tuple[int, str, float, bool]]
     samples: list[tuple[Array, Array, npt.NDArray[np.bool_]]]  #: the pipeline's sample tap
     live_mag: list[MagCalibration | None]  #: the magnetometer calibrations at the end
-    calibrations: int
     yaws: Array  #: (T, 4) the output frame's yaw at each frame
     q23: Array  #: (T, 23, 4) the segments, by the output frame
     root: Array  #: (T, 3)
@@ -125,10 +124,12 @@ class _Pass:
 
 
 def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
-                   linear_acc: Array | None = None, fixed: _Fixed | None = None) -> _Pass:
+                   linear_acc: Array | None = None, fixed: _Fixed | None = None,
+                   keep_samples: bool = False) -> _Pass:
     """The capture replayed with ``params``; with ``fixed``, with those calibrations from the
     first sample on (none learnt from the stream) and its body calibrations taken at the
-    given frames (the first pass's: the same poses)."""
+    given frames (the first pass's: the same poses); ``keep_samples``: the raw samples too,
+    for :func:`sensor_calibrations`."""
     holder: list[Daemon] = []
 
     def prepare(daemon: Daemon) -> None:
@@ -136,7 +137,7 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
         pipe.set_filter_params(params)
         pipe.ekf.record = EkfRecord()
         pipe.frame_tap = []
-        pipe.sample_tap = []
+        pipe.sample_tap = [] if keep_samples else None
         pipe.linear_acc = linear_acc
         if fixed is not None:
             cals = fixed[0]
@@ -144,8 +145,8 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
             for i, cal in enumerate(cals.mag):
                 if cal is not None:
                     pipe.magcal.load(i, cal)
-            pipe.gyrocal.matrix[:] = cals.gyro
-            pipe.gyrocal.inverse[:] = np.linalg.inv(cals.gyro)
+            for g in np.flatnonzero(np.isfinite(cals.gyro_sigma)).tolist():  # others: identity
+                pipe.gyrocal.load(g, cals.gyro[g], float(cals.gyro_sigma[g]))
         if linear_acc is not None:  # the whole skeleton's acceleration, the pelvis's included
             pipe.pelvis_aiding = False
         holder.append(daemon)
@@ -191,8 +192,8 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
         xy = root[k1 - 1, :2]
     return _Pass(frames, None if pipe.info is None else pipe.info.serial, list(cal_log),
                  pipe.sample_tap or [],
-                 [st.calibration for st in pipe.magcal.state], len(cal_log), yaws, q23, root,
-                 q_s, calibrated, rate)
+                 [st.calibration for st in pipe.magcal.state], yaws, q23, root, q_s,
+                 calibrated, rate)
 
 
 def reprocess(capture: Path, out: Path, height_m: float = 1.75,
@@ -211,7 +212,7 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
     if out.suffix not in (".bvh", ".npz"):
         raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
     model = BodyModel.from_height(height_m)
-    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS)
+    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, keep_samples=recalibrate)
     fixed = None
     if recalibrate:
         fixed = (sensor_calibrations(first), first.cal_log)
@@ -234,7 +235,7 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
             poses += 1
     finally:
         sink.close()
-    return ReprocessReport(len(take.frames), poses, take.calibrations, rate,
+    return ReprocessReport(len(take.frames), poses, len(take.cal_log), rate,
                            None if fixed is None else fixed[0])
 
 
@@ -261,10 +262,9 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
     the field's strength and its part along up the medians over the sensors the live run
     calibrated; a sensor whose fit fails keeps its live calibration. The gyroscope:
     :func:`~suitlink.fusion.gyrocal.fit_gyro` on every sample with that field."""
-    mag_raw = np.array([m for m, _, _ in first.samples])  # (T, 17, 3)
-    rate_raw = np.array([r for _, r, _ in first.samples])
-    usable = np.array([u for _, _, u in first.samples]) & np.isfinite(mag_raw).all(axis=2) & \
-        np.isfinite(rate_raw).all(axis=2)
+    mag_raw, rate_raw, usable = (np.array(column) for column in zip(*first.samples,
+                                                                      strict=True))
+    usable &= np.isfinite(mag_raw).all(axis=2) & np.isfinite(rate_raw).all(axis=2)
     up = rotate_inverse(first.q_sensors, np.broadcast_to([0.0, 0.0, 1.0],
                                                          (*first.q_sensors.shape[:-1], 3)))
     live = first.live_mag

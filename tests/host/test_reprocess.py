@@ -62,10 +62,13 @@ def routine(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     return {"dir": d, "truth": truth, "kept": kept, "refit": refit}
 
 
-def _errors(take_file: Path, truth: dict[str, np.ndarray]) -> np.ndarray:
+def _errors(take_file: Path, truth: dict[str, np.ndarray], after_us: int = -1) -> np.ndarray:
+    """Each calibrated pose's error (degrees) on the sensed segments against the truth of the
+    same sample, for poses after device time ``after_us``."""
     tk = load_take(take_file)
     row = {int(s): i for i, s in enumerate(truth["seq"])}
-    keep = [k for k in np.flatnonzero(tk["calibrated"]) if int(tk["seq"][k]) in row]
+    keep = [k for k in np.flatnonzero(tk["calibrated"])
+            if int(tk["seq"][k]) in row and int(tk["time_us"][k]) > after_us]
     q_true = truth["q_segment"][[row[int(tk["seq"][k])] for k in keep]]
     q_est = tk["q_segment"][keep].astype(np.float64)
     return np.degrees(angle_between(q_est, q_true))[:, list(SENSOR_SEGMENTS)]
@@ -129,15 +132,9 @@ def test_the_whole_takes_sensor_calibrations_beat_the_routines(
 def _late_rms(take_file: Path, truth: dict[str, np.ndarray]) -> float:
     """RMS error over the sensed segments of a take file's poses after the routine and the
     N-pose that follows it (19.5 s into the ``routine`` take)."""
-    tk = load_take(take_file)
-    after = int(truth["time_us"][0]) + 19_500_000
-    row = {int(s): i for i, s in enumerate(truth["seq"])}
-    keep = [k for k in np.flatnonzero(tk["calibrated"])
-            if int(tk["seq"][k]) in row and int(tk["time_us"][k]) > after]
-    assert len(keep) > 250, len(keep)
-    q_true = truth["q_segment"][[row[int(tk["seq"][k])] for k in keep]]
-    e = np.degrees(angle_between(tk["q_segment"][keep].astype(np.float64), q_true))
-    return float(np.sqrt(np.mean(e[:, list(SENSOR_SEGMENTS)] ** 2)))
+    e = _errors(take_file, truth, int(truth["time_us"][0]) + 19_500_000)
+    assert len(e) > 250, len(e)
+    return float(np.sqrt(np.mean(e ** 2)))
 
 
 def test_the_whole_takes_calibrations_are_saved_for_the_next_run(
