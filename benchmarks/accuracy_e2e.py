@@ -29,16 +29,21 @@ or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments
 are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
     python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take]
-                                      [--skeleton-pass] [--json FILE]
+                                      [--skeleton-pass] [--sensor-errors FIELD=VALUE,...]
+                                      [--json FILE]
 
 One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
-way to judge a change to the fusion.
+way to judge a change to the fusion. ``--sensor-errors`` is a diagnostic, not a result: the
+same suits with one part of the sensor model changed (``acc_bias_sigma=0``: accelerometers
+with no bias; every other draw of the suit as before, the random streams consumed alike), to
+measure what that error costs the whole flow.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import tempfile
@@ -51,6 +56,7 @@ import numpy as np
 from suitlink.emulator.bvh import JointMap, bvh_motion, parse_bvh
 from suitlink.emulator.motion import MotionClip, build_script
 from suitlink.emulator.router import Router, RouterConfig, default_device_info
+from suitlink.emulator.sensors import SensorErrors
 from suitlink.emulator.sim import SimulatedCable
 from suitlink.formats.bvh import Bvh
 from suitlink.formats.take import load_take
@@ -231,6 +237,11 @@ def main() -> None:
                     "first's")
     ap.add_argument("--skeleton-pass", action="store_true",
                     help="the offline figure with suitlink reprocess --skeleton-pass")
+    ap.add_argument("--sensor-errors", type=sensor_errors, default=None,
+                    metavar="FIELD=VALUE,...",
+                    help="a diagnostic: the emulator's sensor model with these fields of "
+                    "SensorErrors changed (e.g. acc_bias_sigma=0: parts with no accelerometer "
+                    "bias), every other draw of the suit as without it")
     args = ap.parse_args()
     seeds = args.seeds or [args.seed]
     results: dict[int, list[dict[str, Any]]] = {}
@@ -240,7 +251,8 @@ def main() -> None:
             Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
             if args.second_take else None for _ in takes]
         results[seed] = [run(source, name, seed + offset, height, phases,
-                             save_calibration=cal, skeleton_pass=args.skeleton_pass)
+                             save_calibration=cal, skeleton_pass=args.skeleton_pass,
+                             errors=args.sensor_errors)
                          for (source, name, height, phases, offset), cal in zip(takes, cals,
                                                                                strict=True)]
         if args.second_take:
@@ -251,7 +263,8 @@ def main() -> None:
                 other = [k for k, t in enumerate(takes) if t[4] == offset and k != j]
                 src = other[0] if other else j
                 again = run(source, name, seed + offset, height, phases,
-                            calibration_file=cals[src], skeleton_pass=args.skeleton_pass)
+                            calibration_file=cals[src], skeleton_pass=args.skeleton_pass,
+                            errors=args.sensor_errors)
                 results[seed][j]["second_take_within_range_rmse_deg"] = \
                     again["within_range_rmse_deg"]
                 results[seed][j]["second_take_calibrated_from"] = \
@@ -303,14 +316,32 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
               f"{a[:, 5].max():.2f}°)")
 
 
+def sensor_errors(text: str) -> SensorErrors:
+    """``FIELD=VALUE,...`` into the default sensor model with those fields changed."""
+    fields = {f.name for f in dataclasses.fields(SensorErrors)}
+    changes: dict[str, float] = {}
+    for item in text.split(","):
+        name, eq, value = item.partition("=")
+        if not eq or name.strip() not in fields:
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: give FIELD=VALUE with FIELD one of {', '.join(sorted(fields))}")
+        try:
+            changes[name.strip()] = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r}: {value!r} is not a number") from None
+    return dataclasses.replace(SensorErrors(), **changes)
+
+
 def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: float,
         phases: tuple[Any, ...], calibration_file: Path | None = None,
-        save_calibration: Path | None = None, skeleton_pass: bool = False) -> dict[str, Any]:
+        save_calibration: Path | None = None, skeleton_pass: bool = False,
+        errors: SensorErrors | None = None) -> dict[str, Any]:
     """One motion through the emulated suit and the daemon (starting from
     ``calibration_file`` if given); prints its table, returns it; ``save_calibration``:
     where reprocess stores the whole take's sensor calibrations; ``skeleton_pass``: its
-    option of that name."""
-    router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True))
+    option of that name; ``errors``: the sensor model (the emulator's default if None)."""
+    router = Router(source, RouterConfig(rate_hz=RATE, seed=seed, record_truth=True,
+                                         errors=errors or SensorErrors()))
     duration = router.suit.clip.duration_s
     cable = SimulatedCable(router)
     clock = [0.0]
