@@ -87,8 +87,9 @@ def test_the_command_writes_bvh_and_refuses_what_it_cannot_use(
         take: dict[str, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     d = take["dir"]
     assert isinstance(d, Path)
+    # the live calibrations kept: the whole take's are the routine fixture's to test
     assert main(["reprocess", str(d / "take.slcap"), str(tmp_path / "s.bvh"),
-                 "--bvh-names", "mixamo"]) == 0
+                 "--bvh-names", "mixamo", "--keep-calibration"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     mocap = Bvh((tmp_path / "s.bvh").read_text())
     assert mocap.nframes == out["poses"] > 350 and out["calibrations"] >= 1
