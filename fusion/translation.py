@@ -178,6 +178,8 @@ def point_accelerations(q_global: npt.ArrayLike, root_m: npt.ArrayLike, points: 
     pos = smooth_gaussian(pos, smooth_s * rate_hz)
     acc = np.zeros_like(pos)
     if len(pos) >= 3:
+        # divided by dt² rather than multiplied by rate²: the emulator's accelerometers come
+        # from here and were computed so before, kept so to the last bit
         acc[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / (1.0 / rate_hz) ** 2
         acc[0], acc[-1] = acc[1], acc[-2]
     return acc

@@ -579,6 +579,7 @@ class Pipeline:
             mag[absent] = np.nan
         # a sample whose reading hit full scale is not trusted, and the filter re-acquires after
         saturated = (status & SensorStatusBits.SATURATED).astype(bool) & present
+        usable = present & ~saturated  # the samples the calibrations may learn from
         # magnetometers: calibrated as the suit moves (fusion/magcal.py); a sensor whose new
         # calibration was accepted takes its heading from the corrected field, and the next
         # still N-pose refreshes the body calibration its old heading went into
@@ -590,11 +591,11 @@ class Pipeline:
             st = self.ekf.state  # up in each sensor's axes, by the filter's inclination
             up = rotate_inverse(st.q, _UP)
             up[~st.initialised | st.reacquire] = np.nan
-            self.magcal.feed(mag, present & ~saturated, up)
+            self.magcal.feed(mag, usable, up)
         # the field's mean since each sensor came to rest (a moving one starts it again), an
         # exponential one of time constant FIELD_MEAN_S from then on: a still pose's own field
         self._field_n[rate >= STILL_RATE_RAD_S] = 0
-        fresh = present & ~saturated & np.isfinite(mag).all(axis=1)
+        fresh = usable & np.isfinite(mag).all(axis=1)
         if fresh.any():
             self._field_n[fresh] += 1
             a = np.maximum(dt_us * 1e-6 / FIELD_MEAN_S, 1.0 / self._field_n[fresh])[:, None]
@@ -606,8 +607,8 @@ class Pipeline:
         gc = self.gyrocal
         rate_raw = gyr - np.einsum("nij,nj->ni", gc.inverse, self.ekf.state.bias)
         if self.sample_tap is not None:
-            self.sample_tap.append((mag.copy(), rate_raw, present & ~saturated))
-        accepted = self._calibrate(mag, rate_raw, present & ~saturated, gap, t_us) \
+            self.sample_tap.append((mag.copy(), rate_raw, usable))
+        accepted = self._calibrate(mag, rate_raw, usable, gap, t_us) \
             if self.calibrate_online else []
         mag = self.magcal.apply(mag)
         gyr = gc.apply(gyr)
