@@ -41,7 +41,9 @@ class Euler6Params:
 
 def _gravity_in_sensor(x: Array) -> Array:
     r, p = x[..., 0], x[..., 1]
-    return GRAVITY_M_S2 * np.stack([-np.sin(p), np.sin(r) * np.cos(p), np.cos(r) * np.cos(p)], -1)
+    out: Array = GRAVITY_M_S2 * np.stack([-np.sin(p), np.sin(r) * np.cos(p),
+                                          np.cos(r) * np.cos(p)], -1)
+    return out
 
 
 def _field_in_sensor(x: Array, field_enu: Array) -> Array:

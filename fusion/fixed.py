@@ -135,7 +135,8 @@ def sqrt_wide_q30(x: npt.ArrayLike) -> I64:
     x = np.asarray(x, np.int64)
     over = np.maximum(bit_length(np.maximum(x, 1)) - 36, 0)  # bits above 64 in Q30
     s = (over + 1) >> 1
-    return sqrt_q30(rshift_var(x, 2 * s)) << s
+    out: I64 = sqrt_q30(rshift_var(x, 2 * s)) << s
+    return out
 
 
 def atan2_q30(y: npt.ArrayLike, x: npt.ArrayLike) -> I64:

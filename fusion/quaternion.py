@@ -62,7 +62,8 @@ def rotate(q: npt.ArrayLike, v: npt.ArrayLike) -> Array:
     w = q[..., :1]
     u = q[..., 1:]
     t = 2.0 * _cross(u, v)
-    return v + w * t + _cross(u, t)
+    out: Array = v + w * t + _cross(u, t)
+    return out
 
 
 def _cross(a: Array, b: Array) -> Array:

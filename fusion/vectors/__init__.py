@@ -33,7 +33,8 @@ WORDS = ("q", "bias", "p_diag", "acc_lp")
 
 
 def _counts(x: np.ndarray, lsb: float) -> np.ndarray:
-    return np.clip(np.round(x / lsb), -32768, 32767).astype(np.int64)
+    out: np.ndarray = np.clip(np.round(x / lsb), -32768, 32767).astype(np.int64)
+    return out
 
 
 def _scenario(name: str, note: str, traces: list[Any], mag: bool,
