@@ -182,7 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--qemu", default="", metavar="ARGS",
                     help="more arguments for QEMU with --firmware, e.g. '-icount shift=0' (count "
                          "instructions) or '-s -S' (wait for gdb on port 1234)")
-    em.add_argument("--seed", type=int, default=0)
+    em.add_argument("--seed", type=int, default=0, help="the suit: its parts, mountings and "
+                    "errors")
+    em.add_argument("--session", type=int, default=0, help="another day with the same suit: "
+                    "its accelerometers' biases moved a little, all else the same")
     em.add_argument("--truth", type=output_file, help="write the ground truth here (.npz)")
     em.add_argument("--duration", type=_positive_float, help="stop after this many seconds")
     ho = sub.add_parser("host", help="the daemon: read a router, fuse, stream poses over UDP",
@@ -265,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ct = sub.add_parser("ctl", help="send one command to a daemon's control socket",
                         description="e.g. suitlink ctl 127.0.0.1:9751 calibrate npose; "
-                        "commands: status, metrics, heading-reset, calibrate npose|tpose|gyro|mag")
+                        "commands: status, metrics, heading-reset, calibrate npose|tpose|gyro|mag|acc")
     ct.add_argument("address", metavar="HOST:PORT|unix:PATH")
     ct.add_argument("words", nargs="+", metavar="COMMAND")
     ct.add_argument("--token-file", type=Path,
@@ -308,6 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--save-calibration", type=output_file, metavar="FILE",
                     help="store the whole take's calibrations in this calibration file (for "
                     "the capture's router: suitlink host --calibration FILE starts with them)")
+    rs.add_argument("--calibration", type=Path, metavar="FILE",
+                    help="the calibration file the live run started from (read only): its "
+                    "accelerometer calibrations, which a take cannot fit, serve the reprocess")
     rs.add_argument("--skeleton-pass", action="store_true",
                     help="replay once more with each accelerometer less the linear "
                     "acceleration the smoothed skeleton gives its sensor")
@@ -418,7 +424,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
         return run_reprocess(args.capture, args.output, args.height, args.bvh_names,
                              not args.keep_calibration, args.skeleton_pass,
-                             args.save_calibration)
+                             args.save_calibration, args.calibration)
     if args.command == "studio":
         from .hosting import run_studio
 
@@ -435,7 +441,8 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
         return run_emulate(pty=args.pty, tcp=args.tcp, usb=args.usb, rate=args.rate, motion=args.motion,
                            bvh_map=args.bvh_map, faults=args.faults, seed=args.seed,
-                           truth=args.truth, duration=args.duration, mode=args.mode,
+                           session=args.session, truth=args.truth, duration=args.duration,
+                           mode=args.mode,
                            site=args.site, misbehave=args.misbehave,
                            clock_start=args.clock_start, firmware=args.firmware,
                            qemu_args=args.qemu)

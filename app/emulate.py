@@ -59,8 +59,10 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
                 bvh_map: Path | None, faults: str, seed: int, truth: Path | None,
                 duration: float | None, mode: str, site: str | None = None,
                 misbehave: str = "", clock_start: int = 0, firmware: str | None = None,
-                qemu_args: str = "") -> int:
+                qemu_args: str = "", session: int = 0) -> int:
     try:
+        if session < 0:
+            raise MotionError(f"--session {session}: a session is a number from 0")
         if not 0 <= clock_start < 1 << 32:
             raise MotionError(f"--clock-start {clock_start}: must be in 0..2^32-1 µs")
         rates = default_device_info().rates_hz
@@ -69,7 +71,8 @@ def run_emulate(*, pty: bool, tcp: str | None, usb: str | None, rate: int, motio
         where = _parse_site(site) if site else Site()
         source = motion_source(motion, bvh_map)
         plan = FaultPlan.parse(faults) if faults else FaultPlan()
-        config = RouterConfig(rate_hz=rate, seed=seed, output_mode=MODES[mode], site=where,
+        config = RouterConfig(rate_hz=rate, seed=seed, session=session, output_mode=MODES[mode],
+                              site=where,
                               record_truth=truth is not None, misbehave=misbehave,
                               clock_start_us=clock_start)
         router: Router | FirmwareRouter

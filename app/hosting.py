@@ -339,18 +339,21 @@ def run_replay(path: Path, udp: list[str] | None, vmc: list[str] | None, mxtp: l
 
 def run_reprocess(capture: Path, out: Path, height_m: float, bvh_names: str,
                   recalibrate: bool = True, skeleton_pass: bool = False,
-                  save_calibration: Path | None = None) -> int:
+                  save_calibration: Path | None = None,
+                  calibration_file: Path | None = None) -> int:
     from .formats.capture import CaptureError
     from .host.reprocess import ReprocessError, reprocess
 
     try:
         r = reprocess(capture, out, height_m, bvh_names, recalibrate, skeleton_pass,
-                      save_calibration)
+                      save_calibration, calibration_file)
     except (CaptureError, ReprocessError, OSError) as e:
         print(f"suitlink reprocess: {e}", file=sys.stderr)
         return 2
     sensors = None if r.sensors is None else {
-        "magnetometers": sum(c is not None for c in r.sensors.mag), "kept": r.sensors.kept}
+        "magnetometers": sum(c is not None for c in r.sensors.mag),
+        "accelerometers_from_file": sum(c is not None for c in r.sensors.acc),
+        "kept": r.sensors.kept}
     print(json.dumps({"frames": r.frames, "poses": r.poses, "calibrations": r.calibrations,
                       "rate_hz": r.rate_hz, "recalibrated": sensors, "output": str(out)}),
           flush=True)

@@ -28,9 +28,17 @@ TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on ev
 or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
 are reported apart, with the time to re-acquire within 5° after the saturation ends.
 
-    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take]
+    python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take | --acc-routine]
                                       [--skeleton-pass] [--sensor-errors FIELD=VALUE,...]
                                       [--json FILE]
+
+``--acc-routine``: a studio that also calibrated its accelerometers, another day (session 1 of
+the same suit: their biases moved by ``acc_bias_session_sigma`` since): before each take, the
+emulator plays ``ACC_ROUTINE`` (the sensors off the body, their case on each side and edge),
+a daemon of its own fuses it and saves the calibration file; the file keeps only its
+accelerometer entries (the take's magnetometers and gyroscopes come from its own routine, as
+without the option), and the take's daemon and ``suitlink reprocess --calibration`` start
+from it.
 
 One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
@@ -82,6 +90,7 @@ RATE = 100
 LEG_FRACTION = 0.245 + 0.246  # the body model's thigh and shank, as fractions of height
 #: the studio routine before every take: an N-pose, the magnetometer routine, an N-pose again
 ROUTINE = "npose:3,magcal:20,npose:3"
+ACC_ROUTINE = "acccal:57"  #: the accelerometers' routine off the body: 19 positions, 3 s each
 TAKE_S = 26.0  #: where the take starts, after the routine (the scoring starts there)
 SCRIPT = "walk:10,turn:4,squat:6,arms:6"  # the procedural moves, one after another
 #: the procedural take's phases for the translation figures: (name, start s, end s) in it
@@ -235,6 +244,10 @@ def main() -> None:
                     "suitlink reprocess --save-calibration wrote of another take of the same "
                     "suit (a studio that calibrated yesterday): its causal figure beside the "
                     "first's")
+    ap.add_argument("--acc-routine", action="store_true",
+                    help="each take's daemon (and reprocess) started from the accelerometer "
+                    "calibrations of the acccal routine, played with the same suit on another "
+                    "day")
     ap.add_argument("--skeleton-pass", action="store_true",
                     help="the offline figure with suitlink reprocess --skeleton-pass")
     ap.add_argument("--sensor-errors", type=sensor_errors, default=None,
@@ -243,16 +256,24 @@ def main() -> None:
                     "SensorErrors changed (e.g. acc_bias_sigma=0: parts with no accelerometer "
                     "bias), every other draw of the suit as without it")
     args = ap.parse_args()
+    if args.acc_routine and args.second_take:
+        ap.error("--acc-routine and --second-take each start a take from a calibration file: "
+                 "one at a time")
     seeds = args.seeds or [args.seed]
     results: dict[int, list[dict[str, Any]]] = {}
     for seed in seeds:
         takes = motions()
         cals: list[Path | None] = [
             Path(tempfile.mkdtemp(prefix="suitlink-calfile-")) / "calibration.json"
-            if args.second_take else None for _ in takes]
+            if args.second_take or args.acc_routine else None for _ in takes]
+        if args.acc_routine:
+            for (*_, offset), cal in zip(takes, cals, strict=True):
+                assert cal is not None
+                accelerometer_routine(cal, seed + offset, args.sensor_errors)
         results[seed] = [run(source, name, seed + offset, height, phases,
-                             save_calibration=cal, skeleton_pass=args.skeleton_pass,
-                             errors=args.sensor_errors)
+                             calibration_file=cal if args.acc_routine else None,
+                             save_calibration=None if args.acc_routine else cal,
+                             skeleton_pass=args.skeleton_pass, errors=args.sensor_errors)
                          for (source, name, height, phases, offset), cal in zip(takes, cals,
                                                                                strict=True)]
         if args.second_take:
@@ -314,6 +335,34 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
         print(f"second take, from the first's saved calibrations: causal ≤ 1°: "
               f"{int((a[:, 5] <= 1.0).sum())} of {n} (mean {a[:, 5].mean():.2f}°, worst "
               f"{a[:, 5].max():.2f}°)")
+
+
+def accelerometer_routine(path: Path, seed: int, errors: SensorErrors | None) -> None:
+    """``ACC_ROUTINE`` with the suit ``seed`` on another day (session 1), through a daemon
+    that saves its calibrations in ``path``, of which the accelerometers' are kept."""
+    router = Router(lambda rate: build_script(ACC_ROUTINE, rate),
+                    RouterConfig(rate_hz=RATE, seed=seed, session=1,
+                                 errors=errors or SensorErrors()))
+    cable = SimulatedCable(router)
+    clock = [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=path),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    t = 0.0
+    while t < router.suit.clip.duration_s + 1.0:
+        t += 0.005
+        clock[0] = t
+        cable.advance(t)
+        daemon.step(t)
+    daemon.close()  # the file written
+    accs = daemon.status()["accelerometers"]
+    print(f"accelerometer routine ({ACC_ROUTINE}, session 1): "
+          f"{sum(a['calibrated'] for a in accs)}/17 accelerometers calibrated")
+    data = json.loads(path.read_text())
+    for router_entry in data["routers"].values():
+        for entry in router_entry["sensors"].values():
+            for key in [k for k in entry if k != "name" and not k.startswith("acc_")]:
+                del entry[key]
+    path.write_text(json.dumps(data))
 
 
 def sensor_errors(text: str) -> SensorErrors:
@@ -421,8 +470,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     # samples its filter got
     daemon.close()  # the capture complete
     offline_cals = reprocess(capture, work / "offline.npz", height_m,
-                             skeleton_pass=skeleton_pass,
-                             save_calibration=save_calibration).sensors
+                             skeleton_pass=skeleton_pass, save_calibration=save_calibration,
+                             calibration_file=calibration_file).sensors
     tk = load_take(work / "offline.npz")
     row = {int(q): k for k, q in enumerate(tk["seq"]) if tk["calibrated"][k]}
     shutil.rmtree(work)

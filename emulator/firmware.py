@@ -209,7 +209,8 @@ class SensorRadio(Radio):
     def configure(self, rate_hz: int, ranges: Ranges) -> None:
         if self.suit is None or rate_hz != self.rate_hz or ranges != self.ranges:
             self.suit = Suit(self.motion(float(rate_hz)), seed=self.config.seed,
-                             errors=self.config.errors, site=self.config.site, ranges=ranges)
+                             errors=self.config.errors, site=self.config.site, ranges=ranges,
+                             session=self.config.session)
         self._pending = {k: v for k, v in self._pending.items() if k <= self.taken_index}
 
     def due(self, host_s: float, device_us: int) -> list[bytes]:

@@ -272,9 +272,49 @@ def _magcal(t: Array, d: float, pose: _Pose) -> Array:
     return np.asarray(heading, np.float64)
 
 
+#: the accelerometer routine's positions: the up direction in the body's frame, on each of the
+#: six sides and then each of the twelve edges (an order in which no turn is more than 90°),
+#: back upright at the end
+_ACC_UP = np.array([
+    [0, 0, 1], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1],
+    [0, -1, -1], [1, 0, -1], [1, 1, 0], [1, 0, 1], [0, -1, 1], [-1, 0, 1],
+    [-1, 1, 0], [0, 1, 1], [0, 1, -1], [-1, 0, -1], [-1, -1, 0], [1, -1, 0], [0, 0, 1],
+], np.float64)
+ACC_POSITIONS = len(_ACC_UP)
+ACC_FLIP_S = 1.0  #: the accelerometer routine's time to turn the case from one position to the next
+#: and the least it may hold each: the daemon takes a pose from 0.5 s of samples, 0.3 s after
+#: the sensor came to rest and 0.2 s before it moves again (fusion/acccal.py)
+ACC_MIN_HOLD_S = 1.2
+
+
+def _acccal(t: Array, d: float, pose: _Pose) -> Array:
+    """The accelerometer calibration routine, the sensors off the body: the case holding all
+    of them, on a table, turned onto each of its six sides and then propped on each of its
+    twelve edges, held still in each (the time left after a 1 s turn). The emulator plays it as
+    the whole body turning as one rigid piece, so every sensor keeps its mounting: each
+    segment's frame stands for its sensor's place in the case."""
+    slot = d / ACC_POSITIONS
+    ups = _ACC_UP / np.linalg.norm(_ACC_UP, axis=1, keepdims=True)
+    # each position the one before tipped the least way that brings its up (body axes) to the
+    # world's up: the turn is the angle between the two; the last, upright, is the first
+    q_pos = np.tile([1.0, 0.0, 0.0, 0.0], (ACC_POSITIONS, 1))
+    for i in range(1, ACC_POSITIONS - 1):
+        now = rotate(q_pos[i - 1], ups[i])  # where the next side points, in the world
+        axis = np.cross(now, Z)
+        sin = float(np.linalg.norm(axis))
+        angle = float(np.arctan2(sin, now @ Z))
+        tip = from_axis_angle(axis / sin if sin > 1e-9 else X, angle)
+        q_pos[i] = normalize(mul(tip, q_pos[i - 1]))
+    k = np.minimum((t // slot).astype(int), ACC_POSITIONS - 1)
+    nxt = np.minimum(k + 1, ACC_POSITIONS - 1)
+    u = np.clip((t - k * slot - (slot - ACC_FLIP_S)) / ACC_FLIP_S, 0.0, 1.0)
+    pose.local[:, 0] = slerp(q_pos[k], q_pos[nxt], u * u * (3 - 2 * u))
+    return np.zeros_like(t)
+
+
 MOVES: dict[str, MoveFn] = {
     "npose": _npose, "tpose": _tpose, "idle": _idle, "walk": _walk, "arms": _arm_raise,
-    "squat": _squat, "turn": _turn, "magcal": _magcal,
+    "squat": _squat, "turn": _turn, "magcal": _magcal, "acccal": _acccal,
 }
 
 
@@ -285,11 +325,18 @@ def move(name: str, duration_s: float, rate_hz: float, model: BodyModel | None =
         raise MotionError(f"unknown motion {name!r}; choose from {', '.join(MOVES)}")
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise MotionError(f"duration of {name!r} must be positive, got {duration_s}")
+    if name == "acccal" and duration_s < ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):
+        raise MotionError(f"acccal needs at least {ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):.0f}"
+                          f" s ({ACC_POSITIONS} positions, each a {ACC_FLIP_S:.0f} s turn and "
+                          f"{ACC_MIN_HOLD_S} s still), got {duration_s}")
     model = model or BodyModel.from_height(1.75)
     t = np.arange(max(2, round(duration_s * rate_hz))) / rate_hz
     pose = _Pose(t.size)
     turn = MOVES[name](t, duration_s, pose)
-    return _finish(pose, t, rate_hz, model, heading_rad + turn, name)
+    clip = _finish(pose, t, rate_hz, model, heading_rad + turn, name)
+    if name == "acccal":  # the case stays where it is: no feet to stand on
+        clip = MotionClip(rate_hz, clip.q, np.repeat(clip.root_m[:1], clip.frames, axis=0), name)
+    return clip
 
 
 BLEND_S = 1.0  #: the blend from one clip's last pose into a recorded clip's first

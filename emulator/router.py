@@ -70,6 +70,7 @@ def default_device_info(rate_hz: int = 100, serial: int = 0x5117) -> DeviceInfo:
 class RouterConfig:
     rate_hz: int = 100
     seed: int = 0
+    session: int = 0  #: another session of the same suit (emulator/sensors.py: ``Suit``)
     serial: int = 0x5117
     output_mode: OutputMode = OutputMode.RAW
     status_period_s: float = 1.0
@@ -147,7 +148,7 @@ class Router:
         info = self.session.info
         clip = self._motion(float(info.rate_hz))
         self._suit = Suit(clip, seed=self.config.seed, errors=self.config.errors,
-                          site=self.config.site,
+                          site=self.config.site, session=self.config.session,
                           ranges=Ranges(info.acc_range_g, info.gyr_range_dps, info.mag_range_ut))
 
     # -- I/O ------------------------------------------------------------------------------------

@@ -12,7 +12,9 @@ From a :class:`~.motion.MotionClip` (segment orientations and pelvis position):
 
 then per sensor and axis: white noise at a noise density, a constant bias plus a bias random
 walk (gyroscope), scale-factor and misalignment errors, saturation at the configured full scale
-and int16 quantisation. Everything is drawn from one seed, so a seed gives the same counts.
+and int16 quantisation. Everything is drawn from one seed, so a seed gives the same counts; the
+seed is the suit (its parts, its mountings), and ``session`` another day with it: the
+accelerometers' biases a little elsewhere (``acc_bias_session_sigma``), all else the same.
 """
 
 from __future__ import annotations
@@ -64,10 +66,14 @@ class SensorErrors:
     misalignment_sigma_rad: float = np.radians(0.3)
     mount_max_deg: float = 30.0  #: sensors are strapped on up to this far from the segment axes
     mount_offset_m: float = 0.04  #: and this far off the bone
+    #: m/s² per axis: how far each accelerometer's bias moves from one session to the next (a
+    #: part warming from a table to a body: tenths of a milli-g per kelvin over a few kelvin, an
+    #: assumption): what a calibration taken in another session cannot know
+    acc_bias_session_sigma: float = 0.01
 
     @classmethod
     def ideal(cls) -> SensorErrors:
-        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -97,7 +103,7 @@ class Suit:
 
     def __init__(self, clip: MotionClip, *, seed: int = 0, errors: SensorErrors | None = None,
                  site: Site | None = None, model: BodyModel | None = None,
-                 ranges: Ranges | None = None) -> None:
+                 ranges: Ranges | None = None, session: int = 0) -> None:
         if clip.frames < 3:
             raise ValueError("a motion clip needs at least 3 frames")
         self.clip = clip
@@ -118,6 +124,10 @@ class Suit:
         self.mount_pos_m = self._mount_positions(rng)  #: (17, 3) in segment frames
         self.gyr_bias = rng.normal(0, e.gyr_bias_sigma, (N_SENSORS, 3))
         self.acc_bias = rng.normal(0, e.acc_bias_sigma, (N_SENSORS, 3))
+        # the part's bias moved a little since another session of the same suit (a stream of
+        # its own: every other draw is the session's as much as the suit's)
+        moved = np.random.default_rng([seed & 0xFFFFFFFF, session, 0xACC])
+        self.acc_bias += moved.normal(0, e.acc_bias_session_sigma, (N_SENSORS, 3))
         self.hard_iron = rng.normal(0, e.mag_hard_iron_sigma_ut, (N_SENSORS, 3))
         self.distortion = np.stack([np.eye(3) + np.diag(rng.normal(0, e.scale_sigma, 3)) +
                                     _skewish(rng, e.misalignment_sigma_rad)

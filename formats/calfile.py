@@ -1,5 +1,6 @@
-"""The calibration file: magnetometer (and gyroscope) calibrations per router serial and sensor
-slot, so a studio calibrates once and every later run of the daemon starts calibrated.
+"""The calibration file: magnetometer, gyroscope and accelerometer calibrations per router
+serial and sensor slot, so a studio calibrates once and every later run of the daemon starts
+calibrated.
 
 Default path: ``$XDG_STATE_HOME/suitlink/calibration.json`` (``~/.local/state/suitlink/...``
 where the variable is unset); ``suitlink host --calibration FILE`` (or ``calibration`` in the
@@ -11,12 +12,19 @@ temporary file renamed over the old one), other routers' entries kept::
          "name": "RightUpperArm", "hard_iron_ut": [x, y, z], "soft_iron": [[...], [...], [...]],
          "field_ut": 49.8, "residual_pct": 0.6, "coverage": 0.8, "fitted": "2026-12-16T18:20:00Z",
          "gyro_matrix": [[...], [...], [...]], "gyro_sigma": 0.0045,
-         "gyro_fitted": "2026-12-16T18:20:02Z"}}}}}
+         "gyro_fitted": "2026-12-16T18:20:02Z",
+         "acc_bias_m_s2": [x, y, z], "acc_matrix": [[...], [...], [...]],
+         "acc_sigma_m_s2": 0.0016, "acc_residual_m_s2": 0.0008, "acc_poses": 18,
+         "acc_fitted": "2026-12-16T17:55:10Z"}}}}}
 
 ``m_calibrated = soft_iron @ (m_raw − hard_iron_ut)``, in µT, the sensor's own axes;
 ``ω = gyro_matrix @ ω_raw`` (scale and misalignment, :mod:`suitlink.fusion.gyrocal`; its fit's
 largest posterior σ in ``gyro_sigma``, so that the next routine's fit replaces it when it knows
-at least as much), present once a gyroscope was fitted (files without it are read as before).
+at least as much), present once a gyroscope was fitted (files without it are read as before);
+``a = acc_matrix @ (a_raw − acc_bias_m_s2)`` (m/s², :mod:`suitlink.fusion.acccal`: the
+routine off the body, each sensor still on every side; its bias's posterior σ in
+``acc_sigma_m_s2``), present once an accelerometer was calibrated, with or without the
+magnetometer's entries (an entry without ``hard_iron_ut`` has no magnetometer calibration).
 A file that cannot be read as this format is never overwritten (its problem is reported
 instead).
 """
@@ -32,10 +40,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..fusion.acccal import AccCalibration
 from ..fusion.calibration import MagCalibration
 
-__all__ = ["CalibrationFileError", "default_path", "load_calibrations", "load_gyro_calibrations",
-           "save_calibrations"]
+__all__ = ["CalibrationFileError", "default_path", "load_acc_calibrations", "load_calibrations",
+           "load_gyro_calibrations", "save_calibrations"]
 
 FORMAT = "suitlink-calibration"
 VERSION = 1
@@ -99,7 +108,8 @@ def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
     """The magnetometer calibrations stored for the router ``serial``, by sensor slot (empty
     if none)."""
     return {slot: _calibration(path, f"router {serial:08x} sensor {slot}", e)
-            for slot, e in _sensors(path, serial).items()}
+            for slot, e in _sensors(path, serial).items()
+            if not isinstance(e, dict) or "hard_iron_ut" in e}
 
 
 def load_gyro_calibrations(path: Path, serial: int
@@ -127,12 +137,41 @@ def load_gyro_calibrations(path: Path, serial: int
     return out
 
 
+def load_acc_calibrations(path: Path, serial: int) -> dict[int, AccCalibration]:
+    """The accelerometer calibrations stored for the router ``serial``, by sensor slot: those
+    sensors that have one."""
+    out = {}
+    for slot, e in _sensors(path, serial).items():
+        if not isinstance(e, dict) or "acc_bias_m_s2" not in e:
+            continue
+        where = f"router {serial:08x} sensor {slot}"
+        try:
+            cal = AccCalibration(np.asarray(e["acc_bias_m_s2"], np.float64).reshape(3),
+                                 np.asarray(e["acc_matrix"], np.float64).reshape(3, 3),
+                                 float(e["acc_residual_m_s2"]), float(e["acc_sigma_m_s2"]),
+                                 int(e["acc_poses"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise CalibrationFileError(f"{path}: {where}: acc_*: {err}") from None
+        # a part's bias is milli-g, its scale and axes off by percent
+        if not (np.isfinite(cal.bias_m_s2).all() and np.isfinite(cal.matrix).all()) or \
+                np.linalg.norm(cal.bias_m_s2) > 2.0 or np.abs(cal.matrix - np.eye(3)).max() > 0.2:
+            raise CalibrationFileError(f"{path}: {where}: acc_bias_m_s2 or acc_matrix is not a "
+                                       "calibration (bias over 2 m/s², or entries more than 0.2 "
+                                       "from the identity)")
+        if not 0 < cal.sigma_m_s2 <= 0.1:
+            raise CalibrationFileError(f"{path}: {where}: acc_sigma_m_s2 {cal.sigma_m_s2} is not "
+                                       "a fit's")
+        out[slot] = cal
+    return out
+
+
 def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
                       names: tuple[str, ...] = (),
-                      gyro: dict[int, tuple[npt.NDArray[np.float64], float]] | None = None
-                      ) -> None:
+                      gyro: dict[int, tuple[npt.NDArray[np.float64], float]] | None = None,
+                      acc: dict[int, AccCalibration] | None = None) -> None:
     """Store these sensors' calibrations for the router (magnetometers ``cals``, gyroscope
-    matrices with their fits' largest σ ``gyro``), keeping everything else in the file."""
+    matrices with their fits' largest σ ``gyro``, accelerometers ``acc``), keeping everything
+    else in the file."""
     data = _read(path)
     router = data["routers"].setdefault(f"{serial:08x}", {})
     sensors = router.setdefault("sensors", {})
@@ -150,6 +189,14 @@ def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
             raise ValueError(f"sensor {slot}: a gyroscope matrix without its magnetometer")
         entry.update({"gyro_matrix": np.round(g, 6).tolist(), "gyro_sigma": round(sigma, 6),
                       "gyro_fitted": stamp})
+    for slot, a in sorted((acc or {}).items()):
+        entry = sensors.setdefault(str(slot), {})
+        entry.setdefault("name", names[slot] if slot < len(names) else "")
+        entry.update({"acc_bias_m_s2": np.round(a.bias_m_s2, 6).tolist(),
+                      "acc_matrix": np.round(a.matrix, 7).tolist(),
+                      "acc_sigma_m_s2": round(a.sigma_m_s2, 7),
+                      "acc_residual_m_s2": round(a.residual_m_s2, 6), "acc_poses": a.poses,
+                      "acc_fitted": stamp})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:

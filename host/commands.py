@@ -12,6 +12,9 @@ command                    changes?  what it does
 ``calibrate mag [MS]``     yes       the router's magnetometer calibration (raw mode: the daemon's
                                     own, from a fresh start, with the coverage still missing in
                                     ``status``; MS is ignored)
+``calibrate acc``          yes       the accelerometers' (raw mode, the daemon's): their still
+                                    poses collected afresh; lay each sensor still on each of its
+                                    sides, ``status`` says which it still needs
 ``heading-reset``          yes       turn the body to face Unity's forward, tilt untouched
 ``record start|stop KIND`` yes       start or stop a recording: KIND ``bvh``, ``capture`` (the raw
                                     bytes) or ``poses`` (the take file), ``all`` for stop; the
@@ -35,7 +38,7 @@ COMMANDS: dict[str, tuple[bool, str]] = {
     "status": (False, "status"),
     "metrics": (False, "metrics"),
     "help": (False, "help"),
-    "calibrate": (True, "calibrate npose|tpose [SECONDS]|gyro [MS]|mag [MS]"),
+    "calibrate": (True, "calibrate npose|tpose [SECONDS]|gyro [MS]|mag [MS]|acc"),
     "heading-reset": (True, "heading-reset"),
     "record": (True, "record start bvh|capture|poses, record stop bvh|capture|poses|all"),
 }
@@ -51,7 +54,7 @@ class CommandError(ValueError):
 class Command:
     verb: str
     kind: str | None = None  #: calibrate's kind
-    duration_ms: int | None = None  #: calibrate gyro|mag
+    duration_ms: int | None = None  #: calibrate gyro|mag (acc: 0, the daemon's own routine)
     countdown_s: float = 3.0  #: calibrate npose|tpose
     action: str | None = None  #: record's start or stop
 
@@ -99,7 +102,11 @@ def parse(line: str) -> Command:
         if not 100 <= ms <= 65535:
             raise CommandError("duration must be 100..65535 ms")
         return Command(verb, kind, ms)
-    raise CommandError(f"unknown calibration {kind!r}: npose, tpose, gyro, mag")
+    if kind == "acc":
+        if len(args) > 1:
+            raise CommandError("usage: calibrate acc (the routine lasts as long as it takes)")
+        return Command(verb, kind, 0)
+    raise CommandError(f"unknown calibration {kind!r}: npose, tpose, gyro, mag, acc")
 
 
 class Controllable(Protocol):

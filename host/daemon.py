@@ -31,11 +31,13 @@ import numpy as np
 
 from ..formats.calfile import (
     CalibrationFileError,
+    load_acc_calibrations,
     load_calibrations,
     load_gyro_calibrations,
     save_calibrations,
 )
 from ..formats.capture import CONFIG, CaptureError, CaptureWriter
+from ..fusion.ekf import GRAVITY_M_S2
 from ..fusion.skeleton import SENSOR_NAMES, BodyModel
 from ..protocol import OrientationFrame, RawFrame, encode
 from ..protocol.catalogue import (
@@ -98,7 +100,8 @@ class DaemonConfig:
     euler_csv: Path | None = None
     poses: Path | None = None  #: the pose take file (.npz)
     record_dir: Path = Path(".")  #: where recordings started by a command go
-    calibration_file: Path | None = None  #: magnetometer calibrations per router (formats/calfile)
+    calibration_file: Path | None = None  #: sensor calibrations per router (formats/calfile)
+    calibration_readonly: bool = False  #: read the calibration file, never write it (a replay)
     control: tuple[str, int] | str | None = None  #: (host, port), or a Unix socket path
     control_token_file: Path | None = None  #: where the TCP control token goes (default: runtime dir)
     control_max_clients: int = 16
@@ -156,8 +159,10 @@ class Daemon:
         #: the calibration file: its path, the router it was read for, what was loaded and saved
         self.calfile: dict[str, Any] = {
             "path": None if config.calibration_file is None else str(config.calibration_file),
-            "serial": None, "loaded": 0, "saved": 0, "error": None}
+            "serial": None, "loaded": 0, "loaded_acc": 0, "saved": 0, "saved_acc": 0,
+            "error": None}
         self._cal_pending: set[int] = set()
+        self._acc_pending: set[int] = set()
         self._start_calibration_asked = False
         self._cal_saved_at = -1e9
         listeners: list[Listener] = list(self._make_outputs(config))
@@ -326,7 +331,9 @@ class Daemon:
         self.stats.frames += 1
         pose = self.pipeline.push(msg, ev.frame.seq, ev.device_time_us, ev.host_time_s,
                                   arrival, want_pose=want_pose)
-        if self.pipeline.mag_accepted or self.pipeline.gyro_accepted or self._cal_pending:
+        pl = self.pipeline
+        if pl.mag_accepted or pl.gyro_accepted or pl.acc_accepted or self._cal_pending or \
+                self._acc_pending:
             self._save_calibrations(now)
         if pose is None:
             return
@@ -348,14 +355,20 @@ class Daemon:
         path = self.config.calibration_file
         if path is None or serial == self.calfile["serial"]:
             return
-        self.calfile.update(serial=serial, loaded=0, error=None)
+        self.calfile.update(serial=serial, loaded=0, loaded_acc=0, error=None)
         try:
             stored = load_calibrations(path, serial)
             gyros = load_gyro_calibrations(path, serial)
+            accs = load_acc_calibrations(path, serial)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
             self.errors.append(f"{now:.2f}s {e}")
             return
+        ac = self.pipeline.acccal
+        for slot, acc in accs.items():
+            if slot < ac.n and ac.state[slot].calibration is None:
+                ac.load(slot, acc)
+                self.calfile["loaded_acc"] += 1
         mc, gc = self.pipeline.magcal, self.pipeline.gyrocal
         for slot, cal in stored.items():
             if slot < mc.n and not mc.calibrated[slot]:
@@ -370,22 +383,33 @@ class Daemon:
         pl = self.pipeline
         self._cal_pending.update(pl.mag_accepted)
         self._cal_pending.update(pl.gyro_accepted)
+        self._acc_pending.update(pl.acc_accepted)
         pl.mag_accepted.clear()
         pl.gyro_accepted.clear()
+        pl.acc_accepted.clear()
         path, serial = self.config.calibration_file, self.calfile["serial"]
-        if path is None or serial is None or not self._cal_pending or \
+        if self.config.calibration_readonly:
+            self._cal_pending.clear()
+            self._acc_pending.clear()
+            return
+        if path is None or serial is None or not (self._cal_pending or self._acc_pending) or \
                 (not force and now - self._cal_saved_at < 2.0):
             return
-        # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted
+        # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted;
+        # an accelerometer on its own (its routine is another, off the body)
         cals = {s: c for s in sorted(self._cal_pending)
                 if (c := pl.magcal.state[s].calibration) is not None}
         gyro = {s: (g.matrix, g.sigma_max) for s in cals
                 if (g := pl.gyrocal.state[s].calibration) is not None}
+        acc = {s: a for s in sorted(self._acc_pending)
+               if (a := pl.acccal.state[s].calibration) is not None}
         self._cal_pending.clear()
+        self._acc_pending.clear()
         self._cal_saved_at = now
         try:
-            save_calibrations(path, serial, cals, SENSOR_NAMES, gyro)
+            save_calibrations(path, serial, cals, SENSOR_NAMES, gyro, acc)
             self.calfile["saved"] += len(cals)
+            self.calfile["saved_acc"] += len(acc)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
             self.errors.append(f"{now:.2f}s {e}")
@@ -481,6 +505,14 @@ class Daemon:
         return self.pipeline.request_calibration(kind, countdown_s)
 
     def calibrate_router(self, kind: str, duration_ms: int) -> str:
+        if kind == "acc":
+            if self.config.output_mode is not OutputMode.RAW:
+                raise RuntimeError("the router fuses (orientation mode): its accelerometers "
+                                   "are its own to calibrate; run the daemon in raw mode")
+            self.pipeline.acccal.restart()
+            return ("accelerometer calibration: lay the sensors still (2 s each) on each of "
+                    "their six sides, then on their edges; see 'status' for what each sensor "
+                    "still needs")
         if kind == "mag" and self.config.output_mode is OutputMode.RAW:
             # the daemon fuses, so it calibrates: the routine starts afresh
             self.pipeline.magcal.restart()
@@ -556,6 +588,7 @@ class Daemon:
             "pose_refreshes": self.pipeline.plan.refreshes,
             "magnetometers": self._mag_states(),
             "gyroscopes": self._gyro_states(),
+            "accelerometers": self._acc_states(),
             "calibration_file": self.calfile,
             "sensors": self._sensor_states(),
             "sensor_health": {str(k): v for k, v in sorted(self.sensor_health.items())},
@@ -618,6 +651,22 @@ class Daemon:
                         "scale_pct": None if c is None else
                         np.round(100 * (np.diag(c.matrix) - 1.0), 2).tolist(),
                         "sigma_pct": None if c is None else round(100 * c.sigma_max, 2),
+                        "refused": st.refused or None})
+        return out
+
+    def _acc_states(self) -> list[dict[str, Any]]:
+        """Per sensor: the accelerometer calibration in use (and where from), its bias in
+        milli-g, the still poses kept and the sides not yet lain on."""
+        ac = self.pipeline.acccal
+        out = []
+        for s, st in enumerate(ac.state):
+            c = st.calibration
+            out.append({"calibrated": c is not None, "source": st.source or None,
+                        "bias_mg": None if c is None else
+                        np.round(1e3 * c.bias_m_s2 / GRAVITY_M_S2, 2).tolist(),
+                        "sigma_mg": None if c is None else
+                        round(1e3 * c.sigma_m_s2 / GRAVITY_M_S2, 3),
+                        "poses": len(st.poses), "missing": ac.missing(s),
                         "refused": st.refused or None})
         return out
 

@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..fusion.acccal import OnlineAccCal
 from ..fusion.calibration import (
     CalibrationError,
     SensorToSegment,
@@ -211,6 +212,10 @@ class Pipeline:
         self.plan = CalibrationPlan(auto_calibrate_s)
         self.stillness = Stillness(N)
         self.magcal = OnlineMagCal(N)
+        #: accelerometer bias, scale and axes from still poses on every side (fusion/acccal.py):
+        #: a routine off the body, loaded from the calibration file on the body
+        self.acccal = OnlineAccCal(N)
+        self.acc_accepted: list[int] = []  #: sensors whose accelerometer calibration changed
         self.ekf = self._filter(SUIT_EKF_PARAMS)
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         #: sensors whose gyroscope fit changed with their magnetometer's unchanged: every
@@ -290,6 +295,7 @@ class Pipeline:
         # the magnetometer calibration takes a sample in 25 ms: plenty for its direction cells
         self._mag_every = max(1, round(info.rate_hz / 40))
         self.gyrocal.set_rate(info.rate_hz)
+        self.acccal.set_rate(info.rate_hz)
 
     def set_filter_params(self, params: EkfParams) -> None:
         """A new filter with these parameters (before the first frame: an offline pass runs its
@@ -584,6 +590,13 @@ class Pipeline:
         # calibration was accepted takes its heading from the corrected field, and the next
         # still N-pose refreshes the body calibration its old heading went into
         self._frame_no += 1
+        if self.calibrate_online:
+            self.acccal.feed(acc, rate, usable, dt_us * 1e-6)
+            fitted = self.acccal.update()
+            if fitted:  # the tilts change: the next still N-pose takes the body calibration again
+                self.acc_accepted.extend(fitted)
+                self.plan.refresh_pending = True
+        acc = self.acccal.apply(acc)
         lin = self.linear_acc
         if lin is not None and self._frame_no <= len(lin):  # an offline pass's own knowledge
             acc = acc - lin[self._frame_no - 1]

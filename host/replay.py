@@ -28,13 +28,16 @@ class ReplayReport:
 
 def replay(path: Path, on_pose: Callable[[Pose], object] | None = None, *,
            listeners: Iterable[Listener] = (), max_backlog: int = 4,
-           height_m: float = 1.75,
+           height_m: float = 1.75, calibration_file: Path | None = None,
            prepare: Callable[[Daemon], object] | None = None) -> ReplayReport:
     """Read ``path`` to its end; ``on_pose`` and ``listeners`` get every pose the live daemon
-    made. Raises :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
+    made (started from ``calibration_file``, read only, if the live one was). Raises
+    :class:`~suitlink.formats.capture.CaptureError` for a file that is no capture."""
     reader = CaptureReader(path)
     clock = [0.0]
-    daemon = Daemon(DaemonConfig(str(path), max_backlog=max_backlog, height_m=height_m),
+    daemon = Daemon(DaemonConfig(str(path), max_backlog=max_backlog, height_m=height_m,
+                                 calibration_file=calibration_file,
+                                 calibration_readonly=True),
                     reader=reader,
                     clock=lambda: clock[0], wall_us=lambda: round(clock[0] * 1e6))
     if prepare is not None:  # before the first byte: taps on the pipeline, say

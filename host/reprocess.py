@@ -33,13 +33,14 @@ Raw mode only (a capture of ORIENTATION_FRAMEs has no samples to smooth).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from ..formats.calfile import CalibrationFileError, save_calibrations
+from ..formats.calfile import CalibrationFileError, load_acc_calibrations, save_calibrations
+from ..fusion.acccal import AccCalibration
 from ..fusion.calibration import (
     CalibrationError,
     MagCalibration,
@@ -101,6 +102,9 @@ class SensorCalibrations:
     #: the sensors whose fit on the whole take failed, and why (they keep the live calibration,
     #: or, for a gyroscope, the identity)
     kept: dict[str, str]
+    #: the accelerometers' calibrations as the live run had them (from the calibration file: a
+    #: take on the body cannot fit them), None where it had none
+    acc: list[AccCalibration | None] = field(default_factory=list)
 
 
 _Fixed = tuple[SensorCalibrations, list[tuple[int, str, float, bool]]]
@@ -115,6 +119,7 @@ class _Pass:
     cal_log: list[tuple[int, str, float, bool]]
     samples: list[tuple[Array, Array, npt.NDArray[np.bool_]]]  #: the pipeline's sample tap
     live_mag: list[MagCalibration | None]  #: the magnetometer calibrations at the end
+    live_acc: list[AccCalibration | None]  #: the accelerometer calibrations at the end
     yaws: Array  #: (T, 4) the output frame's yaw at each frame
     q23: Array  #: (T, 23, 4) the segments, by the output frame
     root: Array  #: (T, 3)
@@ -125,11 +130,11 @@ class _Pass:
 
 def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
                    linear_acc: Array | None = None, fixed: _Fixed | None = None,
-                   keep_samples: bool = False) -> _Pass:
+                   keep_samples: bool = False, calibration_file: Path | None = None) -> _Pass:
     """The capture replayed with ``params``; with ``fixed``, with those calibrations from the
     first sample on (none learnt from the stream) and its body calibrations taken at the
-    given frames (the first pass's: the same poses); ``keep_samples``: the raw samples too,
-    for :func:`sensor_calibrations`."""
+    given frames (the first pass's: the same poses), else from ``calibration_file`` as the
+    live run was; ``keep_samples``: the raw samples too, for :func:`sensor_calibrations`."""
     holder: list[Daemon] = []
 
     def prepare(daemon: Daemon) -> None:
@@ -147,11 +152,15 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
                     pipe.magcal.load(i, cal)
             for g in np.flatnonzero(np.isfinite(cals.gyro_sigma)).tolist():  # others: identity
                 pipe.gyrocal.load(g, cals.gyro[g], float(cals.gyro_sigma[g]))
+            for i, acc in enumerate(cals.acc):
+                if acc is not None:
+                    pipe.acccal.load(i, acc)
         if linear_acc is not None:  # the whole skeleton's acceleration, the pelvis's included
             pipe.pelvis_aiding = False
         holder.append(daemon)
 
-    report = replay(capture, height_m=model.height_m, prepare=prepare)
+    report = replay(capture, height_m=model.height_m, prepare=prepare,
+                    calibration_file=calibration_file if fixed is None else None)
     pipe = holder[0].pipeline
     frames, cal_log = pipe.frame_tap or [], pipe.calibration_log
     heading_log = pipe.heading_log
@@ -192,27 +201,38 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
         xy = root[k1 - 1, :2]
     return _Pass(frames, None if pipe.info is None else pipe.info.serial, list(cal_log),
                  pipe.sample_tap or [],
-                 [st.calibration for st in pipe.magcal.state], yaws, q23, root, q_s,
+                 [st.calibration for st in pipe.magcal.state],
+                 [st.calibration for st in pipe.acccal.state], yaws, q23, root, q_s,
                  calibrated, rate)
 
 
 def reprocess(capture: Path, out: Path, height_m: float = 1.75,
               bvh_names: str = "xsens", recalibrate: bool = True,
-              skeleton_pass: bool = False, save_calibration: Path | None = None
-              ) -> ReprocessReport:
+              skeleton_pass: bool = False, save_calibration: Path | None = None,
+              calibration_file: Path | None = None) -> ReprocessReport:
     """Reprocess ``capture`` into ``out`` (.bvh or .npz); ``recalibrate=False`` keeps the
     sensor calibrations the live run learnt, ``skeleton_pass=True`` adds the skeleton's pass,
     ``save_calibration`` stores the whole take's calibrations in that calibration file (for the
     capture's router, as ``suitlink host --calibration`` reads it: the next run starts with
-    them). Raises :class:`ReprocessError`, or :class:`~suitlink.formats.capture.CaptureError`
-    for a file that is no capture."""
+    them); ``calibration_file``: the one the live run started from (read only; its
+    accelerometers' calibrations, which a take cannot fit, serve every pass). Raises
+    :class:`ReprocessError`, or :class:`~suitlink.formats.capture.CaptureError` for a file
+    that is no capture."""
     if save_calibration is not None and not recalibrate:
         raise ReprocessError("--save-calibration stores the whole take's calibrations: not "
                              "with --keep-calibration")
     if out.suffix not in (".bvh", ".npz"):
         raise ReprocessError(f"{out}: write .bvh or .npz (a pose take file)")
+    if calibration_file is not None:  # named, so it must be there and readable
+        if not calibration_file.is_file():
+            raise ReprocessError(f"{calibration_file}: no such calibration file")
+        try:
+            load_acc_calibrations(calibration_file, 0)
+        except CalibrationFileError as e:
+            raise ReprocessError(str(e)) from None
     model = BodyModel.from_height(height_m)
-    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, keep_samples=recalibrate)
+    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, keep_samples=recalibrate,
+                                  calibration_file=calibration_file)
     fixed = None
     if recalibrate:
         fixed = (sensor_calibrations(first), first.cal_log)
@@ -220,7 +240,7 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
             _save(save_calibration, first.serial, fixed[0])
         take = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, fixed=fixed)
     if skeleton_pass:
-        take = _skeleton_pass(capture, model, take, fixed)
+        take = _skeleton_pass(capture, model, take, fixed, calibration_file)
     rate = take.rate_hz
     local = local_rotations(take.q23)
     sink = BvhRecorder(out, model, float(rate or 100), bvh_names) if out.suffix == ".bvh" \
@@ -274,7 +294,8 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
     gyro_sigma = np.full(n, np.nan)
     if not known:  # nothing says what the field is: the live run's (none) stands
         return SensorCalibrations(list(live), gyro, gyro_sigma,
-                                  {"all": "no magnetometer was calibrated in the live run"})
+                                  {"all": "no magnetometer was calibrated in the live run"},
+                                  list(first.live_acc))
     strength = float(np.median([c.field_ut for _, c in known]))
     vertical = float(np.median([np.median(np.sum(c.apply(mag_raw[usable[:, i], i]) *
                                                  up[usable[:, i], i], axis=1))
@@ -306,11 +327,11 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
                 gyro[i], gyro_sigma[i] = g.matrix, g.sigma_max
             except CalibrationError as e:  # turned too little: the identity
                 kept[f"gyroscope {i}"] = str(e)
-    return SensorCalibrations(mags, gyro, gyro_sigma, kept)
+    return SensorCalibrations(mags, gyro, gyro_sigma, kept, list(first.live_acc))
 
 
 def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass,
-                   fixed: _Fixed | None = None) -> _Pass:
+                   fixed: _Fixed | None = None, calibration_file: Path | None = None) -> _Pass:
     """The capture again, each accelerometer sample less the linear acceleration the first
     pass's skeleton gives that sensor, through a filter that then trusts it more."""
     # what the first pass's skeleton says each sensor's linear acceleration was (in the output
@@ -320,4 +341,5 @@ def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass,
     lin = sensor_accelerations(q_earth, root_earth, first.q_sensors, model,
                                float(first.rate_hz or 100))
     lin[~first.calibrated] = 0.0  # no skeleton before the first calibration
-    return _smoothed_pass(capture, model, OFFLINE_EKF_PARAMS, lin, fixed)
+    return _smoothed_pass(capture, model, OFFLINE_EKF_PARAMS, lin, fixed,
+                          calibration_file=calibration_file)

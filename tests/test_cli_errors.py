@@ -78,6 +78,8 @@ def _cases(f: dict[str, Path]) -> list[tuple[list[str], str]]:
         (["emulate", "--motion", f"bvh:{f['huge']}", "--duration", "1"], "999999999"),
         # numbers out of range or not finite
         (["emulate", "--faults", "drift=inf", "--duration", "1"], "drift"),
+        (["emulate", "--session", "-1", "--duration", "1"], "a session is a number from 0"),
+        (["emulate", "--motion", "acccal:20", "--duration", "1"], "acccal needs at least 42 s"),
         (["emulate", "--faults", "junk=nan", "--duration", "1"], "and finite"),
         (["emulate", "--faults", "bitflip=nan", "--duration", "1"], "probability"),
         (["loopback", "--seconds", "1e300"], "at most 86400"),

@@ -19,7 +19,7 @@ def rates(q: np.ndarray, rate: float) -> np.ndarray:
     return qt.angle_between(q[1:], q[:-1]).max(axis=-1) * rate
 
 
-@pytest.mark.parametrize("name", sorted(MOVES))
+@pytest.mark.parametrize("name", sorted(set(MOVES) - {"acccal"}))  # (the case on a table: below)
 def test_every_move_is_smooth_and_grounded(name: str) -> None:
     c = move(name, 6.0, 100.0, MODEL)
     assert c.q.shape == (600, 23, 4) and np.allclose(np.linalg.norm(c.q, axis=-1), 1)
@@ -94,3 +94,22 @@ def test_resample_keeps_the_motion() -> None:
 def test_bad_scripts(script: str, message: str) -> None:
     with pytest.raises(MotionError, match=message):
         build_script(script, 100.0)
+
+
+def test_the_accelerometer_routine_holds_the_case_still_on_every_side_and_edge() -> None:
+    c = move("acccal", 41.8 + 1e-9, 100.0, MODEL)  # 19 positions of 2.2 s: 1.2 s still, 1 s turn
+    assert c.q.shape == (4180, 23, 4) and rates(c.q, 100.0).max() < 4.0
+    # one rigid piece: every segment turned alike, the root where it started
+    assert np.degrees(qt.angle_between(c.q, c.q[:, :1])).max() < 1e-4
+    assert np.abs(c.root_m - c.root_m[0]).max() == 0.0
+    # the body's up at the middle of each hold: the six sides, then the twelve edges
+    up = qt.rotate_inverse(c.q[60::220, 0], [0.0, 0.0, 1.0])
+    assert up.shape == (19, 3)
+    assert np.allclose(np.sort(np.abs(up[:6]), axis=1)[:, 2], 1.0)
+    assert np.allclose(np.sort(np.abs(up[6:18]), axis=1)[:, 1:], np.sqrt(0.5))
+    assert len({tuple(np.round(u, 3)) for u in up[:18]}) == 18  # all different
+    assert np.allclose(up[18], [0.0, 0.0, 1.0])  # back upright: a script goes on from it
+    held = qt.angle_between(c.q[1:], c.q[:-1]).max(axis=-1) == 0.0
+    assert held[:120].all() and not held[120:220].any() and held[220:340].all()
+    with pytest.raises(MotionError, match="acccal needs at least 42 s"):
+        move("acccal", 20.0, 100.0, MODEL)

@@ -116,3 +116,15 @@ def test_a_recorded_take_ends_and_the_subject_stands_still() -> None:
         acc = s.counts[:, 0:3] * suit.ranges.lsb[0]
         np.testing.assert_allclose(np.linalg.norm(acc, axis=1), GRAVITY_M_S2, atol=0.02)
     assert _integrated_error(suit, range(n - 20, n + 20)) < 0.05
+
+
+def test_another_session_moves_the_accelerometer_biases_only() -> None:
+    clip = move("npose", 1.0, 100.0)
+    day1, day2 = Suit(clip, seed=4), Suit(clip, seed=4, session=1)
+    assert np.array_equal(day1.gyr_bias, day2.gyr_bias)
+    assert np.array_equal(day1.mount, day2.mount) and np.array_equal(day1.hard_iron, day2.hard_iron)
+    moved = day2.acc_bias - day1.acc_bias
+    assert 0.003 < np.std(moved) < 0.03  # acc_bias_session_sigma, 0.01 m/s²
+    no_drift = SensorErrors(acc_bias_session_sigma=0.0)
+    assert np.array_equal(Suit(clip, seed=4, errors=no_drift).acc_bias,
+                          Suit(clip, seed=4, session=1, errors=no_drift).acc_bias)

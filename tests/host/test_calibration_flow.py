@@ -15,15 +15,18 @@ import pytest
 
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig
+from suitlink.emulator.sensors import SensorErrors
 from suitlink.emulator.sim import SimulatedCable
 from suitlink.formats.calfile import (
     CalibrationFileError,
+    load_acc_calibrations,
     load_calibrations,
     load_gyro_calibrations,
     save_calibrations,
 )
+from suitlink.fusion.acccal import AccCalibration
 from suitlink.fusion.calibration import MagCalibration
-from suitlink.fusion.quaternion import angle_between, conj, mul
+from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
 from suitlink.host.posecal import CalibrationPlan
@@ -145,6 +148,69 @@ def test_the_next_run_starts_from_the_calibration_file(flow: dict[str, object]) 
                                    atol=0.01)
 
 
+def _tilts_deg(daemon: Daemon, router: Router) -> np.ndarray:
+    """Each sensor's inclination error: its filter's up against the truth's, in sensor axes."""
+    q_est = daemon.pipeline.ekf.state.q
+    q_true = np.asarray(router.truth["q_sensor"][-1])
+    up = [0.0, 0.0, 1.0]
+    est = rotate(conj(q_est), np.broadcast_to(up, (17, 3)))
+    true = rotate(conj(q_true), np.broadcast_to(up, (17, 3)))
+    return np.degrees(np.arccos(np.clip(np.sum(est * true, axis=1), -1.0, 1.0)))
+
+
+def _standing_tilts_deg(calfile: Path | None, errors: SensorErrors) -> np.ndarray:
+    """Each sensor's inclination error after 12 s standing in the N-pose, the suit of seed 3
+    on session 0, the daemon started from ``calfile``; checks the file's accelerometers were
+    taken into use."""
+    router = Router(lambda r: build_script("npose:14", r),
+                    RouterConfig(rate_hz=RATE, seed=3, record_truth=True, errors=errors))
+    cable, clock = SimulatedCable(router), [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    run_simulated(daemon, cable, clock, 12.0)  # the filters settled on their accelerometers
+    status = daemon.status()
+    tilts = _tilts_deg(daemon, router)
+    daemon.close()
+    if calfile is not None:
+        assert status["calibration_file"]["loaded_acc"] == 17
+        assert [a["source"] for a in status["accelerometers"]] == ["file"] * 17
+    return tilts
+
+
+def test_the_accelerometer_routine_calibrates_them_for_the_next_days(tmp_path: Path) -> None:
+    calfile = tmp_path / "calibration.json"
+    # parts whose axes are square (the rotation of an accelerometer's axes against the
+    # sensor's, which no still pose shows, is the body calibration's to take up, not this
+    # test's to measure): the tilt below is then the bias and scale alone
+    errors = SensorErrors(misalignment_sigma_rad=0.0)
+    router = Router(lambda r: build_script("acccal:42", r),
+                    RouterConfig(rate_hz=RATE, seed=3, session=1, errors=errors))
+    cable, clock = SimulatedCable(router), [0.0]
+    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    run_simulated(daemon, cable, clock, 43.0)
+    accs = daemon.status()["accelerometers"]
+    # asked again: the poses start afresh, the calibrations stay in use until better ones
+    assert "six sides" in json.loads(daemon.command("calibrate acc"))["ok"]
+    again = daemon.status()["accelerometers"]
+    assert [a["poses"] for a in again] == [0] * 17 and all(a["calibrated"] for a in again)
+    assert "usage: calibrate acc" in json.loads(daemon.command("calibrate acc 500"))["error"]
+    daemon.close()
+    suit = router.suit
+    # the part reads D (f + b): its calibration's bias is D b, in milli-g
+    truth_mg = 1e3 * np.einsum("nij,nj->ni", suit.distortion[:, 0], suit.acc_bias) / 9.80665
+    assert [a["source"] for a in accs] == ["fit"] * 17
+    assert all(a["missing"] == [] and a["poses"] == 18 for a in accs)
+    assert np.abs(np.array([a["bias_mg"] for a in accs]) - truth_mg).max() < 0.3
+    stored = load_acc_calibrations(calfile, router.session.info.serial)
+    assert sorted(stored) == list(range(17))
+    # another day (session 0: the biases moved a milli-g or so): the daemon starts from the
+    # file, and its filters stand better upright than a daemon's without it
+    tilts = {name: _standing_tilts_deg(path, errors) for name, path in
+             (("file", calfile), ("none", None))}
+    assert np.sqrt(np.mean(tilts["file"] ** 2)) < 0.4 * np.sqrt(np.mean(tilts["none"] ** 2))
+
+
 def test_a_guided_calibration_says_what_to_do_and_waits() -> None:
     plan = CalibrationPlan(auto_calibrate_s=0.0, hold_s=1.0, timeout_s=5.0)
     say = plan.ask("npose", 0, countdown_s=3.0)
@@ -197,6 +263,20 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
                                        "gyro_sigma": 0.004}}}}}))
     with pytest.raises(CalibrationFileError, match="sensor 4: gyro_matrix is not a calibration"):
         load_gyro_calibrations(bad, 1)
+    # an accelerometer's entry stands on its own (its routine is off the body)
+    acc = AccCalibration(np.array([0.05, -0.02, 0.01]), np.eye(3) * 0.999, 0.001, 0.0016, 18)
+    save_calibrations(path, 0xBEEF, {}, acc={7: acc})
+    assert sorted(load_calibrations(path, 0xBEEF)) == [3]  # no magnetometer for sensor 7
+    got_a = load_acc_calibrations(path, 0xBEEF)
+    assert sorted(got_a) == [7] and got_a[7].poses == 18
+    np.testing.assert_allclose(got_a[7].bias_m_s2, acc.bias_m_s2)
+    np.testing.assert_allclose(got_a[7].matrix, acc.matrix)
+    bad.write_text(json.dumps({"format": "suitlink-calibration", "version": 1, "routers": {
+        "00000001": {"sensors": {"6": {"acc_bias_m_s2": [3.0, 0, 0], "acc_matrix": np.eye(3).tolist(),
+                                       "acc_sigma_m_s2": 0.002, "acc_residual_m_s2": 0.001,
+                                       "acc_poses": 18}}}}}))
+    with pytest.raises(CalibrationFileError, match="sensor 6: acc_bias_m_s2 or acc_matrix is not"):
+        load_acc_calibrations(bad, 1)
 
 
 def test_a_calibration_asked_for_at_start_counts_down_and_takes_that_pose() -> None:

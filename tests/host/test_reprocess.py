@@ -15,8 +15,9 @@ from suitlink.cli import main
 from suitlink.emulator.motion import build_script
 from suitlink.emulator.router import Router, RouterConfig, default_device_info
 from suitlink.emulator.sim import SimulatedCable
-from suitlink.formats.calfile import load_calibrations, load_gyro_calibrations
+from suitlink.formats.calfile import load_calibrations, load_gyro_calibrations, save_calibrations
 from suitlink.formats.take import load_take
+from suitlink.fusion.acccal import AccCalibration
 from suitlink.fusion.quaternion import angle_between
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
@@ -100,6 +101,32 @@ def test_the_command_writes_bvh_and_refuses_what_it_cannot_use(
     (tmp_path / "junk.slcap").write_bytes(b"not a capture at all")
     assert main(["reprocess", str(tmp_path / "junk.slcap"), str(tmp_path / "x.bvh")]) == 2
     assert "suitlink reprocess:" in capsys.readouterr().err
+
+
+def test_the_live_runs_accelerometer_calibrations_serve_every_pass(
+        take: dict[str, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = take["dir"]
+    assert isinstance(d, Path)
+    calfile = tmp_path / "calibration.json"
+    # the pelvis's accelerometer read 0.15 m/s² too much along its x, by the file
+    skewed = AccCalibration(np.array([0.15, 0.0, 0.0]), np.eye(3), 0.001, 0.0016, 18)
+    save_calibrations(calfile, RouterConfig().serial, {}, acc={0: skewed})
+    assert main(["reprocess", str(d / "take.slcap"), str(tmp_path / "acc.npz"),
+                 "--calibration", str(calfile)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["recalibrated"]["accelerometers_from_file"] == 1
+    # the live calibrations kept, the file's accelerometer in: only the pelvis moves (a little:
+    # the body calibration takes up the constant tilt, the rest shows as the pelvis turns)
+    reprocess(d / "take.slcap", tmp_path / "kept.npz", recalibrate=False, calibration_file=calfile)
+    a, b = load_take(tmp_path / "kept.npz"), load_take(d / "first.npz")
+    turned = np.degrees(angle_between(a["q_segment"], b["q_segment"])).max(axis=0)
+    arm = SENSOR_SEGMENTS[4]
+    assert turned[0] > 0.03 and turned[arm] < 0.1 * turned[0], (turned[0], turned[arm])
+    with pytest.raises(ReprocessError, match="no such calibration file"):
+        reprocess(d / "take.slcap", tmp_path / "x.npz", calibration_file=tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text("[]")
+    with pytest.raises(ReprocessError, match="not a suitlink calibration file"):
+        reprocess(d / "take.slcap", tmp_path / "x.npz", calibration_file=tmp_path / "bad.json")
 
 
 def test_the_skeletons_linear_acceleration_makes_the_second_pass_better(
