@@ -146,7 +146,7 @@ function refreshPanels() {
   const rows = sensorRows(state);
   const body = document.querySelector("#sensors tbody");
   if (body.rows.length !== rows.length) {
-    body.innerHTML = rows.map(() => "<tr>" + "<td></td>".repeat(8) + "</tr>").join("");
+    body.innerHTML = rows.map(() => "<tr>" + "<td></td>".repeat(9) + "</tr>").join("");
   }
   rows.forEach((r, i) => {
     const tr = body.rows[i];
@@ -159,7 +159,7 @@ function refreshPanels() {
     tr.className = r.level;
     tr.dataset.level = r.level;
     const cells = [r.name, r.state, fmt(r.battery, 0, " %"), fmt(r.rssi, 0, " dBm"),
-      fmt(r.temperature, 1), r.flags.join(", "), r.gyro, r.mag];
+      fmt(r.temperature, 1), r.flags.join(", "), r.gyro, r.mag, r.acc];
     cells.forEach((c, k) => { if (tr.cells[k].textContent !== c) tr.cells[k].textContent = c; });
   });
   if (state.status !== shownStatus) {

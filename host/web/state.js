@@ -112,12 +112,14 @@ export function sensorRows(state) {
   const words = st.sensors || [];
   const health = st.sensor_health || {};
   const mags = st.magnetometers || [];
+  const accs = st.accelerometers || [];
   return state.sensors.map((name, i) => {
     const present = pose ? pose.present[i] === 1 : false;
     const bits = pose ? pose.status[i] : 0;
     const word = words[i] || (pose ? "ok" : "no data");
     const h = health[String(i)] || {};
     const mag = mags[i] || {};
+    const acc = accs[i] || {};
     const flags = [];
     if (bits & SATURATED) flags.push("saturated");
     if (bits & MAG_DISTURBED) flags.push("magnetic");
@@ -139,6 +141,11 @@ export function sensorRows(state) {
       gyro: state.gyro ? state.gyro[i] : "not calibrated",
       mag: mag.calibrated ? `calibrated (${mag.source || "?"})`
         : mag.coverage != null ? `${Math.round(mag.coverage * 100)} % covered` : "not calibrated",
+      // uncalibrated and laid in more than one way (the routine under way; a worn sensor is
+      // still upright only): the sides it still needs up
+      acc: acc.calibrated ? `calibrated (${acc.source || "?"})`
+        : acc.poses > 1 && acc.missing && acc.missing.length ? `needs ${acc.missing.join(" ")} up`
+          : "not calibrated",
     };
   });
 }

@@ -53,7 +53,10 @@ test("a sensor missing from the pose is red, saturated or disturbed amber", () =
   applyMessage(s, { t: "status", sensors: Array(17).fill("ok"),
     sensor_health: { 7: { battery_pct: 12, rssi_dbm: -60, temperature_c: 31 } },
     magnetometers: SENSORS.map((_, i) => (i === 0 ? { calibrated: true, source: "file" }
-      : { calibrated: false, coverage: 0.5 })) }, 0);
+      : { calibrated: false, coverage: 0.5 })),
+    accelerometers: SENSORS.map((_, i) => (i === 0 ? { calibrated: true, source: "fit", poses: 18, missing: [] }
+      : i === 1 ? { calibrated: false, poses: 4, missing: ["−y", "−z"] }
+        : { calibrated: false, poses: 1, missing: ["+x", "−x", "+y", "−y", "−z"] })) }, 0);
   const rows = sensorRows(s);
   assert.equal(rows[5].level, "bad");
   assert.equal(rows[5].state, "missing");
@@ -64,6 +67,9 @@ test("a sensor missing from the pose is red, saturated or disturbed amber", () =
   assert.equal(rows[7].battery, 12);
   assert.equal(rows[0].mag, "calibrated (file)");
   assert.equal(rows[1].mag, "50 % covered");
+  assert.equal(rows[0].acc, "calibrated (fit)");
+  assert.equal(rows[1].acc, "needs −y −z up");
+  assert.equal(rows[2].acc, "not calibrated");
   assert.equal(rows[2].level, "ok");
 });
 
