@@ -69,7 +69,7 @@ from suitlink.emulator.sim import SimulatedCable
 from suitlink.formats.bvh import Bvh
 from suitlink.formats.take import load_take
 from suitlink.fusion.calibration import SensorToSegment
-from suitlink.fusion.ekf import GRAVITY_M_S2
+from suitlink.fusion.ekf import GRAVITY_M_S2, EkfParams
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
 from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import (
@@ -173,7 +173,8 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
                           fixed: np.ndarray, rates: np.ndarray, which: str,
                           events: list[list[int]] | None = None,
                           fixes: Sequence[tuple[int, int, np.ndarray]] = (),
-                          forces: np.ndarray | None = None) -> np.ndarray:
+                          forces: np.ndarray | None = None,
+                          params: EkfParams = SUIT_EKF_PARAMS) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), over the tapped samples (in arrival order), given the magnetometer
     and gyroscope samples exactly as the daemon's filter got them (``fixed``, (T, 17, 3) µT,
@@ -183,8 +184,9 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
     magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
     calibration serving the samples after it, its mounts turned from where the daemon turned
-    its own (``fixes``: (seq, sensor, the field at the pose), host/pipeline.py); returns the
-    23 segments' orientations for each of ``seqs``."""
+    its own (``fixes``: (seq, sensor, the field at the pose), host/pipeline.py), the twin with
+    the daemon's filter ``params``; returns the 23 segments' orientations for each of
+    ``seqs``."""
     order = list(tap.frames)  # arrival order: the order the daemon fused them in
     counts = tap.counts()
     info = default_device_info(RATE)
@@ -206,7 +208,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
             q[:, s] = out["quat9D"]
     else:  # the integer twin, as the router's firmware runs it
         q = np.empty((len(order), 17, 4))
-        twin = EkfFixed(17, SUIT_EKF_PARAMS, SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
+        twin = EkfFixed(17, params, SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                           info.mag_lsb_ut))
         c = counts.astype(np.int64)
         for k in range(len(order)):
@@ -358,10 +360,14 @@ def accelerometer_routine(path: Path, seed: int, errors: SensorErrors | None) ->
     print(f"accelerometer routine ({ACC_ROUTINE}, session 1): "
           f"{sum(a['calibrated'] for a in accs)}/17 accelerometers calibrated")
     data = json.loads(path.read_text())
+    turns = 0
     for router_entry in data["routers"].values():
         for entry in router_entry["sensors"].values():
-            for key in [k for k in entry if k != "name" and not k.startswith("acc_")]:
+            routine = ("acc_",) + (("gyro_",) if entry.get("gyro_from") == "turns" else ())
+            turns += entry.get("gyro_from") == "turns"
+            for key in [k for k in entry if k != "name" and not k.startswith(routine)]:
                 del entry[key]
+    print(f"  and {turns}/17 gyroscopes from its turns")
     path.write_text(json.dumps(data))
 
 
@@ -465,7 +471,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
-                                  events=accepted, fixes=fixes, forces=acc_in)
+                                  events=accepted, fixes=fixes, forces=acc_in,
+                                  params=daemon.pipeline.ekf.params)
     # offline: suitlink reprocess on the capture the daemon wrote, and offline VQF on the
     # samples its filter got
     daemon.close()  # the capture complete

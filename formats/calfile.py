@@ -11,14 +11,16 @@ temporary file renamed over the old one), other routers' entries kept::
      "routers": {"0000beef": {"sensors": {"4": {
          "name": "RightUpperArm", "hard_iron_ut": [x, y, z], "soft_iron": [[...], [...], [...]],
          "field_ut": 49.8, "residual_pct": 0.6, "coverage": 0.8, "fitted": "2026-12-16T18:20:00Z",
-         "gyro_matrix": [[...], [...], [...]], "gyro_sigma": 0.0045,
+         "gyro_matrix": [[...], [...], [...]], "gyro_sigma": 0.0045, "gyro_from": "field",
          "gyro_fitted": "2026-12-16T18:20:02Z",
          "acc_bias_m_s2": [x, y, z], "acc_matrix": [[...], [...], [...]],
          "acc_sigma_m_s2": 0.0016, "acc_residual_m_s2": 0.0008, "acc_poses": 18,
          "acc_fitted": "2026-12-16T17:55:10Z"}}}}}
 
 ``m_calibrated = soft_iron @ (m_raw − hard_iron_ut)``, in µT, the sensor's own axes;
-``ω = gyro_matrix @ ω_raw`` (scale and misalignment, :mod:`suitlink.fusion.gyrocal`; its fit's
+``ω = gyro_matrix @ ω_raw`` (scale and misalignment, fitted from the field as the suit moves,
+:mod:`suitlink.fusion.gyrocal`, or from the accelerometer routine's turns,
+:mod:`suitlink.fusion.acccal`: ``gyro_from`` says which, "field" where it is missing; its fit's
 largest posterior σ in ``gyro_sigma``, so that the next routine's fit replaces it when it knows
 at least as much), present once a gyroscope was fitted (files without it are read as before);
 ``a = acc_matrix @ (a_raw − acc_bias_m_s2)`` (m/s², :mod:`suitlink.fusion.acccal`: the
@@ -43,11 +45,16 @@ import numpy.typing as npt
 from ..fusion.acccal import AccCalibration
 from ..fusion.calibration import MagCalibration
 
-__all__ = ["CalibrationFileError", "default_path", "load_acc_calibrations", "load_calibrations",
-           "load_gyro_calibrations", "save_calibrations"]
+__all__ = ["GYRO_SOURCES", "CalibrationFileError", "default_path", "load_acc_calibrations",
+           "load_calibrations", "load_gyro_calibrations", "load_gyro_sources",
+           "save_calibrations"]
 
 FORMAT = "suitlink-calibration"
 VERSION = 1
+#: what a gyroscope matrix was fitted from: the calibrated field as the suit moved
+#: (fusion/gyrocal.py), or the turns between the accelerometer routine's still poses
+#: (fusion/acccal.py)
+GYRO_SOURCES = ("field", "turns")
 
 
 class CalibrationFileError(ValueError):
@@ -137,6 +144,21 @@ def load_gyro_calibrations(path: Path, serial: int
     return out
 
 
+def load_gyro_sources(path: Path, serial: int) -> dict[int, str]:
+    """What each stored gyroscope matrix of the router ``serial`` was fitted from (one of
+    :data:`GYRO_SOURCES`; "field" for files written before the key), by sensor slot."""
+    out = {}
+    for slot, e in _sensors(path, serial).items():
+        if isinstance(e, dict) and "gyro_matrix" in e:
+            source = e.get("gyro_from", "field")
+            if source not in GYRO_SOURCES:
+                raise CalibrationFileError(f"{path}: router {serial:08x} sensor {slot}: "
+                                           f"gyro_from {source!r} is not one of "
+                                           f"{', '.join(GYRO_SOURCES)}")
+            out[slot] = source
+    return out
+
+
 def load_acc_calibrations(path: Path, serial: int) -> dict[int, AccCalibration]:
     """The accelerometer calibrations stored for the router ``serial``, by sensor slot: those
     sensors that have one."""
@@ -168,10 +190,11 @@ def load_acc_calibrations(path: Path, serial: int) -> dict[int, AccCalibration]:
 def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
                       names: tuple[str, ...] = (),
                       gyro: dict[int, tuple[npt.NDArray[np.float64], float]] | None = None,
-                      acc: dict[int, AccCalibration] | None = None) -> None:
+                      acc: dict[int, AccCalibration] | None = None,
+                      gyro_from: dict[int, str] | None = None) -> None:
     """Store these sensors' calibrations for the router (magnetometers ``cals``, gyroscope
-    matrices with their fits' largest σ ``gyro``, accelerometers ``acc``), keeping everything
-    else in the file."""
+    matrices with their fits' largest σ ``gyro`` and, in ``gyro_from``, what each was fitted
+    from, accelerometers ``acc``), keeping everything else in the file."""
     data = _read(path)
     router = data["routers"].setdefault(f"{serial:08x}", {})
     sensors = router.setdefault("sensors", {})
@@ -183,12 +206,6 @@ def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
             "soft_iron": np.round(c.soft_iron, 6).tolist(),
             "field_ut": round(c.field_ut, 3), "residual_pct": round(c.residual_pct, 3),
             "coverage": round(c.coverage, 3), "fitted": stamp})
-    for slot, (g, sigma) in sorted((gyro or {}).items()):
-        entry = sensors.get(str(slot))
-        if entry is None:  # a gyroscope is fitted from a calibrated field: never alone
-            raise ValueError(f"sensor {slot}: a gyroscope matrix without its magnetometer")
-        entry.update({"gyro_matrix": np.round(g, 6).tolist(), "gyro_sigma": round(sigma, 6),
-                      "gyro_fitted": stamp})
     for slot, a in sorted((acc or {}).items()):
         entry = sensors.setdefault(str(slot), {})
         entry.setdefault("name", names[slot] if slot < len(names) else "")
@@ -197,6 +214,20 @@ def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
                       "acc_sigma_m_s2": round(a.sigma_m_s2, 7),
                       "acc_residual_m_s2": round(a.residual_m_s2, 6), "acc_poses": a.poses,
                       "acc_fitted": stamp})
+    for slot, (g, sigma) in sorted((gyro or {}).items()):
+        source = (gyro_from or {}).get(slot, "field")
+        if source not in GYRO_SOURCES:
+            raise ValueError(f"sensor {slot}: a gyroscope fitted from {source!r}, not one of "
+                             f"{', '.join(GYRO_SOURCES)}")
+        entry = sensors.get(str(slot))
+        if source == "field" and (entry is None or "hard_iron_ut" not in entry):
+            # fitted from a calibrated field: never without that field's calibration
+            raise ValueError(f"sensor {slot}: a gyroscope matrix fitted from the field, "
+                             "without its magnetometer")
+        entry = sensors.setdefault(str(slot), {})
+        entry.setdefault("name", names[slot] if slot < len(names) else "")
+        entry.update({"gyro_matrix": np.round(g, 7).tolist(), "gyro_sigma": round(sigma, 7),
+                      "gyro_from": source, "gyro_fitted": stamp})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     try:

@@ -42,6 +42,7 @@ and clockless, like :mod:`.magcal`.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,8 +50,11 @@ import numpy.typing as npt
 
 from .calibration import CalibrationError
 from .ekf import GRAVITY_M_S2
+from .gyrocal import GyroCalibration
+from .quaternion import from_rotvec, mul, normalize, to_matrix
 
-__all__ = ["AccCalParams", "AccCalState", "AccCalibration", "OnlineAccCal", "fit_accelerometer"]
+__all__ = ["AccCalParams", "AccCalState", "AccCalibration", "OnlineAccCal", "Turn",
+           "fit_accelerometer", "fit_gyro_turns"]
 
 Array = npt.NDArray[np.float64]
 _AXES = ("+x", "−x", "+y", "−y", "+z", "−z")
@@ -95,6 +99,15 @@ class AccCalParams:
     max_pose_std_m_s2: float = 0.05  #: a pose whose samples spread more moved
     same_pose_deg: float = 10.0  #: a pose this near a kept one replaces it
     max_poses: int = 48  #: kept per sensor, the newest
+    # the gyroscope from the turns between poses (:func:`fit_gyro_turns`)
+    gyro_prior: float = 0.02  #: σ of each entry of the gyroscope's matrix about the identity
+    turn_noise_rad: float = 5e-4  #: σ of a turn's end direction of up against the gravity's
+    min_turn_deg: float = 20.0  #: a turn that tips up less than this is not kept
+    max_turn_s: float = 10.0  #: nor one that lasts longer (a worn suit walking between poses)
+    min_turns: int = 12  #: turns needed before the gyroscope is fitted
+    max_turns: int = 24  #: kept per sensor, the newest
+    max_turn_residual_rad: float = 0.003  #: a fit whose turns end further off is refused
+    max_gyro_sigma: float = 0.002  #: as is one that knows an entry less well than this
 
 
 def fit_accelerometer(means: npt.ArrayLike, params: AccCalParams | None = None,
@@ -152,6 +165,97 @@ def fit_accelerometer(means: npt.ArrayLike, params: AccCalParams | None = None,
     return cal
 
 
+@dataclass(frozen=True)
+class Turn:
+    """One sensor turned from one still pose to the next: the mean raw readings of both
+    (specific force m/s², rate rad/s) and the raw rates in between (every sample, the device's
+    convention: each the rate over the interval that ends at it)."""
+
+    acc_from: Array  #: (3,)
+    gyr_from: Array  #: (3,) the gyroscope's reading at rest there: its bias
+    acc_to: Array
+    gyr_to: Array
+    rates: Array  #: (m, 3)
+
+
+def fit_gyro_turns(turns: Sequence[Sequence[Turn]], acc: Sequence[AccCalibration], dt_s: float,
+                   params: AccCalParams | None = None) -> list[GyroCalibration | CalibrationError]:
+    """Each sensor's gyroscope matrix ``G`` (``ω = G (ω_raw − b)``) from its turns between still
+    poses: integrated with ``G``, the rates of a turn must carry the direction of up at its
+    start (the accelerometer's, calibrated by ``acc``) onto the one at its end. Gauss–Newton
+    on all nine entries with a prior of ``gyro_prior`` about the identity, the residual linear
+    in ``G − I`` about the current estimate (the turn's rotation perturbed sample by sample),
+    every sensor at once; ``G`` so fitted takes the gyroscope into the accelerometer's axes.
+    One result per sensor: the calibration, or the :class:`CalibrationError` saying why not."""
+    p = params or AccCalParams()
+    sensors = len(turns)
+    out: list[GyroCalibration | CalibrationError] = [CalibrationError("no turns")] * sensors
+    if sensors == 0:
+        return out
+    k_max = max(len(t) for t in turns)
+    m_max = max((len(x.rates) for t in turns for x in t), default=0)
+    rates = np.zeros((sensors, k_max, m_max, 3))  # padded with rest: no rotation
+    up0 = np.tile([0.0, 0.0, 1.0], (sensors, k_max, 1))
+    up1 = up0.copy()
+    real = np.zeros((sensors, k_max), bool)
+    for s, (ts, cal) in enumerate(zip(turns, acc, strict=True)):
+        for k, x in enumerate(ts):
+            rates[s, k, :len(x.rates)] = x.rates - (x.gyr_from + x.gyr_to) / 2
+            a, b = cal.apply(x.acc_from), cal.apply(x.acc_to)
+            up0[s, k], up1[s, k] = a / np.linalg.norm(a), b / np.linalg.norm(b)
+            real[s, k] = True
+    g = np.tile(np.eye(3), (sensors, 1, 1))
+    w = real[..., None].astype(np.float64) / p.turn_noise_rad  # padding weighs nothing
+    cross = np.zeros((sensors, k_max, 3, 3))  # [up0]×
+    cross[..., 0, 1], cross[..., 0, 2] = -up0[..., 2], up0[..., 1]
+    cross[..., 1, 0], cross[..., 1, 2] = up0[..., 2], -up0[..., 0]
+    cross[..., 2, 0], cross[..., 2, 1] = -up0[..., 1], up0[..., 0]
+    for _ in range(4):
+        # each turn integrated with G; Q the rotation so far before each sample
+        q = np.tile([1.0, 0.0, 0.0, 0.0], (sensors, k_max, 1))
+        mq = np.empty((sensors, k_max, m_max, 3, 3))
+        omega = np.einsum("sij,skmj->skmi", g, rates) * dt_s
+        for i in range(m_max):
+            mq[:, :, i] = to_matrix(q)
+            q = normalize(mul(q, from_rotvec(omega[:, :, i])))
+        r_end = to_matrix(q)  # start frame → end frame, as a rotation of the sensor
+        resid = np.einsum("skji,skj->ski", r_end, up0) - up1  # Rᵀ up0 against up1
+        # G − I perturbed by E turns the rotation by δ = Σᵢ Qᵢ E uᵢ Δt (start frame), and
+        # Rᵀ up0 by Rᵀ [up0]× δ
+        d_delta = dt_s * np.einsum("skmia,skmb->skiab", mq, rates).reshape(sensors, k_max, 3, 9)
+        jac = np.einsum("skji,skjl,sklp->skip", r_end, cross, d_delta) * w[..., None]
+        jw = jac.reshape(sensors, 3 * k_max, 9)
+        rw = (resid * w).reshape(sensors, 3 * k_max)
+        e = (g - np.eye(3)).reshape(sensors, 9)
+        info = np.einsum("sri,srj->sij", jw, jw) + np.eye(9) / p.gyro_prior ** 2
+        grad = np.einsum("sri,sr->si", jw, rw) + e / p.gyro_prior ** 2
+        g = g - np.linalg.solve(info, grad[..., None])[..., 0].reshape(sensors, 3, 3)
+    rms = np.sqrt(np.sum(resid ** 2 * real[..., None], axis=(1, 2)) /
+                  np.maximum(2 * real.sum(axis=1), 1))  # two directions of up per turn
+    sigma = np.sqrt(np.diagonal(np.linalg.inv(info), axis1=1, axis2=2)).reshape(sensors, 3, 3)
+    for s in range(sensors):
+        n = int(real[s].sum())
+        if n < p.min_turns:
+            out[s] = CalibrationError(f"{n} turns between still poses (needs {p.min_turns})")
+        elif rms[s] > p.max_turn_residual_rad:
+            out[s] = CalibrationError(f"the turns end {np.degrees(rms[s]):.2f}° RMS off the "
+                                      f"poses (more than "
+                                      f"{np.degrees(p.max_turn_residual_rad):.2f}°): a pose "
+                                      "moved, or the rates were cut short")
+        elif np.abs(g[s] - np.eye(3)).max() > 0.1:
+            out[s] = CalibrationError("the gyroscope's matrix is more than 0.1 from the "
+                                      "identity: not a calibration")
+        elif sigma[s].max() > p.max_gyro_sigma:
+            out[s] = CalibrationError(f"the turns know the gyroscope to {100 * sigma[s].max():.2f}"
+                                      f" % only (more than {100 * p.max_gyro_sigma:.2f} %): "
+                                      "turn about every axis")
+        else:
+            turned = float(sum(np.arccos(np.clip(up0[s, k] @ up1[s, k], -1.0, 1.0))
+                               for k in range(n)))
+            out[s] = GyroCalibration(g[s].copy(), sigma[s], n, turned, info[s].copy())
+    return out
+
+
 def _missing(means: Array, angle_deg: float) -> list[str]:
     """The half-axes that no pose's reading (up, for a still sensor) came within
     ``angle_deg`` of."""
@@ -179,6 +283,11 @@ class AccCalState:
     source: str = ""  #: "fit" (this run) or "file" (loaded), while calibrated
     refused: str = ""  #: why the latest fit was refused (empty: none refused)
     poses: deque[Array] = field(default_factory=deque)  #: the kept still poses' means
+    turns: deque[Turn] = field(default_factory=deque)  #: the kept turns between them
+    #: the gyroscope's matrix from the turns (what the pipeline takes into use), and why the
+    #: latest such fit was refused
+    gyro: GyroCalibration | None = None
+    gyro_refused: str = ""
 
 
 class OnlineAccCal:
@@ -191,7 +300,8 @@ class OnlineAccCal:
         self.n = n
         self.params = params or AccCalParams()
         self.set_rate(rate_hz)
-        self.state = [AccCalState(poses=deque(maxlen=self.params.max_poses)) for _ in range(n)]
+        self.state = [AccCalState(poses=deque(maxlen=self.params.max_poses),
+                                  turns=deque(maxlen=self.params.max_turns)) for _ in range(n)]
         self.matrix = np.tile(np.eye(3), (n, 1, 1))  #: (n, 3, 3) in use
         self.bias = np.zeros((n, 3))  #: (n, 3) in use, m/s²
         self._still_s = np.zeros(n)  #: how long each sensor has been still
@@ -200,18 +310,29 @@ class OnlineAccCal:
         self._count = np.zeros(n, np.int64)
         self._span_s = np.zeros(n)
         self._fresh: set[int] = set()  #: sensors with a pose not fitted yet
+        self._gsum = np.zeros((n, 3))  #: the current pose's raw rates (its gyroscope's bias)
+        self._turned: set[int] = set()  #: sensors with a turn their gyroscope fit has not seen
+        #: the previous kept pose of each sensor: (acc, gyr) means and the frame it ended at
+        self._last: list[tuple[Array, Array] | None] = [None] * n
+        self._turn_from = np.full(n, -1, np.int64)
 
     def set_rate(self, rate_hz: float) -> None:
         """The device's sample rate: how many samples the guard holds back (a new one starts
         every pose afresh)."""
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.dt_s = 1.0 / rate_hz
         held = max(1, round(self.params.guard_s * rate_hz))
-        self._held = np.zeros((held, self.n, 3))  #: the newest still samples, not counted yet
+        #: the newest still samples (specific force, rate), not counted yet
+        self._held = np.zeros((held, self.n, 6))
         self._held_n = np.zeros(self.n, np.int64)
         self._slot = 0
+        #: every frame's raw rates, for the turns between poses
+        self._rates = np.zeros((max(2, round(self.params.max_turn_s * rate_hz)), self.n, 3))
+        self._frame = 0
         if hasattr(self, "_count"):
             self._count[:] = 0
+            self._turn_from[:] = -1
 
     @property
     def calibrated(self) -> npt.NDArray[np.bool_]:
@@ -226,6 +347,9 @@ class OnlineAccCal:
         """Collect the poses afresh (the calibrations in use stay)."""
         for st in self.state:
             st.poses.clear()
+            st.turns.clear()
+        self._last = [None] * self.n
+        self._turn_from[:] = -1
         self._count[:] = 0
         self._held_n[:] = 0
         self._still_s[:] = 0.0
@@ -241,12 +365,18 @@ class OnlineAccCal:
         out: Array = np.einsum("nij,nj->ni", self.matrix, acc_raw - self.bias)
         return out
 
-    def feed(self, acc_raw: Array, rate_rad_s: Array, usable: npt.NDArray[np.bool_],
-             dt_s: float) -> None:
-        """One frame: raw specific force (n, 3) m/s², each sensor's raw rate magnitude (n,),
-        which sensors' samples to trust."""
+    def feed(self, acc_raw: Array, gyr_raw: Array, usable: npt.NDArray[np.bool_],
+             dt_s: float, gap: bool = False) -> None:
+        """One frame: raw specific force (n, 3) m/s², raw rate (n, 3) rad/s, which sensors'
+        samples to trust; ``gap``: frames were lost before this one (no turn spans it)."""
         p = self.params
-        still = usable & (rate_rad_s < p.still_rate_rad_s) & np.isfinite(acc_raw).all(axis=1)
+        ring = self._rates
+        if gap:
+            self._turn_from[:] = -1
+        ring[self._frame % len(ring)] = np.nan_to_num(gyr_raw)
+        self._frame += 1
+        rate = np.sqrt(np.einsum("ni,ni->n", gyr_raw, gyr_raw))
+        still = usable & (rate < p.still_rate_rad_s) & np.isfinite(acc_raw).all(axis=1)
         ended = ~still & (self._count > 0)
         self._held_n[~still] = 0  # a turn began: the samples held back are its start
         self._still_s = np.where(still, self._still_s + dt_s, 0.0)
@@ -255,11 +385,13 @@ class OnlineAccCal:
         held = self._held
         counting = settled & (self._held_n == len(held))
         old = held[self._slot]
-        self._sum[counting] += old[counting]
-        self._sq[counting] += old[counting] ** 2
+        self._sum[counting] += old[counting, :3]
+        self._sq[counting] += old[counting, :3] ** 2
+        self._gsum[counting] += old[counting, 3:]
         self._count[counting] += 1
         self._span_s[counting] += dt_s
-        held[self._slot, settled] = acc_raw[settled]
+        held[self._slot, settled, :3] = acc_raw[settled]
+        held[self._slot, settled, 3:] = gyr_raw[settled]
         self._held_n[settled] = np.minimum(self._held_n[settled] + 1, len(held))
         self._slot = (self._slot + 1) % len(held)
         ended |= counting & (self._span_s >= p.max_pose_s)
@@ -270,13 +402,15 @@ class OnlineAccCal:
         p = self.params
         n = int(self._count[s])
         mean = self._sum[s] / n
+        gyr = self._gsum[s] / n
         spread = np.sqrt(np.maximum(self._sq[s] / n - mean ** 2, 0.0)).max()
         long_enough = self._span_s[s] >= p.min_pose_s
-        self._sum[s] = self._sq[s] = 0.0
+        self._sum[s] = self._sq[s] = self._gsum[s] = 0.0
         self._count[s] = 0
         self._span_s[s] = 0.0
         if not long_enough or spread > p.max_pose_std_m_s2:
             return
+        self._keep_turn(s, mean, gyr)
         poses = self.state[s].poses
         u = mean / np.linalg.norm(mean)
         for k, old in enumerate(poses):
@@ -285,6 +419,25 @@ class OnlineAccCal:
                 break
         poses.append(mean)
         self._fresh.add(s)
+
+    def _keep_turn(self, s: int, acc: Array, gyr: Array) -> None:
+        """A pose kept: the turn from the one before it if it is whole and tips up far enough,
+        and this pose where the next starts. A turn is every rate from the last sample one pose
+        counted to the last the next counted (still samples at both ends carry no rotation;
+        the samples after it, the guard's, may already be the next turn's)."""
+        p, ring = self.params, self._rates
+        end = self._frame - len(self._held) - 1  # after this pose's last counted sample
+        start, last = int(self._turn_from[s]), self._last[s]
+        if last is not None and start >= 0 and end - start <= len(ring):
+            a0, g0 = last
+            tipped = np.degrees(np.arccos(np.clip(
+                float(a0 @ acc) / float(np.linalg.norm(a0) * np.linalg.norm(acc)), -1.0, 1.0)))
+            if tipped >= p.min_turn_deg:
+                rates = ring[np.arange(start, end) % len(ring), s].copy()
+                self.state[s].turns.append(Turn(a0, g0, acc, gyr, rates))
+                self._turned.add(s)
+        self._last[s] = (acc, gyr)
+        self._turn_from[s] = end
 
     def update(self) -> list[int]:
         """Fit every sensor with a new pose that covers its six half-axes; returns the sensors
@@ -307,6 +460,34 @@ class OnlineAccCal:
             self._use(s, cal, "fit")
             accepted.append(s)
         self._fresh.clear()
+        return accepted
+
+    def update_gyro(self) -> list[int]:
+        """Fit the gyroscope of every sensor with a new turn, an accelerometer calibration and
+        enough turns (:func:`fit_gyro_turns`, all at once); returns the sensors whose fit
+        replaced the one before it (in :attr:`AccCalState.gyro`: it knows every entry at least
+        as well)."""
+        p = self.params
+        todo = [s for s in sorted(self._turned) if self.state[s].calibration is not None and
+                len(self.state[s].turns) >= p.min_turns]
+        self._turned.clear()
+        if not todo:
+            return []
+        fits = fit_gyro_turns([self.state[s].turns for s in todo],
+                              [self.state[s].calibration for s in todo],  # type: ignore[misc]
+                              self.dt_s, p)
+        accepted = []
+        for s, fit in zip(todo, fits, strict=True):
+            st = self.state[s]
+            if isinstance(fit, CalibrationError):
+                st.gyro_refused = str(fit)
+            elif st.gyro is not None and fit.sigma_max > st.gyro.sigma_max:
+                st.gyro_refused = (f"less well known than the fit in use (σ "
+                                   f"{100 * fit.sigma_max:.3f} % against "
+                                   f"{100 * st.gyro.sigma_max:.3f} %)")
+            else:
+                st.gyro, st.gyro_refused = fit, ""
+                accepted.append(s)
         return accepted
 
     def _use(self, sensor: int, cal: AccCalibration, source: str) -> None:

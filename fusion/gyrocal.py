@@ -143,7 +143,10 @@ class GyroCalState:
     """One sensor's gyroscope calibration, for the status view."""
 
     calibration: GyroCalibration | None = None
-    source: str = ""  #: "fit" (this run) or "file" (loaded), while calibrated
+    source: str = ""  #: "fit" (this run, the field), "turns" (the accelerometer routine) or "file"
+    #: the matrix in use was fitted from the accelerometer routine's turns (in this run, or in
+    #: the one that wrote the calibration file)
+    turns: bool = False
     refused: str = ""  #: why the latest fit was refused (empty: none refused)
 
 
@@ -164,6 +167,7 @@ class OnlineGyroCal:
         self.matrix = np.tile(np.eye(3), (n, 1, 1))  #: (n, 3, 3) in use
         self.inverse = self.matrix.copy()
         self.state = [GyroCalState() for _ in range(n)]
+        self.turns = np.zeros(n, bool)  #: each sensor's :attr:`GyroCalState.turns`
 
     def set_rate(self, rate_hz: float) -> None:
         """The device's sample rate (a new one empties the buffer; the matrices stay)."""
@@ -199,14 +203,18 @@ class OnlineGyroCal:
         out: Array = np.einsum("nij,nj->ni", self.matrix, gyr)
         return out
 
-    def load(self, sensor: int, matrix: npt.ArrayLike, sigma_max: float) -> None:
-        """Use a matrix from elsewhere (the calibration file, which keeps its fit's largest σ)
-        until a fit that knows it at least as well replaces it (the next routine's)."""
+    def load(self, sensor: int, matrix: npt.ArrayLike, sigma_max: float,
+             source: str = "file", turns: bool = False) -> None:
+        """Use a matrix from elsewhere (the calibration file, which keeps its fit's largest σ;
+        ``"turns"``: the accelerometer routine's, fusion/acccal.py) until a fit that knows it at
+        least as well replaces it (the next routine's); ``turns``: the file's was fitted from
+        that routine's turns too."""
         g = np.asarray(matrix, np.float64).reshape(3, 3)
         if not 0 < sigma_max <= self.params.prior_sigma:
             raise ValueError(f"sigma_max {sigma_max} is not a fit's (0 < σ ≤ the prior, "
                              f"{self.params.prior_sigma})")
-        self._use(sensor, GyroCalibration(g, np.full((3, 3), sigma_max), 0, 0.0), "file")
+        self._use(sensor, GyroCalibration(g, np.full((3, 3), sigma_max), 0, 0.0), source,
+                  turns or source == "turns")
 
     def refit(self, sensor: int, mag: MagCalibration) -> bool:
         """Fit ``sensor`` over the buffered samples with its new magnetometer calibration;
@@ -251,8 +259,9 @@ class OnlineGyroCal:
         self._use(sensor, cal, "fit")
         return True
 
-    def _use(self, sensor: int, cal: GyroCalibration, source: str) -> None:
+    def _use(self, sensor: int, cal: GyroCalibration, source: str, turns: bool = False) -> None:
         self.matrix[sensor] = cal.matrix
         self.inverse[sensor] = np.linalg.inv(cal.matrix)
         st = self.state[sensor]
-        st.calibration, st.source, st.refused = cal, source, ""
+        st.calibration, st.source, st.refused, st.turns = cal, source, "", turns
+        self.turns[sensor] = turns

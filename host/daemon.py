@@ -34,6 +34,7 @@ from ..formats.calfile import (
     load_acc_calibrations,
     load_calibrations,
     load_gyro_calibrations,
+    load_gyro_sources,
     save_calibrations,
 )
 from ..formats.capture import CONFIG, CaptureError, CaptureWriter
@@ -359,6 +360,7 @@ class Daemon:
         try:
             stored = load_calibrations(path, serial)
             gyros = load_gyro_calibrations(path, serial)
+            gyros_from = load_gyro_sources(path, serial)
             accs = load_acc_calibrations(path, serial)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
@@ -374,8 +376,9 @@ class Daemon:
             if slot < mc.n and not mc.calibrated[slot]:
                 mc.load(slot, cal)
                 self.calfile["loaded"] += 1
-                if slot in gyros and gc.state[slot].calibration is None:
-                    gc.load(slot, *gyros[slot])
+        for slot, (g, sigma) in gyros.items():  # (with its magnetometer's, or the turns')
+            if slot < gc.n and gc.state[slot].calibration is None:
+                gc.load(slot, g, sigma, turns=gyros_from.get(slot) == "turns")
 
     def _save_calibrations(self, now: float, force: bool = False) -> None:
         """Write the sensors calibrated since the last write: at most every 2 s while a routine
@@ -395,19 +398,22 @@ class Daemon:
         if path is None or serial is None or not (self._cal_pending or self._acc_pending) or \
                 (not force and now - self._cal_saved_at < 2.0):
             return
-        # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted;
+        # a sensor's entry is written whole: its magnetometer, and its gyroscope once fitted
+        # (from the field, or from the accelerometer routine's turns, which may come alone);
         # an accelerometer on its own (its routine is another, off the body)
         cals = {s: c for s in sorted(self._cal_pending)
                 if (c := pl.magcal.state[s].calibration) is not None}
-        gyro = {s: (g.matrix, g.sigma_max) for s in cals
-                if (g := pl.gyrocal.state[s].calibration) is not None}
+        states = {s: pl.gyrocal.state[s] for s in sorted(self._cal_pending)}
+        gyro = {s: (st.calibration.matrix, st.calibration.sigma_max) for s, st in states.items()
+                if st.calibration is not None and st.source in ("fit", "turns")}  # this run's
+        gyro_from = {s: "turns" if states[s].turns else "field" for s in gyro}
         acc = {s: a for s in sorted(self._acc_pending)
                if (a := pl.acccal.state[s].calibration) is not None}
         self._cal_pending.clear()
         self._acc_pending.clear()
         self._cal_saved_at = now
         try:
-            save_calibrations(path, serial, cals, SENSOR_NAMES, gyro, acc)
+            save_calibrations(path, serial, cals, SENSOR_NAMES, gyro, acc, gyro_from)
             self.calfile["saved"] += len(cals)
             self.calfile["saved_acc"] += len(acc)
         except CalibrationFileError as e:

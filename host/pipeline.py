@@ -26,7 +26,7 @@ raised.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -91,6 +91,15 @@ SUIT_EKF_PARAMS = EkfParams()
 #: de-weighted with the rate (chosen on the CMU and procedural takes of
 #: benchmarks/accuracy_e2e.py, against the suit's own parameters)
 OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
+#: A calibrated magnetometer's heading is trusted ten times more than an uncalibrated one's at
+#: rest (``mag_calibrated_scale`` 0.1): the gyroscope it corrects carries what is left of the
+#: field fit's scale errors, and a turn's worth of them is more than the field's residual. Once
+#: every gyroscope is calibrated from the accelerometer routine's turns (ten times better,
+#: docs/fusion.md), the field's residual is the larger: the heading is then trusted as an
+#: uncalibrated one's at rest, and less as the sensor turns (1.0 chosen among 0.1, 0.3 and 1.0
+#: on seed 1 of benchmarks/accuracy_e2e.py --acc-routine, then run on all nine of its
+#: suit-and-motion pairs: README)
+TURNED_MAG_SCALE = 1.0
 GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope fit takes in the newer samples
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
@@ -216,6 +225,8 @@ class Pipeline:
         #: a routine off the body, loaded from the calibration file on the body
         self.acccal = OnlineAccCal(N)
         self.acc_accepted: list[int] = []  #: sensors whose accelerometer calibration changed
+        self._params = SUIT_EKF_PARAMS  #: the filter's, the turned gyroscopes' change aside
+        self._turned = False  #: the filter trusts the field as for turned gyroscopes
         self.ekf = self._filter(SUIT_EKF_PARAMS)
         self.mag_accepted: list[int] = []  #: sensors whose magnetometer calibration changed
         #: sensors whose gyroscope fit changed with their magnetometer's unchanged: every
@@ -300,12 +311,28 @@ class Pipeline:
     def set_filter_params(self, params: EkfParams) -> None:
         """A new filter with these parameters (before the first frame: an offline pass runs its
         own, host/reprocess.py), seeing the magnetometer calibrations as the old one did."""
+        self._params = params
+        self._turned = False
         self.ekf = self._filter(params)
 
     def _filter(self, params: EkfParams) -> Ekf:
         ekf = Ekf(N, params)
         ekf.mag_calibrated = self.magcal.calibrated  # one array: the filter sees each fit
         return ekf
+
+    def _retune(self) -> None:
+        """The filter's trust in the calibrated field as the gyroscopes now stand (see
+        :data:`TURNED_MAG_SCALE`): a filter with the other parameters takes over the state,
+        and the record an offline pass keeps, where the gyroscopes changed kind."""
+        turned = bool(self.gyrocal.turns.all())
+        if turned == self._turned:
+            return
+        self._turned = turned
+        params = replace(self._params, mag_calibrated_scale=TURNED_MAG_SCALE) \
+            if turned else self._params
+        old, self.ekf = self.ekf, self._filter(params)
+        self.ekf.restore(old.state)
+        self.ekf.record = old.record
 
     def restart(self) -> None:
         """After a link loss or a reboot: keep the calibration, forget the timing (the
@@ -522,9 +549,21 @@ class Pipeline:
         before = gc.inverse[sensor].copy()
         if cal is None or not (gc.update(sensor, cal) if update else gc.refit(sensor, cal)):
             return False
-        b = self.ekf.state.bias  # the filter's bias is in the rates it was given: carry it over
-        b[sensor] = gc.matrix[sensor] @ (before @ b[sensor])
+        self._carry_bias(sensor, before)
         return True
+
+    def _use_gyro(self, sensor: int, matrix: Array, sigma_max: float, source: str) -> None:
+        """A gyroscope matrix fitted outside the gyroscope's own calibration (the accelerometer
+        routine's turns) taken into use, and saved with the others."""
+        before = self.gyrocal.inverse[sensor].copy()
+        self.gyrocal.load(sensor, matrix, sigma_max, source)
+        self._carry_bias(sensor, before)
+        self.gyro_accepted.append(sensor)
+
+    def _carry_bias(self, sensor: int, before: Array) -> None:
+        """The filter's bias is in the rates it was given: carried into the new matrix's."""
+        b = self.ekf.state.bias
+        b[sensor] = self.gyrocal.matrix[sensor] @ (before @ b[sensor])
 
     def _keep_pose(self, q: Array) -> None:
         """Remember the pose the calibration just taken was taken in (for :meth:`_rehead`)."""
@@ -591,11 +630,15 @@ class Pipeline:
         # still N-pose refreshes the body calibration its old heading went into
         self._frame_no += 1
         if self.calibrate_online:
-            self.acccal.feed(acc, rate, usable, dt_us * 1e-6)
+            self.acccal.feed(acc, gyr, usable, dt_us * 1e-6, gap)
             fitted = self.acccal.update()
             if fitted:  # the tilts change: the next still N-pose takes the body calibration again
                 self.acc_accepted.extend(fitted)
                 self.plan.refresh_pending = True
+            for sensor in self.acccal.update_gyro():  # the gyroscope, from the turns between
+                turned = self.acccal.state[sensor].gyro
+                assert turned is not None
+                self._use_gyro(sensor, turned.matrix, turned.sigma_max, "turns")
         acc = self.acccal.apply(acc)
         lin = self.linear_acc
         if lin is not None and self._frame_no <= len(lin):  # an offline pass's own knowledge
@@ -633,6 +676,7 @@ class Pipeline:
             acc = np.where((es.initialised & present)[:, None], acc - pelvis, acc)
         if self.filter_tap is not None:
             self.filter_tap.append((t_us, gyr, mag, accepted, acc))
+        self._retune()
         return self.ekf.step(gyr, acc, mag, dt_us * 1e-6, saturated=saturated).copy()
 
     def _calibrate(self, mag: Array, rate_raw: Array, usable: npt.NDArray[np.bool_], gap: bool,

@@ -48,7 +48,7 @@ from ..fusion.calibration import (
     fit_hard_iron_aided,
 )
 from ..fusion.ekf import EkfParams
-from ..fusion.gyrocal import fit_gyro
+from ..fusion.gyrocal import GyroCalibration, fit_gyro
 from ..fusion.magcal import CELLS, cell_of
 from ..fusion.quaternion import conj, mul, rotate, rotate_inverse
 from ..fusion.skeleton import SENSOR_NAMES, BodyModel, local_rotations, segments_from_sensors
@@ -105,6 +105,9 @@ class SensorCalibrations:
     #: the accelerometers' calibrations as the live run had them (from the calibration file: a
     #: take on the body cannot fit them), None where it had none
     acc: list[AccCalibration | None] = field(default_factory=list)
+    #: (17,) the gyroscopes whose matrix is the live run's from the accelerometer routine's
+    #: turns (the filter trusts the field less once all are: host/pipeline.py)
+    gyro_turns: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
 
 
 _Fixed = tuple[SensorCalibrations, list[tuple[int, str, float, bool]]]
@@ -120,6 +123,11 @@ class _Pass:
     samples: list[tuple[Array, Array, npt.NDArray[np.bool_]]]  #: the pipeline's sample tap
     live_mag: list[MagCalibration | None]  #: the magnetometer calibrations at the end
     live_acc: list[AccCalibration | None]  #: the accelerometer calibrations at the end
+    #: the gyroscope matrices at the end that the live run did not fit from the field (the
+    #: calibration file's, the accelerometer routine's turns): None for the others; and which
+    #: of them came from the turns
+    live_gyro: list[GyroCalibration | None]
+    live_gyro_turns: npt.NDArray[np.bool_]
     yaws: Array  #: (T, 4) the output frame's yaw at each frame
     q23: Array  #: (T, 23, 4) the segments, by the output frame
     root: Array  #: (T, 3)
@@ -150,8 +158,10 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
             for i, cal in enumerate(cals.mag):
                 if cal is not None:
                     pipe.magcal.load(i, cal)
+            turns = cals.gyro_turns if len(cals.gyro_turns) else np.zeros(len(cals.gyro), bool)
             for g in np.flatnonzero(np.isfinite(cals.gyro_sigma)).tolist():  # others: identity
-                pipe.gyrocal.load(g, cals.gyro[g], float(cals.gyro_sigma[g]))
+                pipe.gyrocal.load(g, cals.gyro[g], float(cals.gyro_sigma[g]),
+                                  turns=bool(turns[g]))
             for i, acc in enumerate(cals.acc):
                 if acc is not None:
                     pipe.acccal.load(i, acc)
@@ -202,7 +212,9 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
     return _Pass(frames, None if pipe.info is None else pipe.info.serial, list(cal_log),
                  pipe.sample_tap or [],
                  [st.calibration for st in pipe.magcal.state],
-                 [st.calibration for st in pipe.acccal.state], yaws, q23, root, q_s,
+                 [st.calibration for st in pipe.acccal.state],
+                 [st.calibration if st.source in ("file", "turns") else None
+                  for st in pipe.gyrocal.state], pipe.gyrocal.turns.copy(), yaws, q23, root, q_s,
                  calibrated, rate)
 
 
@@ -281,7 +293,9 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
     on every usable sample (each direction cell weighing one sample, however many it holds),
     the field's strength and its part along up the medians over the sensors the live run
     calibrated; a sensor whose fit fails keeps its live calibration. The gyroscope:
-    :func:`~suitlink.fusion.gyrocal.fit_gyro` on every sample with that field."""
+    :func:`~suitlink.fusion.gyrocal.fit_gyro` on every sample with that field, unless the live
+    run had one from elsewhere that is better known (the accelerometer routine's turns, by the
+    calibration file)."""
     mag_raw, rate_raw, usable = (np.array(column) for column in zip(*first.samples,
                                                                       strict=True))
     usable &= np.isfinite(mag_raw).all(axis=2) & np.isfinite(rate_raw).all(axis=2)
@@ -295,13 +309,14 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
     if not known:  # nothing says what the field is: the live run's (none) stands
         return SensorCalibrations(list(live), gyro, gyro_sigma,
                                   {"all": "no magnetometer was calibrated in the live run"},
-                                  list(first.live_acc))
+                                  list(first.live_acc), np.zeros(len(live), bool))
     strength = float(np.median([c.field_ut for _, c in known]))
     vertical = float(np.median([np.median(np.sum(c.apply(mag_raw[usable[:, i], i]) *
                                                  up[usable[:, i], i], axis=1))
                                 for i, c in known]))
     mags: list[MagCalibration | None] = list(live)
     kept: dict[str, str] = {}
+    turns = np.zeros(len(live), bool)
     dt_s = 1.0 / float(first.rate_hz or 100)
     for i in range(n):
         ok = usable[:, i]
@@ -327,7 +342,15 @@ def sensor_calibrations(first: _Pass) -> SensorCalibrations:
                 gyro[i], gyro_sigma[i] = g.matrix, g.sigma_max
             except CalibrationError as e:  # turned too little: the identity
                 kept[f"gyroscope {i}"] = str(e)
-    return SensorCalibrations(mags, gyro, gyro_sigma, kept, list(first.live_acc))
+        had = first.live_gyro[i]
+        if had is not None and not had.sigma_max >= gyro_sigma[i]:  # (NaN: none fitted)
+            # the live run's (from the calibration file, or the accelerometer routine's turns)
+            # is known better: it stands
+            gyro[i], gyro_sigma[i] = had.matrix, had.sigma_max
+            turns[i] = first.live_gyro_turns[i]
+            kept[f"gyroscope {i}"] = (f"the live run's (σ {100 * had.sigma_max:.3f} %) is "
+                                      "better known than the whole take's fit")
+    return SensorCalibrations(mags, gyro, gyro_sigma, kept, list(first.live_acc), turns)
 
 
 def _skeleton_pass(capture: Path, model: BodyModel, first: _Pass,

@@ -10,10 +10,27 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from suitlink.fusion.acccal import AccCalParams, OnlineAccCal, fit_accelerometer
+from suitlink.fusion.acccal import (
+    AccCalibration,
+    AccCalParams,
+    OnlineAccCal,
+    Turn,
+    fit_accelerometer,
+    fit_gyro_turns,
+)
 from suitlink.fusion.calibration import CalibrationError
 from suitlink.fusion.ekf import GRAVITY_M_S2 as G
-from suitlink.fusion.quaternion import from_rotvec, to_matrix
+from suitlink.fusion.gyrocal import GyroCalibration
+from suitlink.fusion.quaternion import (
+    conj,
+    from_axis_angle,
+    from_rotvec,
+    mul,
+    rotate_inverse,
+    to_matrix,
+    to_rotvec,
+)
+from suitlink.fusion.skeleton import slerp
 
 SIDES = np.array([[0, 0, 1], [1, 0, 0], [0, 0, -1], [-1, 0, 0], [0, 1, 0], [0, -1, 0.0]])
 EDGES = np.array([[a, b, 0] for a in (1, -1) for b in (1, -1)] +
@@ -117,7 +134,7 @@ def test_the_stream_gives_the_poses_and_the_fit() -> None:
     cal = OnlineAccCal(1, 100.0)
     fitted = []
     for a, r in zip(acc, rate, strict=True):
-        cal.feed(a[None], np.array([r]), np.array([True]), 0.01)
+        cal.feed(a[None], np.array([[r, 0.0, 0.0]]), np.array([True]), 0.01)
         fitted += cal.update()
     st_ = cal.state[0]
     assert len(st_.poses) == 18 and cal.missing(0) == []
@@ -137,7 +154,7 @@ def test_a_long_stillness_is_one_pose_and_a_moving_one_none() -> None:
     rng = np.random.default_rng(0)
     for k in range(3000):  # 30 s: sensor 0 still, sensor 1 still by its rate but shaken
         acc = np.array([[0.0, 0.0, G], [0.0, 0.0, G + 0.3 * np.sin(k / 3)]])
-        cal.feed(acc + rng.normal(0, 0.01, (2, 3)), np.zeros(2), np.ones(2, bool), 0.01)
+        cal.feed(acc + rng.normal(0, 0.01, (2, 3)), np.zeros((2, 3)), np.ones(2, bool), 0.01)
     assert len(cal.state[0].poses) == 1  # every 3 s a pose, each replacing the one before
     assert len(cal.state[1].poses) == 0
     assert cal.missing(0) == ["+x", "−x", "+y", "−y", "−z"]
@@ -152,6 +169,52 @@ def test_a_fit_knowing_less_does_not_replace_the_one_in_use() -> None:
     cal.load(0, many)
     acc, rate = _stream(SIDES, d, b, hold=150, turn=50)  # six sides: the bias less well known
     for a, r in zip(acc, rate, strict=True):
-        cal.feed(a[None], np.array([r]), np.array([True]), 0.01)
+        cal.feed(a[None], np.array([[r, 0.0, 0.0]]), np.array([True]), 0.01)
         assert cal.update() == []
     assert cal.state[0].source == "file" and "less well known" in cal.state[0].refused
+
+
+def _turns(g_true: np.ndarray, bias: np.ndarray, ups: np.ndarray, rate_hz: float = 100.0,
+           seconds: float = 1.0) -> list[Turn]:
+    """A sensor tipped from each of ``ups`` (its up, in its own axes) to the next, each turn a
+    smoothstep over ``seconds``, its gyroscope reading ``G⁻¹ ω + bias`` (the rate over the
+    interval that ends at each sample) and its accelerometer gravity exactly."""
+    unit = ups / np.linalg.norm(ups, axis=1, keepdims=True)
+    z = np.array([0.0, 0.0, 1.0])
+    q = [np.array([1.0, 0.0, 0.0, 0.0])]
+    for u in unit[1:]:  # each position the least tip from the one before that brings u up
+        now = rotate_inverse(conj(q[-1]), u)
+        axis = np.cross(now, z)
+        sin = np.linalg.norm(axis)
+        tip = from_axis_angle(axis / sin if sin > 1e-9 else np.array([1.0, 0, 0]),
+                              np.arctan2(sin, now @ z))
+        q.append(mul(tip, q[-1]))
+    n = round(seconds * rate_hz)
+    d = np.linalg.inv(g_true)
+    out = []
+    for k in range(len(q) - 1):
+        w = np.linspace(0, 1, n + 1)
+        path = slerp(q[k], q[k + 1], w * w * (3 - 2 * w))
+        omega = to_rotvec(mul(conj(path[:-1]), path[1:])) * rate_hz  # body frame, sample k
+        out.append(Turn(G * unit[k], bias, G * unit[k + 1], bias, omega @ d.T + bias))
+    return out
+
+
+def test_the_turns_between_poses_give_the_gyroscopes_scale_and_axes() -> None:
+    rng = np.random.default_rng(4)
+    g_true = np.eye(3) + rng.normal(0, 0.006, (3, 3))  # scale and axes, a few tenths of a %
+    turns = _turns(g_true, np.radians([0.4, -0.3, 0.2]), np.vstack([SIDES, EDGES, SIDES[:1]]))
+    ideal = AccCalibration(np.zeros(3), np.eye(3), 0.0, 0.001, 18)
+    fit = fit_gyro_turns([turns], [ideal], 0.01)[0]
+    assert isinstance(fit, GyroCalibration)
+    assert np.abs(fit.matrix - g_true).max() < 3e-4  # from errors of about 1 %
+    assert np.abs(g_true - np.eye(3)).max() > 0.005
+    assert fit.sigma_max < 1e-3 and fit.windows == 18
+    # too few turns, and a turn whose end pose is off by a degree, are refused by name
+    few = fit_gyro_turns([turns[:8]], [ideal], 0.01)[0]
+    assert isinstance(few, CalibrationError) and "8 turns" in str(few)
+    bad = list(turns)
+    moved = np.array([np.sin(0.02), 0.0, np.cos(0.02)]) * G
+    bad[5] = Turn(bad[5].acc_from, bad[5].gyr_from, moved, bad[5].gyr_to, bad[5].rates)
+    off = fit_gyro_turns([bad], [ideal], 0.01)[0]
+    assert isinstance(off, CalibrationError) and "RMS off the poses" in str(off)

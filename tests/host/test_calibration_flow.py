@@ -29,6 +29,7 @@ from suitlink.fusion.calibration import MagCalibration
 from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
+from suitlink.host.pipeline import SUIT_EKF_PARAMS, TURNED_MAG_SCALE
 from suitlink.host.posecal import CalibrationPlan
 from support.hosting import run_simulated
 
@@ -171,9 +172,14 @@ def _standing_tilts_deg(calfile: Path | None, errors: SensorErrors) -> np.ndarra
     status = daemon.status()
     tilts = _tilts_deg(daemon, router)
     daemon.close()
+    # every gyroscope from the routine's turns (by the file): the field is trusted less
+    scale = daemon.pipeline.ekf.params.mag_calibrated_scale
     if calfile is not None:
         assert status["calibration_file"]["loaded_acc"] == 17
         assert [a["source"] for a in status["accelerometers"]] == ["file"] * 17
+        assert daemon.pipeline.gyrocal.turns.all() and scale == TURNED_MAG_SCALE
+    else:
+        assert scale == SUIT_EKF_PARAMS.mag_calibrated_scale != TURNED_MAG_SCALE
     return tilts
 
 
@@ -190,6 +196,12 @@ def test_the_accelerometer_routine_calibrates_them_for_the_next_days(tmp_path: P
                     clock=lambda: clock[0], link_factory=cable.factory)
     run_simulated(daemon, cable, clock, 43.0)
     accs = daemon.status()["accelerometers"]
+    gyros = daemon.status()["gyroscopes"]
+    fitted = [daemon.pipeline.gyrocal.matrix[s].copy() for s in range(17)]
+    # the filter took the turned gyroscopes' trust in the field as they came, its state kept
+    assert daemon.pipeline.ekf.params.mag_calibrated_scale == TURNED_MAG_SCALE
+    assert np.isfinite(daemon.pipeline.ekf.state.q).all()
+    assert daemon.pipeline.ekf.state.initialised.all()
     # asked again: the poses start afresh, the calibrations stay in use until better ones
     assert "six sides" in json.loads(daemon.command("calibrate acc"))["ok"]
     again = daemon.status()["accelerometers"]
@@ -204,6 +216,15 @@ def test_the_accelerometer_routine_calibrates_them_for_the_next_days(tmp_path: P
     assert np.abs(np.array([a["bias_mg"] for a in accs]) - truth_mg).max() < 0.3
     stored = load_acc_calibrations(calfile, router.session.info.serial)
     assert sorted(stored) == list(range(17))
+    # the gyroscopes from the turns between the poses: the part reads D ω; in the calibrated
+    # accelerometer's axes (which the fit makes the gyroscope's) the truth is M D_acc D⁻¹
+    assert [g["source"] for g in gyros] == ["turns"] * 17
+    for s in range(17):
+        target = stored[s].matrix @ suit.distortion[s, 0] @ np.linalg.inv(suit.distortion[s, 1])
+        assert np.abs(fitted[s] - target).max() < 1.5e-3, s
+        assert np.abs(np.linalg.inv(suit.distortion[s, 1]) - np.eye(3)).max() > 2e-3, s
+    entries = json.loads(calfile.read_text())["routers"][f"{router.session.info.serial:08x}"]
+    assert {e.get("gyro_from") for e in entries["sensors"].values()} == {"turns"}
     # another day (session 0: the biases moved a milli-g or so): the daemon starts from the
     # file, and its filters stand better upright than a daemon's without it
     tilts = {name: _standing_tilts_deg(path, errors) for name, path in
@@ -248,6 +269,10 @@ def test_the_calibration_file_keeps_other_routers_and_refuses_what_it_cannot_rea
     assert load_gyro_calibrations(path, 0xCAFE) == {}
     with pytest.raises(ValueError, match="without its magnetometer"):
         save_calibrations(path, 0xBEEF, {}, gyro={5: (g, 0.004)})
+    save_calibrations(path, 0xBEEF, {}, gyro={5: (g, 0.0003)}, gyro_from={5: "turns"})  # alone
+    assert load_gyro_calibrations(path, 0xBEEF)[5][1] == pytest.approx(0.0003)
+    with pytest.raises(ValueError, match="fitted from 'guess'"):
+        save_calibrations(path, 0xBEEF, {}, gyro={5: (g, 0.0003)}, gyro_from={5: "guess"})
     assert load_calibrations(tmp_path / "none.json", 1) == {}
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
