@@ -35,8 +35,18 @@ spread above ``max_pose_std_m_s2``) is dropped, one within ``same_pose_deg`` of 
 replaces it (a sensor lying still for minutes is one pose, not hundreds). Whenever a sensor
 has a new pose and covers its six half-axes, it is fitted; the fit replaces the one in use if
 it knows the bias at least as well. Worn on the body, the poses are all nearly upright and no
-fit is ever tried; the calibration in use is the one loaded from the calibration file. Sans-IO
-and clockless, like :mod:`.magcal`.
+fit is ever tried; the calibration in use is the one loaded from the calibration file.
+
+**The gyroscope from the same routine** (:func:`fit_gyro_turns`): between two kept poses the
+sensor turned, and the direction of up is known at both ends from the calibrated
+accelerometer. The rates read in between, less the bias read at rest on both sides and
+integrated through ``G`` (``ω = G (ω_raw − b)``), must carry the first onto the second: two
+equations per turn, nine unknowns, the routine's eighteen turns about ever-changing axes
+enough to know every entry of ``G`` to a few hundredths of a percent — ten times better than
+the field's fit (:mod:`.gyrocal`), whose 0.3 µT noise against a 49 µT field is the limit there.
+:meth:`OnlineAccCal.update_gyro` fits every sensor with a new turn and ``min_turns`` of them.
+
+Sans-IO and clockless, like :mod:`.magcal`.
 """
 
 from __future__ import annotations
