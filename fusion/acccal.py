@@ -68,6 +68,7 @@ __all__ = ["AccCalParams", "AccCalState", "AccCalibration", "OnlineAccCal", "Tur
 
 Array = npt.NDArray[np.float64]
 _AXES = ("+x", "−x", "+y", "−y", "+z", "−z")
+FIT_EVERY = 3  #: turns between one gyroscope fit of a sensor and the next
 _HALF_AXES = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
 #: the symmetric matrix's six free entries, in the order of the fit's parameters 3..8
 _SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -443,8 +444,14 @@ class OnlineAccCal:
             tipped = np.degrees(np.arccos(np.clip(
                 float(a0 @ acc) / float(np.linalg.norm(a0) * np.linalg.norm(acc)), -1.0, 1.0)))
             if tipped >= p.min_turn_deg:
-                rates = ring[np.arange(start, end) % len(ring), s].copy()
-                self.state[s].turns.append(Turn(a0, g0, acc, gyr, rates))
+                rates = ring[np.arange(start, end) % len(ring), s]
+                # the still samples at both ends carry no rotation: the fit integrates only
+                # from just before the sensor moved to just after it stopped
+                moving = np.flatnonzero(np.linalg.norm(rates - (g0 + gyr) / 2, axis=1) >=
+                                        p.still_rate_rad_s)
+                if moving.size:
+                    rates = rates[max(0, int(moving[0]) - 2):int(moving[-1]) + 3]
+                self.state[s].turns.append(Turn(a0, g0, acc, gyr, rates.copy()))
                 self._turned.add(s)
         self._last[s] = (acc, gyr)
         self._turn_from[s] = end
@@ -462,7 +469,8 @@ class OnlineAccCal:
             except CalibrationError as e:
                 st.refused = str(e)
                 continue
-            if st.calibration is not None and cal.sigma_m_s2 > st.calibration.sigma_m_s2:
+            # (a refit of nearly the same poses knows the bias as well, to rounding: taken)
+            if st.calibration is not None and cal.sigma_m_s2 > 1.001 * st.calibration.sigma_m_s2:
                 st.refused = (f"less well known than the calibration in use (bias σ "
                               f"{1e3 * cal.sigma_m_s2:.3f} against "
                               f"{1e3 * st.calibration.sigma_m_s2:.3f} mm/s²)")
@@ -478,8 +486,11 @@ class OnlineAccCal:
         replaced the one before it (in :attr:`AccCalState.gyro`: it knows every entry at least
         as well)."""
         p = self.params
+        # fitted at min_turns, then every FIT_EVERY turns more (and when the newest push the
+        # oldest out): a fit stalls the stream a few tenths of a second for all 17
         todo = [s for s in sorted(self._turned) if self.state[s].calibration is not None and
-                len(self.state[s].turns) >= p.min_turns]
+                len(self.state[s].turns) >= p.min_turns and
+                (len(self.state[s].turns) - p.min_turns) % FIT_EVERY == 0]
         self._turned.clear()
         if not todo:
             return []
