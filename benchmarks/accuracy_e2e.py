@@ -35,10 +35,11 @@ are reported apart, with the time to re-acquire within 5° after the saturation 
 ``--acc-routine``: a studio that also calibrated its accelerometers, another day (session 1 of
 the same suit: their biases moved by ``acc_bias_session_sigma`` since): before each take, the
 emulator plays ``ACC_ROUTINE`` (the sensors off the body, their case on each side and edge),
-a daemon of its own fuses it and saves the calibration file; the file keeps only its
-accelerometer entries (the take's magnetometers and gyroscopes come from its own routine, as
-without the option), and the take's daemon and ``suitlink reprocess --calibration`` start
-from it.
+a daemon of its own fuses it and saves the calibration file; the file keeps only what that
+routine fitted (the accelerometers, and the gyroscopes from the turns between its poses: the
+take's magnetometers come from its own routine, as without the option), and the take's daemon
+and ``suitlink reprocess --calibration`` start from it. What the routine recovered is printed
+against the emulator's truth of that day.
 
 One suit's figures can move by a tenth of a degree with the suit's draw alone (its mountings,
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
@@ -356,18 +357,27 @@ def accelerometer_routine(path: Path, seed: int, errors: SensorErrors | None) ->
         cable.advance(t)
         daemon.step(t)
     daemon.close()  # the file written
-    accs = daemon.status()["accelerometers"]
-    print(f"accelerometer routine ({ACC_ROUTINE}, session 1): "
-          f"{sum(a['calibrated'] for a in accs)}/17 accelerometers calibrated")
+    # against the truth: the part reads D (f + b), so its calibration's bias is D b; the
+    # gyroscope's matrix, fitted into the calibrated accelerometer's axes, M D_acc D_gyr⁻¹
+    suit, pl = router.suit, daemon.pipeline
+    acc = [st.calibration for st in pl.acccal.state]
+    bias_err = [float(np.abs(c.bias_m_s2 - suit.distortion[s, 0] @ suit.acc_bias[s]).max())
+                for s, c in enumerate(acc) if c is not None]
+    gyro_err = [float(np.abs(pl.gyrocal.matrix[s] - c.matrix @ suit.distortion[s, 0] @
+                             np.linalg.inv(suit.distortion[s, 1])).max())
+                for s, c in enumerate(acc) if c is not None and pl.gyrocal.turns[s]]
+    print(f"accelerometer routine ({ACC_ROUTINE}, session 1): {len(bias_err)}/17 "
+          "accelerometers calibrated, bias within "
+          f"{1e3 * max(bias_err, default=np.nan) / GRAVITY_M_S2:.2f} mg of the truth; "
+          f"{len(gyro_err)}/17 gyroscopes from its turns, within "
+          f"{100 * min(gyro_err, default=np.nan):.3f}–{100 * max(gyro_err, default=np.nan):.3f} "
+          "% of it")
     data = json.loads(path.read_text())
-    turns = 0
     for router_entry in data["routers"].values():
         for entry in router_entry["sensors"].values():
             routine = ("acc_",) + (("gyro_",) if entry.get("gyro_from") == "turns" else ())
-            turns += entry.get("gyro_from") == "turns"
             for key in [k for k in entry if k != "name" and not k.startswith(routine)]:
                 del entry[key]
-    print(f"  and {turns}/17 gyroscopes from its turns")
     path.write_text(json.dumps(data))
 
 

@@ -293,6 +293,10 @@ def _acccal(t: Array, d: float, pose: _Pose) -> Array:
     twelve edges, held still in each (the time left after a 1 s turn). The emulator plays it as
     the whole body turning as one rigid piece, so every sensor keeps its mounting: each
     segment's frame stands for its sensor's place in the case."""
+    if d < ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):
+        raise MotionError(f"acccal needs at least {ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):.0f}"
+                          f" s ({ACC_POSITIONS} positions, each a {ACC_FLIP_S:.0f} s turn and "
+                          f"{ACC_MIN_HOLD_S} s still), got {d}")
     slot = d / ACC_POSITIONS
     ups = _ACC_UP / np.linalg.norm(_ACC_UP, axis=1, keepdims=True)
     # each position the one before tipped the least way that brings its up (body axes) to the
@@ -325,10 +329,6 @@ def move(name: str, duration_s: float, rate_hz: float, model: BodyModel | None =
         raise MotionError(f"unknown motion {name!r}; choose from {', '.join(MOVES)}")
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise MotionError(f"duration of {name!r} must be positive, got {duration_s}")
-    if name == "acccal" and duration_s < ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):
-        raise MotionError(f"acccal needs at least {ACC_POSITIONS * (ACC_FLIP_S + ACC_MIN_HOLD_S):.0f}"
-                          f" s ({ACC_POSITIONS} positions, each a {ACC_FLIP_S:.0f} s turn and "
-                          f"{ACC_MIN_HOLD_S} s still), got {duration_s}")
     model = model or BodyModel.from_height(1.75)
     t = np.arange(max(2, round(duration_s * rate_hz))) / rate_hz
     pose = _Pose(t.size)

@@ -124,8 +124,8 @@ class Suit:
         self.mount_pos_m = self._mount_positions(rng)  #: (17, 3) in segment frames
         self.gyr_bias = rng.normal(0, e.gyr_bias_sigma, (N_SENSORS, 3))
         self.acc_bias = rng.normal(0, e.acc_bias_sigma, (N_SENSORS, 3))
-        # the part's bias moved a little since another session of the same suit (a stream of
-        # its own: every other draw is the session's as much as the suit's)
+        # the part's bias moved a little since another session of the same suit (a random
+        # stream of its own, so that every other draw is the same whatever the session)
         moved = np.random.default_rng([seed & 0xFFFFFFFF, session, 0xACC])
         self.acc_bias += moved.normal(0, e.acc_bias_session_sigma, (N_SENSORS, 3))
         self.hard_iron = rng.normal(0, e.mag_hard_iron_sigma_ut, (N_SENSORS, 3))

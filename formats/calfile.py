@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +46,8 @@ import numpy.typing as npt
 from ..fusion.acccal import AccCalibration
 from ..fusion.calibration import MagCalibration
 
-__all__ = ["GYRO_SOURCES", "CalibrationFileError", "default_path", "load_acc_calibrations",
-           "load_calibrations", "load_gyro_calibrations", "load_gyro_sources",
+__all__ = ["GYRO_SOURCES", "CalibrationFileError", "Stored", "default_path",
+           "load_acc_calibrations", "load_calibrations", "load_gyro_calibrations", "load_stored",
            "save_calibrations"]
 
 FORMAT = "suitlink-calibration"
@@ -55,6 +56,7 @@ VERSION = 1
 #: (fusion/gyrocal.py), or the turns between the accelerometer routine's still poses
 #: (fusion/acccal.py)
 GYRO_SOURCES = ("field", "turns")
+Gyro = tuple[npt.NDArray[np.float64], float]  #: a gyroscope matrix and its fit's largest σ
 
 
 class CalibrationFileError(ValueError):
@@ -86,7 +88,7 @@ def _read(path: Path) -> dict[str, Any]:
     return data
 
 
-def _calibration(path: Path, where: str, e: Any) -> MagCalibration:
+def _magnetometer(path: Path, where: str, e: Any) -> MagCalibration:
     try:
         hard = np.asarray(e["hard_iron_ut"], np.float64).reshape(3)
         soft = np.asarray(e["soft_iron"], np.float64).reshape(3, 3)
@@ -96,6 +98,47 @@ def _calibration(path: Path, where: str, e: Any) -> MagCalibration:
         raise CalibrationFileError(f"{path}: {where}: {err}") from None
     if not (np.isfinite(hard).all() and np.isfinite(soft).all() and cal.field_ut > 0):
         raise CalibrationFileError(f"{path}: {where}: values are not finite")
+    return cal
+
+
+def _gyroscope(path: Path, where: str, e: Any) -> tuple[Gyro, str]:
+    """The matrix with its fit's largest σ, and what it was fitted from."""
+    try:
+        g = np.asarray(e["gyro_matrix"], np.float64).reshape(3, 3)
+        sigma = float(e["gyro_sigma"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CalibrationFileError(f"{path}: {where}: gyro_matrix or gyro_sigma: {err}") \
+            from None
+    # a gyroscope's scale and axes are off by percent, not tens of percent
+    if not np.isfinite(g).all() or np.abs(g - np.eye(3)).max() > 0.2:
+        raise CalibrationFileError(f"{path}: {where}: gyro_matrix is not a calibration "
+                                   "(entries more than 0.2 from the identity)")
+    if not 0 < sigma <= 0.2:
+        raise CalibrationFileError(f"{path}: {where}: gyro_sigma {sigma} is not a fit's")
+    source = e.get("gyro_from", "field")  # (files written before the key: the field's)
+    if source not in GYRO_SOURCES:
+        raise CalibrationFileError(f"{path}: {where}: gyro_from {source!r} is not one of "
+                                   f"{', '.join(GYRO_SOURCES)}")
+    return (g, sigma), source
+
+
+def _accelerometer(path: Path, where: str, e: Any) -> AccCalibration:
+    try:
+        cal = AccCalibration(np.asarray(e["acc_bias_m_s2"], np.float64).reshape(3),
+                             np.asarray(e["acc_matrix"], np.float64).reshape(3, 3),
+                             float(e["acc_residual_m_s2"]), float(e["acc_sigma_m_s2"]),
+                             int(e["acc_poses"]))
+    except (KeyError, TypeError, ValueError) as err:
+        raise CalibrationFileError(f"{path}: {where}: acc_*: {err}") from None
+    # a part's bias is milli-g, its scale and axes off by percent
+    if not (np.isfinite(cal.bias_m_s2).all() and np.isfinite(cal.matrix).all()) or \
+            np.linalg.norm(cal.bias_m_s2) > 2.0 or np.abs(cal.matrix - np.eye(3)).max() > 0.2:
+        raise CalibrationFileError(f"{path}: {where}: acc_bias_m_s2 or acc_matrix is not a "
+                                   "calibration (bias over 2 m/s², or entries more than 0.2 "
+                                   "from the identity)")
+    if not 0 < cal.sigma_m_s2 <= 0.1:
+        raise CalibrationFileError(f"{path}: {where}: acc_sigma_m_s2 {cal.sigma_m_s2} is not "
+                                   "a fit's")
     return cal
 
 
@@ -111,85 +154,53 @@ def _sensors(path: Path, serial: int) -> dict[int, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class Stored:
+    """Everything stored for one router, by sensor slot: each kind for the sensors that have
+    one."""
+
+    mag: dict[int, MagCalibration]
+    gyro: dict[int, Gyro]  #: the matrix and its fit's largest σ
+    gyro_from: dict[int, str]  #: one of :data:`GYRO_SOURCES`
+    acc: dict[int, AccCalibration]
+
+
+def load_stored(path: Path, serial: int) -> Stored:
+    """Every calibration stored for the router ``serial`` (the file read once); raises
+    :class:`CalibrationFileError` naming the file, the sensor and what is wrong."""
+    out = Stored({}, {}, {}, {})
+    for slot, e in _sensors(path, serial).items():
+        where = f"router {serial:08x} sensor {slot}"
+        if not isinstance(e, dict) or "hard_iron_ut" in e:
+            out.mag[slot] = _magnetometer(path, where, e)
+        if isinstance(e, dict) and "gyro_matrix" in e:
+            out.gyro[slot], out.gyro_from[slot] = _gyroscope(path, where, e)
+        if isinstance(e, dict) and "acc_bias_m_s2" in e:
+            out.acc[slot] = _accelerometer(path, where, e)
+    return out
+
+
 def load_calibrations(path: Path, serial: int) -> dict[int, MagCalibration]:
     """The magnetometer calibrations stored for the router ``serial``, by sensor slot (empty
     if none)."""
-    return {slot: _calibration(path, f"router {serial:08x} sensor {slot}", e)
-            for slot, e in _sensors(path, serial).items()
-            if not isinstance(e, dict) or "hard_iron_ut" in e}
+    return load_stored(path, serial).mag
 
 
-def load_gyro_calibrations(path: Path, serial: int
-                           ) -> dict[int, tuple[npt.NDArray[np.float64], float]]:
+def load_gyro_calibrations(path: Path, serial: int) -> dict[int, Gyro]:
     """The gyroscope matrices stored for the router ``serial``, with their fits' largest σ, by
     sensor slot: those sensors that have one."""
-    out = {}
-    for slot, e in _sensors(path, serial).items():
-        if not isinstance(e, dict) or "gyro_matrix" not in e:
-            continue
-        where = f"router {serial:08x} sensor {slot}"
-        try:
-            g = np.asarray(e["gyro_matrix"], np.float64).reshape(3, 3)
-            sigma = float(e["gyro_sigma"])
-        except (KeyError, TypeError, ValueError) as err:
-            raise CalibrationFileError(f"{path}: {where}: gyro_matrix or gyro_sigma: {err}") \
-                from None
-        # a gyroscope's scale and axes are off by percent, not tens of percent
-        if not np.isfinite(g).all() or np.abs(g - np.eye(3)).max() > 0.2:
-            raise CalibrationFileError(f"{path}: {where}: gyro_matrix is not a calibration "
-                                       "(entries more than 0.2 from the identity)")
-        if not 0 < sigma <= 0.2:
-            raise CalibrationFileError(f"{path}: {where}: gyro_sigma {sigma} is not a fit's")
-        out[slot] = (g, sigma)
-    return out
-
-
-def load_gyro_sources(path: Path, serial: int) -> dict[int, str]:
-    """What each stored gyroscope matrix of the router ``serial`` was fitted from (one of
-    :data:`GYRO_SOURCES`; "field" for files written before the key), by sensor slot."""
-    out = {}
-    for slot, e in _sensors(path, serial).items():
-        if isinstance(e, dict) and "gyro_matrix" in e:
-            source = e.get("gyro_from", "field")
-            if source not in GYRO_SOURCES:
-                raise CalibrationFileError(f"{path}: router {serial:08x} sensor {slot}: "
-                                           f"gyro_from {source!r} is not one of "
-                                           f"{', '.join(GYRO_SOURCES)}")
-            out[slot] = source
-    return out
+    return load_stored(path, serial).gyro
 
 
 def load_acc_calibrations(path: Path, serial: int) -> dict[int, AccCalibration]:
     """The accelerometer calibrations stored for the router ``serial``, by sensor slot: those
     sensors that have one."""
-    out = {}
-    for slot, e in _sensors(path, serial).items():
-        if not isinstance(e, dict) or "acc_bias_m_s2" not in e:
-            continue
-        where = f"router {serial:08x} sensor {slot}"
-        try:
-            cal = AccCalibration(np.asarray(e["acc_bias_m_s2"], np.float64).reshape(3),
-                                 np.asarray(e["acc_matrix"], np.float64).reshape(3, 3),
-                                 float(e["acc_residual_m_s2"]), float(e["acc_sigma_m_s2"]),
-                                 int(e["acc_poses"]))
-        except (KeyError, TypeError, ValueError) as err:
-            raise CalibrationFileError(f"{path}: {where}: acc_*: {err}") from None
-        # a part's bias is milli-g, its scale and axes off by percent
-        if not (np.isfinite(cal.bias_m_s2).all() and np.isfinite(cal.matrix).all()) or \
-                np.linalg.norm(cal.bias_m_s2) > 2.0 or np.abs(cal.matrix - np.eye(3)).max() > 0.2:
-            raise CalibrationFileError(f"{path}: {where}: acc_bias_m_s2 or acc_matrix is not a "
-                                       "calibration (bias over 2 m/s², or entries more than 0.2 "
-                                       "from the identity)")
-        if not 0 < cal.sigma_m_s2 <= 0.1:
-            raise CalibrationFileError(f"{path}: {where}: acc_sigma_m_s2 {cal.sigma_m_s2} is not "
-                                       "a fit's")
-        out[slot] = cal
-    return out
+    return load_stored(path, serial).acc
 
 
 def save_calibrations(path: Path, serial: int, cals: dict[int, MagCalibration],
                       names: tuple[str, ...] = (),
-                      gyro: dict[int, tuple[npt.NDArray[np.float64], float]] | None = None,
+                      gyro: dict[int, Gyro] | None = None,
                       acc: dict[int, AccCalibration] | None = None,
                       gyro_from: dict[int, str] | None = None) -> None:
     """Store these sensors' calibrations for the router (magnetometers ``cals``, gyroscope

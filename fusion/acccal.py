@@ -310,7 +310,6 @@ class OnlineAccCal:
                  ) -> None:
         self.n = n
         self.params = params or AccCalParams()
-        self.set_rate(rate_hz)
         self.state = [AccCalState(poses=deque(maxlen=self.params.max_poses),
                                   turns=deque(maxlen=self.params.max_turns)) for _ in range(n)]
         self.matrix = np.tile(np.eye(3), (n, 1, 1))  #: (n, 3, 3) in use
@@ -318,14 +317,16 @@ class OnlineAccCal:
         self._still_s = np.zeros(n)  #: how long each sensor has been still
         self._sum = np.zeros((n, 3))  #: the current pose's samples (after settling)
         self._sq = np.zeros((n, 3))
+        self._gsum = np.zeros((n, 3))  #: the current pose's raw rates (its gyroscope's bias)
         self._count = np.zeros(n, np.int64)
         self._span_s = np.zeros(n)
         self._fresh: set[int] = set()  #: sensors with a pose not fitted yet
-        self._gsum = np.zeros((n, 3))  #: the current pose's raw rates (its gyroscope's bias)
         self._turned: set[int] = set()  #: sensors with a turn their gyroscope fit has not seen
-        #: the previous kept pose of each sensor: (acc, gyr) means and the frame it ended at
+        #: the previous kept pose of each sensor, (acc, gyr) means, and the frame after its last
+        #: counted sample (where the next turn starts; −1: none since a gap)
         self._last: list[tuple[Array, Array] | None] = [None] * n
         self._turn_from = np.full(n, -1, np.int64)
+        self.set_rate(rate_hz)
 
     def set_rate(self, rate_hz: float) -> None:
         """The device's sample rate: how many samples the guard holds back (a new one starts
@@ -341,13 +342,8 @@ class OnlineAccCal:
         #: every frame's raw rates, for the turns between poses
         self._rates = np.zeros((max(2, round(self.params.max_turn_s * rate_hz)), self.n, 3))
         self._frame = 0
-        if hasattr(self, "_count"):
-            self._count[:] = 0
-            self._turn_from[:] = -1
-
-    @property
-    def calibrated(self) -> npt.NDArray[np.bool_]:
-        return np.array([st.calibration is not None for st in self.state])
+        self._count[:] = 0
+        self._turn_from[:] = -1
 
     def missing(self, sensor: int) -> list[str]:
         """The half-axes that no kept pose of ``sensor`` has had pointing up yet."""

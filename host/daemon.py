@@ -29,14 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..formats.calfile import (
-    CalibrationFileError,
-    load_acc_calibrations,
-    load_calibrations,
-    load_gyro_calibrations,
-    load_gyro_sources,
-    save_calibrations,
-)
+from ..formats.calfile import CalibrationFileError, load_stored, save_calibrations
 from ..formats.capture import CONFIG, CaptureError, CaptureWriter
 from ..fusion.ekf import GRAVITY_M_S2
 from ..fusion.skeleton import SENSOR_NAMES, BodyModel
@@ -358,27 +351,24 @@ class Daemon:
             return
         self.calfile.update(serial=serial, loaded=0, loaded_acc=0, error=None)
         try:
-            stored = load_calibrations(path, serial)
-            gyros = load_gyro_calibrations(path, serial)
-            gyros_from = load_gyro_sources(path, serial)
-            accs = load_acc_calibrations(path, serial)
+            stored = load_stored(path, serial)
         except CalibrationFileError as e:
             self.calfile["error"] = str(e)
             self.errors.append(f"{now:.2f}s {e}")
             return
         ac = self.pipeline.acccal
-        for slot, acc in accs.items():
+        for slot, acc in stored.acc.items():
             if slot < ac.n and ac.state[slot].calibration is None:
                 ac.load(slot, acc)
                 self.calfile["loaded_acc"] += 1
         mc, gc = self.pipeline.magcal, self.pipeline.gyrocal
-        for slot, cal in stored.items():
+        for slot, cal in stored.mag.items():
             if slot < mc.n and not mc.calibrated[slot]:
                 mc.load(slot, cal)
                 self.calfile["loaded"] += 1
-        for slot, (g, sigma) in gyros.items():  # (with its magnetometer's, or the turns')
+        for slot, (g, sigma) in stored.gyro.items():  # (with its magnetometer's, or the turns')
             if slot < gc.n and gc.state[slot].calibration is None:
-                gc.load(slot, g, sigma, turns=gyros_from.get(slot) == "turns")
+                gc.load(slot, g, sigma, turns=stored.gyro_from[slot] == "turns")
 
     def _save_calibrations(self, now: float, force: bool = False) -> None:
         """Write the sensors calibrated since the last write: at most every 2 s while a routine
@@ -662,7 +652,8 @@ class Daemon:
 
     def _acc_states(self) -> list[dict[str, Any]]:
         """Per sensor: the accelerometer calibration in use (and where from), its bias in
-        milli-g, the still poses kept and the sides not yet lain on."""
+        milli-g, the still poses kept and the sides not yet lain on; the turns between them
+        kept for the gyroscope, and why its latest fit from them was refused."""
         ac = self.pipeline.acccal
         out = []
         for s, st in enumerate(ac.state):
@@ -673,7 +664,8 @@ class Daemon:
                         "sigma_mg": None if c is None else
                         round(1e3 * c.sigma_m_s2 / GRAVITY_M_S2, 3),
                         "poses": len(st.poses), "missing": ac.missing(s),
-                        "refused": st.refused or None})
+                        "refused": st.refused or None, "turns": len(st.turns),
+                        "gyro_refused": st.gyro_refused or None})
         return out
 
     def _sensor_states(self) -> list[str]:

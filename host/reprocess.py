@@ -33,7 +33,7 @@ Raw mode only (a capture of ORIENTATION_FRAMEs has no samples to smooth).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -104,10 +104,10 @@ class SensorCalibrations:
     kept: dict[str, str]
     #: the accelerometers' calibrations as the live run had them (from the calibration file: a
     #: take on the body cannot fit them), None where it had none
-    acc: list[AccCalibration | None] = field(default_factory=list)
+    acc: list[AccCalibration | None]
     #: (17,) the gyroscopes whose matrix is the live run's from the accelerometer routine's
     #: turns (the filter trusts the field less once all are: host/pipeline.py)
-    gyro_turns: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    gyro_turns: npt.NDArray[np.bool_]
 
 
 _Fixed = tuple[SensorCalibrations, list[tuple[int, str, float, bool]]]
@@ -158,10 +158,9 @@ def _smoothed_pass(capture: Path, model: BodyModel, params: EkfParams,
             for i, cal in enumerate(cals.mag):
                 if cal is not None:
                     pipe.magcal.load(i, cal)
-            turns = cals.gyro_turns if len(cals.gyro_turns) else np.zeros(len(cals.gyro), bool)
             for g in np.flatnonzero(np.isfinite(cals.gyro_sigma)).tolist():  # others: identity
                 pipe.gyrocal.load(g, cals.gyro[g], float(cals.gyro_sigma[g]),
-                                  turns=bool(turns[g]))
+                                  turns=bool(cals.gyro_turns[g]))
             for i, acc in enumerate(cals.acc):
                 if acc is not None:
                     pipe.acccal.load(i, acc)

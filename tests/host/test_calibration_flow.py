@@ -38,6 +38,16 @@ RATE = 50
 SCRIPT = "npose:3,magcal:16,npose:4"  # the second N-pose from 19 s to 23 s
 
 
+def _connected(router: Router, calfile: Path | None, url: str = "mem://suit"
+               ) -> tuple[Daemon, SimulatedCable, list[float]]:
+    """A daemon on ``router`` over a simulated cable, in simulated time, started from the
+    calibration file ``calfile``: the daemon, the cable and the clock to step them by."""
+    cable, clock = SimulatedCable(router), [0.0]
+    daemon = Daemon(DaemonConfig(url, rate_hz=RATE, calibration_file=calfile),
+                    clock=lambda: clock[0], link_factory=cable.factory)
+    return daemon, cable, clock
+
+
 def _errors_deg(router: Router, daemon: Daemon) -> np.ndarray | None:
     """The latest pose against the truth of its sample, per sensed segment (heading included:
     the output frame's yaw undone, as in the take file)."""
@@ -56,10 +66,7 @@ def flow(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     calfile = tmp_path_factory.mktemp("cal") / "calibration.json"
     router = Router(lambda r: build_script(SCRIPT, r),
                     RouterConfig(rate_hz=RATE, seed=2, record_truth=True))
-    cable = SimulatedCable(router)
-    clock = [0.0]
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
-                    clock=lambda: clock[0], link_factory=cable.factory)
+    daemon, cable, clock = _connected(router, calfile)
     t, first, before = 0.0, None, None
     while t < 23.0:
         t = run_simulated(daemon, cable, clock, 0.25, start=t)
@@ -134,9 +141,7 @@ def test_the_next_run_starts_from_the_calibration_file(flow: dict[str, object]) 
     assert len(stored) == sum(m["calibrated"] for m in status["magnetometers"])
     # a new daemon, a new connection to the same router: calibrated from the file at once
     router2 = Router(lambda r: build_script("npose:2", r), RouterConfig(rate_hz=RATE, seed=2))
-    cable, clock = SimulatedCable(router2), [0.0]
-    daemon = Daemon(DaemonConfig("mem://suit2", rate_hz=RATE, calibration_file=calfile),
-                    clock=lambda: clock[0], link_factory=cable.factory)
+    daemon, cable, clock = _connected(router2, calfile, "mem://suit2")
     run_simulated(daemon, cable, clock, 0.5)
     mags = daemon.status()["magnetometers"]
     gyros = daemon.status()["gyroscopes"]
@@ -165,9 +170,7 @@ def _standing_tilts_deg(calfile: Path | None, errors: SensorErrors) -> np.ndarra
     taken into use."""
     router = Router(lambda r: build_script("npose:14", r),
                     RouterConfig(rate_hz=RATE, seed=3, record_truth=True, errors=errors))
-    cable, clock = SimulatedCable(router), [0.0]
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
-                    clock=lambda: clock[0], link_factory=cable.factory)
+    daemon, cable, clock = _connected(router, calfile)
     run_simulated(daemon, cable, clock, 12.0)  # the filters settled on their accelerometers
     status = daemon.status()
     tilts = _tilts_deg(daemon, router)
@@ -191,9 +194,7 @@ def test_the_accelerometer_routine_calibrates_them_for_the_next_days(tmp_path: P
     errors = SensorErrors(misalignment_sigma_rad=0.0)
     router = Router(lambda r: build_script("acccal:42", r),
                     RouterConfig(rate_hz=RATE, seed=3, session=1, errors=errors))
-    cable, clock = SimulatedCable(router), [0.0]
-    daemon = Daemon(DaemonConfig("mem://suit", rate_hz=RATE, calibration_file=calfile),
-                    clock=lambda: clock[0], link_factory=cable.factory)
+    daemon, cable, clock = _connected(router, calfile)
     run_simulated(daemon, cable, clock, 43.0)
     accs = daemon.status()["accelerometers"]
     gyros = daemon.status()["gyroscopes"]
