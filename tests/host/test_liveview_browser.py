@@ -106,9 +106,13 @@ def test_the_page_shows_the_suit_live_in_a_real_browser(tmp_path) -> None:  # ty
         missing = js(f"return window.suitlink.seen.missingSinceWallMs[{DROPPED}]")
         red = js(f"return window.suitlink.seen.redAtMs[{DROPPED}]")
         assert 0 <= red - missing < 1000, (missing, red)
-        row = driver.find_elements("css selector", "#sensors tbody tr")[DROPPED]
-        assert row.get_attribute("data-level") == "bad"
-        wait_for(f"window.suitlink.seen.backAtMs[{DROPPED}]", 10)
+        # the row as drawn, read in the same script as whether the page has turned it back yet
+        # (a loaded machine may reach this line after the sensor returned): bad until then
+        level, back = js(f"""const tr = document.querySelectorAll('#sensors tbody tr')[{DROPPED}];
+            return [tr.dataset.level, window.suitlink.seen.backAtMs[{DROPPED}] != null];""")
+        assert (level != "bad") if back else (level == "bad"), (level, back)
+        back_ms = wait_for(f"window.suitlink.seen.backAtMs[{DROPPED}]", 10)
+        assert back_ms >= red, (red, back_ms)
 
         # the calibration button reaches the daemon, which answers
         driver.find_element("css selector", 'button[data-command="calibrate npose 3"]').click()
