@@ -14,7 +14,8 @@ One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
    gravity does not; the filtered vector is turned with every correction, so it follows the
    gyroscope's integration and the correction does not feed back through it (the idea of VQF's
    inclination filter). De-weighted as the specific force departs from 1 g and as the rate
-   grows, skipped beyond a bound (strong linear acceleration);
+   grows, skipped beyond a bound (strong linear acceleration). The gain never rotates about
+   earth-up, so the accelerometer cannot turn the heading through P's tilt–heading coupling;
 3. **heading** from the magnetometer, one scalar update of the horizontal field's angle in the
    earth frame. Its Jacobian only has a component along earth-up, so a disturbed field can turn
    the heading but never tilt the estimate. It is skipped while the field's norm or dip departs
@@ -418,21 +419,28 @@ class Ekf:
         updated = False  # dx is still zero (saves the h·dx term of the first update)
 
         def scalar_update(h: Array, y: Array, r: Array, use: npt.NDArray[np.bool_],
-                          along: Array | None = None) -> None:
+                          about: Array | None = None, level: Array | None = None) -> None:
             # One scalar measurement row per sensor: h (N, 6), innovation y (N,), variance r (N,).
-            # With ``along`` (N, 3), the gain may only rotate about that sensor-frame axis and
-            # not touch the bias (the heading update); P then takes the Joseph form.
+            # The gain may be held off the optimum along one sensor-frame axis (N, 3): with
+            # ``about`` it only rotates about that axis and leaves the bias alone (the heading);
+            # with ``level`` it never rotates about that axis (the inclination: the accelerometer
+            # may not turn the heading through P's tilt-heading correlation). Either way P takes
+            # the Joseph form, which holds for any gain.
             ph = np.einsum("nij,nj->ni", s.p, h)
             ss = np.einsum("ni,ni->n", h, ph) + r
             gain = use / ss
             innov = y - np.einsum("ni,ni->n", h, dx) if updated else y
-            if along is None:
+            if about is not None:
+                kk = np.zeros((n, 6))
+                kk[:, :3] = about * (np.einsum("ni,ni->n", about, ph[:, :3]) * gain)[:, None]
+            elif level is not None:
+                kk = ph * gain[:, None]
+                kk[:, :3] -= level * np.einsum("ni,ni->n", level, kk[:, :3])[:, None]
+            else:
                 k = ph * gain[:, None]
                 dx[:] += k * innov[:, None]
                 s.p -= k[:, :, None] * ph[:, None, :]
                 return
-            kk = np.zeros((n, 6))
-            kk[:, :3] = along * (np.einsum("ni,ni->n", along, ph[:, :3]) * gain)[:, None]
             dx[:] += kk * innov[:, None]
             # Joseph form (I − K h)P(I − K h)ᵀ + K r Kᵀ, expanded: P − K phᵀ − ph Kᵀ + S K Kᵀ
             kp = kk[:, :, None] * ph[:, None, :]
@@ -464,11 +472,11 @@ class Ekf:
             z_e = _apply(rot, z)
             h = np.zeros((n, 6))
             h[:, :3] = -rot[:, 1, :]
-            scalar_update(h, z_e[:, 0], r_acc, use_acc)
+            scalar_update(h, z_e[:, 0], r_acc, use_acc, level=h_up)
             updated = True
             h = np.zeros((n, 6))
             h[:, :3] = rot[:, 0, :]
-            scalar_update(h, z_e[:, 1], r_acc, use_acc)
+            scalar_update(h, z_e[:, 1], r_acc, use_acc, level=h_up)
 
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
@@ -561,4 +569,4 @@ class Ekf:
                          p.mag_heading_noise_rad * p.mag_calibrated_scale + p.mag_rate_gain_s * w_norm,
                          p.mag_heading_noise_rad)
         r = np.minimum(sigma * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
-        scalar_update(h, -psi, r, use, up_s)  # type: ignore[operator]
+        scalar_update(h, -psi, r, use, about=up_s)  # type: ignore[operator]

@@ -431,21 +431,27 @@ class EkfFixed:
         dx = np.zeros((n, 6), np.int64)  # Q15
 
         def update(h: I64, y: I64, r: I64, use: npt.NDArray[np.bool_],
-                   along: I64 | None = None) -> None:
-            # h Q30 (measurement unit per state unit), y Q30, r Q23
+                   about: I64 | None = None, level: I64 | None = None) -> None:
+            # h Q30 (measurement unit per state unit), y Q30, r Q23; ``about`` and ``level``
+            # (Q30 sensor-frame axes) as in the float filter's scalar_update
             ph = rshift(np.einsum("nij,nj->ni", s.p, h), 30)  # Q15
             ss = rshift(np.einsum("ni,ni->n", h, ph), 22) + r  # Q23
             ss = np.maximum(ss, 1)
             k = div_round(ph << 23, ss[:, None])  # Q15
             k[~use] = 0
             innov = y - rshift(np.einsum("ni,ni->n", h, dx), 15)  # Q30
-            if along is None:
+            if about is not None:
+                kk = np.zeros_like(k)
+                proj = rshift(np.einsum("ni,ni->n", about, k[:, :3]), 30)  # Q15
+                kk[:, :3] = rshift(about * proj[:, None], 30)
+            elif level is not None:
+                kk = k.copy()
+                proj = rshift(np.einsum("ni,ni->n", level, k[:, :3]), 30)  # Q15
+                kk[:, :3] -= rshift(level * proj[:, None], 30)
+            else:
                 dx[:] += rshift(k * innov[:, None], 30)
                 s.p = s.p - rshift(k[:, :, None] * ph[:, None, :], 15)
                 return
-            kk = np.zeros_like(k)
-            proj = rshift(np.einsum("ni,ni->n", along, k[:, :3]), 30)  # Q15
-            kk[:, :3] = rshift(along * proj[:, None], 30)
             dx[:] += rshift(kk * innov[:, None], 30)
             # Joseph form (I − K h)P(I − K h)ᵀ + K r Kᵀ, expanded: P − K phᵀ − ph Kᵀ + S K Kᵀ
             kp = rshift(kk[:, :, None] * ph[:, None, :], 15)
@@ -484,7 +490,7 @@ class EkfFixed:
         for row, sign, comp in ((1, -1, 0), (0, 1, 1)):
             h = np.zeros((n, 6), np.int64)
             h[:, :3] = sign * rshift(rot[:, row, :], ANGLE_UNIT_BITS)
-            update(h, z_e[:, comp], r_acc, use_acc)
+            update(h, z_e[:, comp], r_acc, use_acc, level=h_up)
 
         # -- 3. heading ------------------------------------------------------------------------
         if mag is not None:
@@ -572,4 +578,4 @@ class EkfFixed:
         ratio_cap = (c.sigma_max_q30 << 30) // np.maximum(noise, 1) + 1
         sig = np.minimum(mul_shift(noise, np.minimum(ratio_nh, ratio_cap), 30), c.sigma_max_q30)
         r = rshift(sig * sig, 37)
-        update(h, -psi, r, use, up_s)  # type: ignore[operator]
+        update(h, -psi, r, use, about=up_s)  # type: ignore[operator]

@@ -100,9 +100,23 @@ OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
 #: on seed 1 of benchmarks/accuracy_e2e.py --acc-routine, then run on all nine of its
 #: suit-and-motion pairs: README)
 TURNED_MAG_SCALE = 1.0
+#: And the gyroscope's white noise the filter assumes then (rad/s/√Hz, default 0.005, tuned on
+#: the BROAD trials' uncalibrated parts): a gyroscope known to a few hundredths of a percent
+#: integrates a turn closer than that noise says, and with the larger value the smoother lets
+#: the heading wander with the field's orientation-dependent residual between the N-pose and
+#: the take (0.002 chosen among 0.0005, 0.001 and 0.002 on two CMU captures of
+#: benchmarks/accuracy_e2e.py --acc-routine, then run on all nine of its pairs: README)
+TURNED_GYR_NOISE_RAD_S = 0.002
 GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope fit takes in the newer samples
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
+
+
+def turned_params(params: EkfParams) -> EkfParams:
+    """``params`` as the filter takes them once every gyroscope is calibrated from the
+    accelerometer routine's turns (:data:`TURNED_MAG_SCALE`, :data:`TURNED_GYR_NOISE_RAD_S`)."""
+    return replace(params, mag_calibrated_scale=TURNED_MAG_SCALE,
+                   gyr_noise_rad_s=TURNED_GYR_NOISE_RAD_S)
 
 
 def body_in_pose(pose: str) -> Array:
@@ -322,14 +336,13 @@ class Pipeline:
 
     def _retune(self) -> None:
         """The filter's trust in the calibrated field as the gyroscopes now stand (see
-        :data:`TURNED_MAG_SCALE`): a filter with the other parameters takes over the state,
+        :func:`turned_params`): a filter with the other parameters takes over the state,
         and the record an offline pass keeps, where the gyroscopes changed kind."""
         turned = bool(self.gyrocal.turns.all())
         if turned == self._turned:
             return
         self._turned = turned
-        params = replace(self._params, mag_calibrated_scale=TURNED_MAG_SCALE) \
-            if turned else self._params
+        params = turned_params(self._params) if turned else self._params
         old, self.ekf = self.ekf, self._filter(params)
         self.ekf.restore(old.state)
         self.ekf.record = old.record

@@ -195,11 +195,14 @@ static void init_sensor(const sl_ekf_params *p, sl_ekf_state *s, int i, const do
     s->initialised[i] = 1;
 }
 
-/* One scalar measurement row: h, innovation y, variance r (fusion/ekf.py scalar_update). */
+/* One scalar measurement row: h, innovation y, variance r (fusion/ekf.py scalar_update). With
+ * about (a sensor-frame axis) the gain only rotates about that axis and leaves the bias alone
+ * (the heading); with level it never rotates about that axis (the inclination). Either way P
+ * takes the Joseph form. */
 static void update(double p[36], double dx[6], const double h[6], double y, double r,
-                   const double *along)
+                   const double *about, const double *level)
 {
-    double ph[6], ss = 0, gain, hdx = 0, innov;
+    double ph[6], kk[6], ss = 0, gain, hdx = 0, innov, np_[36];
     int i, j;
     for (i = 0; i < 6; i++) {
         double a = 0;
@@ -211,36 +214,31 @@ static void update(double p[36], double dx[6], const double h[6], double y, doub
     gain = 1.0 / ss;
     for (i = 0; i < 6; i++) hdx += h[i] * dx[i];
     innov = y - hdx;
-    if (along == NULL) {
-        double k[6];
-        for (i = 0; i < 6; i++) k[i] = ph[i] * gain;
-        for (i = 0; i < 6; i++) dx[i] += k[i] * innov;
+    if (about != NULL) {
+        double proj = (about[0] * ph[0] + about[1] * ph[1] + about[2] * ph[2]) * gain;
+        for (i = 0; i < 3; i++) kk[i] = about[i] * proj;
+        for (i = 3; i < 6; i++) kk[i] = 0.0;
+    } else if (level != NULL) {
+        double proj;
+        for (i = 0; i < 6; i++) kk[i] = ph[i] * gain;
+        proj = level[0] * kk[0] + level[1] * kk[1] + level[2] * kk[2];
+        for (i = 0; i < 3; i++) kk[i] -= level[i] * proj;
+    } else {
+        for (i = 0; i < 6; i++) kk[i] = ph[i] * gain;
+        for (i = 0; i < 6; i++) dx[i] += kk[i] * innov;
         for (i = 0; i < 6; i++) {
-            for (j = 0; j < 6; j++) p[6 * i + j] -= k[i] * ph[j];
+            for (j = 0; j < 6; j++) p[6 * i + j] -= kk[i] * ph[j];
         }
         return;
     }
-    {
-        double kk[3], sk[3], proj, kp[3][6], np_[36];
-        proj = (along[0] * ph[0] + along[1] * ph[1] + along[2] * ph[2]) * gain;
-        for (i = 0; i < 3; i++) kk[i] = along[i] * proj;
-        for (i = 0; i < 3; i++) dx[i] += kk[i] * innov;
-        for (i = 0; i < 3; i++) {
-            for (j = 0; j < 6; j++) kp[i][j] = kk[i] * ph[j];
+    for (i = 0; i < 6; i++) dx[i] += kk[i] * innov;
+    /* P - K ph^T - ph K^T + S K K^T */
+    for (i = 0; i < 6; i++) {
+        for (j = 0; j < 6; j++) {
+            np_[6 * i + j] = p[6 * i + j] - kk[i] * ph[j] - kk[j] * ph[i] + ss * kk[i] * kk[j];
         }
-        for (i = 0; i < 3; i++) sk[i] = ss * kk[i];
-        /* P - K ph^T - ph K^T + S K K^T, K zero beyond the first three rows */
-        for (i = 0; i < 6; i++) {
-            for (j = 0; j < 6; j++) {
-                double v = p[6 * i + j];
-                if (i < 3) v -= kp[i][j];
-                if (j < 3) v -= kp[j][i];
-                if (i < 3 && j < 3) v += sk[i] * kk[j];
-                np_[6 * i + j] = v;
-            }
-        }
-        memcpy(p, np_, sizeof np_);
     }
+    memcpy(p, np_, sizeof np_);
 }
 
 static double nan_to_num(double x)
@@ -395,9 +393,9 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                     h[j] = -rot[1][j];
                     h[3 + j] = 0.0;
                 }
-                update(pp, dx, h, z_e[0], r_acc, NULL);
+                update(pp, dx, h, z_e[0], r_acc, NULL, up_s);
                 for (j = 0; j < 3; j++) h[j] = rot[0][j];
-                update(pp, dx, h, z_e[1], r_acc, NULL);
+                update(pp, dx, h, z_e[1], r_acc, NULL, up_s);
             }
         }
 
@@ -442,7 +440,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                                   p->mag_rate_gain_s * w_norm
                             : p->mag_heading_noise_rad;
                 r = fmin(sigma * norm / fmax(horiz, 1e-9), p->sigma_max);
-                update(pp, dx, h, -psi, r * r, up_s);
+                update(pp, dx, h, -psi, r * r, up_s, NULL);
             }
         }
 

@@ -262,11 +262,13 @@ static sl_fx_word word(i64 x)
 }
 
 /* One scalar measurement: h (Q30 per state unit), innovation y (Q30), variance r (Q23). With
- * along (a sensor-frame axis, Q30), the gain only rotates about that axis and P takes the
- * Joseph form. */
-static void update(i64 p[36], i64 dx[6], const i64 h[6], i64 y, i64 r, const i64 *along)
+ * about (a sensor-frame axis, Q30) the gain only rotates about that axis and leaves the bias
+ * alone (the heading); with level it never rotates about that axis (the inclination). Either
+ * way P takes the Joseph form. */
+static void update(i64 p[36], i64 dx[6], const i64 h[6], i64 y, i64 r, const i64 *about,
+                   const i64 *level)
 {
-    i64 ph[6], k[6], ss = 0, hdx = 0, innov;
+    i64 ph[6], k[6], kk[6], kp[36], sk[6], ss = 0, hdx = 0, innov;
     int i, j, nz[6], nnz = 0;
     for (j = 0; j < 6; j++) {
         if (h[j] != 0) nz[nnz++] = j; /* integer sums: leaving out zero terms changes nothing */
@@ -281,26 +283,30 @@ static void update(i64 p[36], i64 dx[6], const i64 h[6], i64 y, i64 r, const i64
     for (i = 0; i < 6; i++) k[i] = DIVR(lsl(ph[i], 23), ss);
     for (i = 0; i < 6; i++) hdx += h[i] * dx[i];
     innov = y - RS(hdx, 15);
-    if (along == NULL) {
+    if (about != NULL) {
+        i64 proj = RS(about[0] * k[0] + about[1] * k[1] + about[2] * k[2], 30);
+        for (i = 0; i < 3; i++) kk[i] = RS(about[i] * proj, 30);
+        for (i = 3; i < 6; i++) kk[i] = 0;
+    } else if (level != NULL) {
+        i64 proj = RS(level[0] * k[0] + level[1] * k[1] + level[2] * k[2], 30);
+        for (i = 0; i < 3; i++) kk[i] = k[i] - RS(level[i] * proj, 30);
+        for (i = 3; i < 6; i++) kk[i] = k[i];
+    } else {
         for (i = 0; i < 6; i++) dx[i] += RS(k[i] * innov, 30);
         for (i = 0; i < 6; i++) {
             for (j = 0; j < 6; j++) p[6 * i + j] -= RS(k[i] * ph[j], 15);
         }
         return;
     }
-    {
-        i64 kk[6] = {0, 0, 0, 0, 0, 0}, kp[36], sk[6];
-        i64 proj = RS(along[0] * k[0] + along[1] * k[1] + along[2] * k[2], 30);
-        for (i = 0; i < 3; i++) kk[i] = RS(along[i] * proj, 30);
-        for (i = 0; i < 6; i++) dx[i] += RS(kk[i] * innov, 30);
-        for (i = 0; i < 6; i++) {
-            for (j = 0; j < 6; j++) kp[6 * i + j] = RS(kk[i] * ph[j], 15);
-        }
-        for (i = 0; i < 6; i++) sk[i] = RS(ss * kk[i], 23);
-        for (i = 0; i < 6; i++) {
-            for (j = 0; j < 6; j++) {
-                p[6 * i + j] = p[6 * i + j] - kp[6 * i + j] - kp[6 * j + i] + RS(sk[i] * kk[j], 15);
-            }
+    for (i = 0; i < 6; i++) dx[i] += RS(kk[i] * innov, 30);
+    for (i = 0; i < 6; i++) {
+        for (j = 0; j < 6; j++) kp[6 * i + j] = RS(kk[i] * ph[j], 15);
+    }
+    for (i = 0; i < 6; i++) sk[i] = RS(ss * kk[i], 23);
+    /* P - K ph^T - ph K^T + S K K^T */
+    for (i = 0; i < 6; i++) {
+        for (j = 0; j < 6; j++) {
+            p[6 * i + j] = p[6 * i + j] - kp[6 * i + j] - kp[6 * j + i] + RS(sk[i] * kk[j], 15);
         }
     }
 }
@@ -417,7 +423,7 @@ static void heading(const sl_fixed_coef *c, sl_fixed_state *s, int i, const i64 
                 : c->mag_noise_q30;
     ratio_cap = lsl(c->sigma_max_q30, 30) / max64(noise, 1) + 1;
     sig = min64(mul_shift(noise, min64(ratio_nh, ratio_cap), 30), c->sigma_max_q30);
-    update(p, dx, h, -psi, RS(sig * sig, 37), up_s);
+    update(p, dx, h, -psi, RS(sig * sig, 37), up_s, NULL);
 }
 
 int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_t *gyr_counts,
@@ -552,9 +558,9 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
                     h[j] = -RS(rot[1][j], ANGLE_UNIT_BITS);
                     h[3 + j] = 0;
                 }
-                update(p, dx, h, z_e[0], r_acc, NULL);
+                update(p, dx, h, z_e[0], r_acc, NULL, up_s);
                 for (j = 0; j < 3; j++) h[j] = RS(rot[0][j], ANGLE_UNIT_BITS);
-                update(p, dx, h, z_e[1], r_acc, NULL);
+                update(p, dx, h, z_e[1], r_acc, NULL, up_s);
             }
         }
 
@@ -577,7 +583,7 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
             for (j = 0; j < 3; j++) {
                 i64 h[6] = {0, 0, 0, 0, 0, 0};
                 h[3 + j] = ONE >> BIAS_UNIT_BITS;
-                update(p, dx, h, lsl(gyr[j] - bias[j], 5), c->rest_var_q23, NULL);
+                update(p, dx, h, lsl(gyr[j] - bias[j], 5), c->rest_var_q23, NULL, NULL);
             }
         }
 

@@ -261,6 +261,31 @@ def test_the_covariance_stays_positive_where_its_variances_hit_their_caps(native
     assert worst > 0
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_the_accelerometer_levels_but_never_turns_the_heading(native: bool) -> None:
+    # A level sensor whose P couples its tilt about x with its heading (about z, earth-up), as
+    # a turn leaves it. A tilted specific force must correct the tilt; the optimal gain would
+    # also turn the heading through the coupling (a heel strike turning a foot); this one may not.
+    ekf = Ekf(1, native=native)
+    g = np.array([[0.0, 0.0, 9.80665]])
+    ekf.step(np.zeros((1, 3)), g, None, DT)
+    s = ekf.state
+    s.p[0, 0, 0] = s.p[0, 2, 2] = 0.01
+    s.p[0, 0, 2] = s.p[0, 2, 0] = 0.009
+    q0 = s.q.copy()
+    tilted = 9.80665 * np.array([[0.0, np.sin(0.05), np.cos(0.05)]])
+    for _ in range(20):
+        ekf.step(np.zeros((1, 3)), tilted, None, DT)
+    vec = qt.to_rotvec(qt.mul(ekf.state.q, qt.conj(q0)))[0]  # earth-frame turn since q0
+    assert abs(vec[0]) > 1e-3  # the tilt was corrected (towards the measured one) ...
+    # ... and the heading not touched (the optimal gain turns it 1.5e-3 rad here; what is left
+    # is the second order of composing the corrections)
+    assert abs(vec[2]) < 1e-8
+    p = ekf.state.p[0]
+    np.testing.assert_allclose(p, p.T, atol=1e-15)
+    assert np.linalg.eigvalsh(p).min() > 0
+
+
 def test_sensors_are_independent_and_vectorised() -> None:
     rng = np.random.default_rng(8)
     traces = [imu_from_rates(wobble(5, s), DT, qt.normalize(rng.standard_normal(4)),

@@ -10,7 +10,7 @@ import pytest
 
 from suitlink.fusion import quaternion as qt
 from suitlink.fusion.ekf import Ekf
-from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
+from suitlink.fusion.ekf_fixed import ANGLE_UNIT_BITS, EkfFixed, SensorScales
 from suitlink.fusion.metrics import orientation_errors
 from suitlink.fusion.offline import fuse, quantise
 from suitlink.fusion.synthetic import imu_from_rates
@@ -24,7 +24,7 @@ SCENARIOS = SHIPPED["scenarios"]
 
 def test_shipped_vectors_are_the_generator_output() -> None:
     assert build_vectors() == SHIPPED, (
-        "fusion/vectors/ekf-v1/vectors.json is stale: run python -m suitlink.fusion.vectors")
+        "fusion/vectors/ekf-v2/vectors.json is stale: run python -m suitlink.fusion.vectors")
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[s["name"] for s in SCENARIOS])
@@ -81,6 +81,26 @@ def test_full_scale_at_a_long_period_stays_in_range(native) -> None:
         norm = np.linalg.norm(q.astype(float) / (1 << 30), axis=1)
         assert np.all(np.abs(norm - 1) < 1e-6)
     assert f.state.words() == ref.state.words()
+
+
+@pytest.mark.parametrize("native", [False, True], ids=["python", "c-core"])
+def test_the_twins_accelerometer_never_turns_the_heading(native) -> None:
+    """The float filter's test of the same name, in Q formats: a P that couples tilt about x
+    with the heading, a tilted specific force; the tilt is corrected, the heading stays (the
+    optimal gain would turn it 1.5e-3 rad)."""
+    lsb = SensorScales().acc_lsb_g
+    f = EkfFixed(1, native=native)
+    f.step(np.zeros((1, 3), np.int64), np.array([[0, 0, round(1 / lsb)]]), None, 10_000)
+    unit = 2.0 ** (15 + 2 * ANGLE_UNIT_BITS)  # P's Q15 of the (2^-10 rad)² error unit
+    f.state.p[0, 0, 0] = f.state.p[0, 2, 2] = int(0.01 * unit)
+    f.state.p[0, 0, 2] = f.state.p[0, 2, 0] = int(0.009 * unit)
+    q0 = f.state.q / float(1 << 30)
+    tilted = np.round(np.array([[0, np.sin(0.05), np.cos(0.05)]]) / lsb).astype(np.int64)
+    for _ in range(20):
+        q = f.step(np.zeros((1, 3), np.int64), tilted, None, 10_000)
+    vec = qt.to_rotvec(qt.mul(q / float(1 << 30), qt.conj(q0)))[0]
+    assert vec[0] > 1e-3
+    assert abs(vec[2]) < 1e-8
 
 
 def wobble(n: int, seed: int) -> np.ndarray:

@@ -29,7 +29,7 @@ from suitlink.fusion.calibration import MagCalibration
 from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import SENSOR_SEGMENTS
 from suitlink.host.daemon import Daemon, DaemonConfig
-from suitlink.host.pipeline import SUIT_EKF_PARAMS, TURNED_MAG_SCALE
+from suitlink.host.pipeline import SUIT_EKF_PARAMS, turned_params
 from suitlink.host.posecal import CalibrationPlan
 from support.hosting import run_simulated
 
@@ -175,14 +175,16 @@ def _standing_tilts_deg(calfile: Path | None, errors: SensorErrors) -> np.ndarra
     status = daemon.status()
     tilts = _tilts_deg(daemon, router)
     daemon.close()
-    # every gyroscope from the routine's turns (by the file): the field is trusted less
-    scale = daemon.pipeline.ekf.params.mag_calibrated_scale
+    # every gyroscope from the routine's turns (by the file): the field and the gyroscope's
+    # noise are trusted as turned gyroscopes allow
+    params = daemon.pipeline.ekf.params
+    assert turned_params(SUIT_EKF_PARAMS) != SUIT_EKF_PARAMS
     if calfile is not None:
         assert status["calibration_file"]["loaded_acc"] == 17
         assert [a["source"] for a in status["accelerometers"]] == ["file"] * 17
-        assert daemon.pipeline.gyrocal.turns.all() and scale == TURNED_MAG_SCALE
+        assert daemon.pipeline.gyrocal.turns.all() and params == turned_params(SUIT_EKF_PARAMS)
     else:
-        assert scale == SUIT_EKF_PARAMS.mag_calibrated_scale != TURNED_MAG_SCALE
+        assert params == SUIT_EKF_PARAMS
     return tilts
 
 
@@ -200,7 +202,7 @@ def test_the_accelerometer_routine_calibrates_them_for_the_next_days(tmp_path: P
     gyros = daemon.status()["gyroscopes"]
     fitted = [daemon.pipeline.gyrocal.matrix[s].copy() for s in range(17)]
     # the filter took the turned gyroscopes' trust in the field as they came, its state kept
-    assert daemon.pipeline.ekf.params.mag_calibrated_scale == TURNED_MAG_SCALE
+    assert daemon.pipeline.ekf.params == turned_params(SUIT_EKF_PARAMS)
     assert np.isfinite(daemon.pipeline.ekf.state.q).all()
     assert daemon.pipeline.ekf.state.initialised.all()
     # asked again: the poses start afresh, the calibrations stay in use until better ones
