@@ -63,7 +63,7 @@ class EkfParams:
     bias_walk_rad_s2: float = 2e-5  #: bias random walk, rad/s²/√Hz
     acc_noise: float = 0.05  #: noise of the measured gravity direction (unit vector)
     acc_dynamic_gain: float = 0.5  #: σ grows by this × |(|a|/g − 1)|
-    acc_rate_gain_s: float = 0.1  #: σ grows by this × |ω| (centripetal acceleration)
+    acc_rate_gain_s: float = 0.7  #: σ grows by this × |ω| (centripetal acceleration)
     acc_reject: float = 0.25  #: skip when | |a|/g − 1 | exceeds this
     sigma_max: float = 1.5  #: cap of every measurement σ (unit vector or rad)
     acc_lowpass_tau_s: float = 3.0  #: low-pass of the specific force in the earth frame (0: off)
@@ -91,6 +91,11 @@ class EkfParams:
     #: gives is only as good as the tilt it is levelled with, and the field's dip turns a tilt
     #: error into a heading error (× tan(dip): 2.1 at 65°)
     mag_rate_gain_s: float = 1.0
+    #: the tilt's process noise grows by this × |ω| (rad/s/√Hz per rad/s): a gyroscope's scale
+    #: and axis errors turn the angle by a share of every rotation, an error white noise of
+    #: fixed density cannot stand for; only on the two tilt axes, where the accelerometer
+    #: takes it back, not about earth-up (a heading so loosened lets a disturbed field in)
+    tilt_rate_noise: float = 0.02
 
 
 @dataclass
@@ -407,13 +412,18 @@ class Ekf:
             self._phi_dt = dt_s
         pp = phi @ s.p @ self._phi_t
         pp.reshape(n, 36)[:, _DIAG6] += self._process_noise * dt_s
+        rot = _matrix(s.q)  # sensor → earth, used by every update of this step
+        if p.tilt_rate_noise > 0:
+            # (k |ω|)² dt on the tilt axes: (I − u uᵀ) with u earth-up in the sensor frame
+            up = rot[:, 2, :]
+            var = (p.tilt_rate_noise**2 * dt_s) * np.einsum("ni,ni->n", omega, omega)
+            pp[:, :3, :3] += var[:, None, None] * (_EYE3 - up[:, :, None] * up[:, None, :])
         if sat is not None:  # the clipped rate says little: the attitude is as unknown as allowed
             for j in range(3):
                 pp[:, j, j] = np.where(sat, p.max_angle_var, pp[:, j, j])
         s.p = pp
         if self.record is not None:
             self.record.predicted(s.q, s.bias, pp, phi, started, ~live)
-        rot = _matrix(s.q)  # sensor → earth, used by every update of this step
 
         dx = np.zeros((n, 6))
         updated = False  # dx is still zero (saves the h·dx term of the first update)

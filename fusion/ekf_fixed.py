@@ -104,6 +104,7 @@ class FixedCoefficients:
     max_bias_var_q15: int
     mag_cal_noise_q30: int  #: the heading σ of a calibrated magnetometer at rest
     mag_rate_gain_q30: int  #: s: ... growing by this × |ω|
+    tilt_var_q34: int  #: the tilt's process noise per (rad/s)² of rate, (2^-10 rad)² s, Q14
 
     @classmethod
     def from_params(cls, p: EkfParams, scales: SensorScales) -> FixedCoefficients:
@@ -139,6 +140,7 @@ class FixedCoefficients:
             max_bias_var_q15=q(p.max_bias_var * bias2, 15),
             mag_cal_noise_q30=q(p.mag_heading_noise_rad * p.mag_calibrated_scale, 30),
             mag_rate_gain_q30=q(p.mag_rate_gain_s, 30),
+            tilt_var_q34=q(p.tilt_rate_noise**2 * angle2, 14),
         )
 
 
@@ -426,6 +428,17 @@ class EkfFixed:
         add = carry >> 15
         s.q_carry = carry - (add << 15)
         p[:, np.arange(6), np.arange(6)] += add
+        rot = _matrix(s.q)
+        w2 = rshift(np.sum(omega * omega, axis=1), 20)  # Q30 (rad/s)²
+        if c.tilt_var_q34 > 0:
+            # (k |ω|)² dt (I − u uᵀ) on the tilt axes, u earth-up in the sensor frame; the
+            # variance capped at the angle's cap first, so the product below stays in int64
+            var = np.minimum(mul_shift_wide(c.tilt_var_q34,
+                                            mul_shift_wide(dt_q31, w2, 30), 30),
+                             c.max_angle_var_q15)  # Q15
+            up = rot[:, 2, :]
+            m = np.eye(3, dtype=np.int64) * ONE - rshift(up[:, :, None] * up[:, None, :], 30)
+            p[:, :3, :3] += rshift(var[:, None, None] * m, 30)
         s.p = p
 
         dx = np.zeros((n, 6), np.int64)  # Q15
@@ -458,8 +471,6 @@ class EkfFixed:
             sk = rshift(ss[:, None] * kk, 23)  # Q15
             s.p = s.p - kp - kp.transpose(0, 2, 1) + rshift(sk[:, :, None] * kk[:, None, :], 15)
 
-        rot = _matrix(s.q)
-
         # -- 2. inclination --------------------------------------------------------------------
         a_norm = sqrt_wide_q30(a_n2)  # Q30 g
         if c.acc_tau_us > 0:
@@ -477,7 +488,6 @@ class EkfFixed:
         use_acc = acc_ok & live & (dev < c.acc_reject_q30)
         z = rshift(g_s * g_inv[:, None], 26)  # unit, Q30
         h_up = rot[:, 2, :]
-        w2 = rshift(np.sum(omega * omega, axis=1), 20)  # Q30 (rad/s)²
         w_norm = sqrt_wide_q30(w2)
         # wide products: a saturated accelerometer (27 g) or gyroscope would leave int64 here
         sigma = c.acc_noise_q30 + \

@@ -90,7 +90,7 @@ SUIT_EKF_PARAMS = EkfParams()
 #: acceleration taken off: what is left is gravity, so it is averaged over 1 s and not
 #: de-weighted with the rate (chosen on the CMU and procedural takes of
 #: benchmarks/accuracy_e2e.py, against the suit's own parameters)
-OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0)
+OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0, tilt_rate_noise=0.0)
 #: A calibrated magnetometer's heading is trusted ten times more than an uncalibrated one's at
 #: rest (``mag_calibrated_scale`` 0.1): the gyroscope it corrects carries what is left of the
 #: field fit's scale errors, and a turn's worth of them is more than the field's residual. Once
@@ -107,6 +107,13 @@ TURNED_MAG_SCALE = 1.0
 #: the take (0.002 chosen among 0.0005, 0.001 and 0.002 on two CMU captures of
 #: benchmarks/accuracy_e2e.py --acc-routine, then run on all nine of its pairs: README)
 TURNED_GYR_NOISE_RAD_S = 0.002
+#: And the two terms that stand for an uncalibrated gyroscope's scale errors in a turn (docs/
+#: fusion.md, step 1) go back to what they were before the EKF had them: no process noise
+#: growing with the rate, the accelerometer's σ growing by 0.1 × |ω| instead of the default
+#: 0.7. A gyroscope known to a few hundredths of a percent has no such errors, and a worn
+#: sensor's accelerometer carries its limb's acceleration (with the defaults' pair the nine
+#: pairs of benchmarks/accuracy_e2e.py --acc-routine went from a causal mean of 0.54° to 0.60°)
+TURNED_ACC_RATE_GAIN_S = 0.1
 GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope fit takes in the newer samples
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose
 STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases included) is still
@@ -114,9 +121,11 @@ STILL_RATE_RAD_S = 0.1  #: a sensor turning slower than this (5.7°/s, biases in
 
 def turned_params(params: EkfParams) -> EkfParams:
     """``params`` as the filter takes them once every gyroscope is calibrated from the
-    accelerometer routine's turns (:data:`TURNED_MAG_SCALE`, :data:`TURNED_GYR_NOISE_RAD_S`)."""
+    accelerometer routine's turns (:data:`TURNED_MAG_SCALE`, :data:`TURNED_GYR_NOISE_RAD_S`,
+    :data:`TURNED_ACC_RATE_GAIN_S`)."""
     return replace(params, mag_calibrated_scale=TURNED_MAG_SCALE,
-                   gyr_noise_rad_s=TURNED_GYR_NOISE_RAD_S)
+                   gyr_noise_rad_s=TURNED_GYR_NOISE_RAD_S, tilt_rate_noise=0.0,
+                   acc_rate_gain_s=TURNED_ACC_RATE_GAIN_S)
 
 
 def body_in_pose(pose: str) -> Array:

@@ -1,6 +1,6 @@
 """Bit-exact test vectors for the fixed-point EKF, for a firmware port to check itself against.
 
-``ekf-v2/vectors.json`` holds, per scenario, the integer coefficients (:class:`FixedCoefficients`),
+``ekf-v3/vectors.json`` holds, per scenario, the integer coefficients (:class:`FixedCoefficients`),
 the sample period in µs, which sensors' magnetometers are marked calibrated
 (``mag_calibrated``, :attr:`FixedState.mag_calibrated`), the int16 counts fed at each step
 (gyroscope, accelerometer, and magnetometer or null, per sensor) and the state words expected
@@ -26,7 +26,7 @@ from ..synthetic import imu_from_rates
 
 __all__ = ["VERSION", "build_vectors", "check_vector", "load_vectors"]
 
-VERSION = "ekf-v2"
+VERSION = "ekf-v3"
 DT_US = 10_000  # 100 Hz
 STEPS = 200
 WORDS = ("q", "bias", "p_diag", "acc_lp")

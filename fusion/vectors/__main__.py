@@ -1,4 +1,4 @@
-"""Rewrite fusion/vectors/ekf-v2/vectors.json from the generator."""
+"""Rewrite fusion/vectors/ekf-v3/vectors.json from the generator."""
 
 from pathlib import Path
 

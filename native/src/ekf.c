@@ -25,7 +25,7 @@ void sl_ekf_params_default(sl_ekf_params *p)
     p->bias_walk_rad_s2 = 2e-5;
     p->acc_noise = 0.05;
     p->acc_dynamic_gain = 0.5;
-    p->acc_rate_gain_s = 0.1;
+    p->acc_rate_gain_s = 0.7;
     p->acc_reject = 0.25;
     p->sigma_max = 1.5;
     p->acc_lowpass_tau_s = 3.0;
@@ -46,6 +46,7 @@ void sl_ekf_params_default(sl_ekf_params *p)
     p->reacquire_acc_tol = 0.05;
     p->reacquire_rate_rad_s = 3.0;
     p->mag_rate_gain_s = 1.0;
+    p->tilt_rate_noise = 0.02;
     sl_ekf_params_derive(p);
 }
 
@@ -325,6 +326,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
         for (j = 0; j < 3; j++) omega[j] = g[j] - s->bias[i][j];
         for (j = 0; j < 3; j++) v[j] = (0.5 * dt) * omega[j];
         turn_normalise(q, v);
+        matrix(q, rot);
         {
             /* P <- Phi P Phi^T with Phi = [I - [w dt x], -dt I; 0, I] */
             double w[3], A[3][3];
@@ -350,11 +352,20 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                 pp[7 * j] += p->gyr_var * dt;
                 pp[7 * (j + 3)] += p->bias_var * dt;
             }
+            if (p->tilt_rate_noise > 0) {
+                /* (k |w|)^2 dt (I - u u^T), u = earth-up in the sensor frame: the tilt axes */
+                double var = (p->tilt_rate_noise * p->tilt_rate_noise * dt) *
+                             (omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]);
+                for (j = 0; j < 3; j++) {
+                    for (l = 0; l < 3; l++) {
+                        pp[6 * j + l] += var * ((j == l ? 1.0 : 0.0) - rot[2][j] * rot[2][l]);
+                    }
+                }
+            }
             if (saturated != NULL && saturated[i]) {
                 for (j = 0; j < 3; j++) pp[7 * j] = p->max_angle_var;
             }
         }
-        matrix(q, rot);
 
         /* -- 2. inclination -------------------------------------------------------------- */
         upd = acc_ok && live;

@@ -524,6 +524,19 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
             p[7 * j] += add;
         }
         matrix(q, rot);
+        w2 = RS(omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2], 20);
+        if (c->tilt_var_q34 > 0) {
+            /* (k |w|)^2 dt (I - u u^T) on the tilt axes, u = earth-up in the sensor frame; the
+             * variance capped at the angle's cap first, so the products stay in int64 */
+            i64 var = min64(mul_shift_wide(c->tilt_var_q34, mul_shift_wide(dt_q31, w2)),
+                            c->max_angle_var_q15);
+            for (j = 0; j < 3; j++) {
+                for (l = 0; l < 3; l++) {
+                    i64 m = (j == l ? ONE : 0) - RS(rot[2][j] * rot[2][l], 30);
+                    p[6 * j + l] += RS(var * m, 30);
+                }
+            }
+        }
 
         /* -- 2. inclination ---------------------------------------------------------------- */
         a_norm = sl_fx_sqrt_wide_q30(a_n2);
@@ -545,7 +558,6 @@ int sl_fixed_step(const sl_fixed_coef *c, sl_fixed_state *s, int n, const int16_
             use_acc = acc_ok && live && abs64(g_norm - ONE) < c->acc_reject_q30;
             for (j = 0; j < 3; j++) z[j] = RS(g_s[j] * g_inv, 26);
             for (j = 0; j < 3; j++) up_s[j] = rot[2][j];
-            w2 = RS(omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2], 20);
             w_norm = sl_fx_sqrt_wide_q30(w2);
             /* wide products: a saturated accelerometer (27 g) or gyroscope would leave int64 */
             sigma = c->acc_noise_q30 + mul_shift_wide(c->acc_dynamic_gain_q30, abs64(a_norm - ONE)) +

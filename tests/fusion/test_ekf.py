@@ -286,6 +286,32 @@ def test_the_accelerometer_levels_but_never_turns_the_heading(native: bool) -> N
     assert np.linalg.eigvalsh(p).min() > 0
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_the_tilt_noise_grows_with_the_rate_and_leaves_the_heading_alone(native: bool) -> None:
+    # One predict of a tilted sensor turning at ω, with and without the rate noise (no
+    # accelerometer or magnetometer update: NaN and None): the two P differ by exactly
+    # (k |ω|)² dt (I − u uᵀ), u earth-up in the sensor frame, so the variance about earth-up
+    # (the heading) is untouched and each tilt axis grows by (k |ω|)² dt.
+    k = 0.02
+    filters = [Ekf(1, EkfParams(tilt_rate_noise=x), native=native) for x in (0.0, k)]
+    tilted = 9.80665 * np.array([[np.sin(0.4), 0.3, np.cos(0.4)]])
+    omega = np.array([[1.5, -2.0, 0.7]])
+    no_acc = np.full((1, 3), np.nan)
+    for f in filters:
+        f.step(np.zeros((1, 3)), tilted, None, DT)
+        f.step(omega, no_acc, None, DT)
+    q = filters[1].state.q
+    np.testing.assert_array_equal(q, filters[0].state.q)  # the noise moves P only
+    up = qt.rotate(qt.conj(q), np.array([0.0, 0.0, 1.0]))[0]
+    diff = filters[1].state.p[0] - filters[0].state.p[0]
+    w2 = float(omega[0] @ omega[0])
+    expect = np.zeros((6, 6))
+    expect[:3, :3] = k**2 * w2 * DT * (np.eye(3) - np.outer(up, up))
+    np.testing.assert_allclose(diff, expect, rtol=0, atol=1e-15)
+    assert abs(up @ diff[:3, :3] @ up) < 1e-15
+    assert np.trace(diff) == pytest.approx(2 * k**2 * w2 * DT, rel=1e-9)
+
+
 def test_sensors_are_independent_and_vectorised() -> None:
     rng = np.random.default_rng(8)
     traces = [imu_from_rates(wobble(5, s), DT, qt.normalize(rng.standard_normal(4)),

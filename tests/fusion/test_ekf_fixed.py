@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from suitlink.fusion import quaternion as qt
-from suitlink.fusion.ekf import Ekf
-from suitlink.fusion.ekf_fixed import ANGLE_UNIT_BITS, EkfFixed, SensorScales
+from suitlink.fusion.ekf import Ekf, EkfParams
+from suitlink.fusion.ekf_fixed import ANGLE_UNIT_BITS, EkfFixed, FixedCoefficients, SensorScales
 from suitlink.fusion.metrics import orientation_errors
 from suitlink.fusion.offline import fuse, quantise
 from suitlink.fusion.synthetic import imu_from_rates
@@ -24,7 +24,7 @@ SCENARIOS = SHIPPED["scenarios"]
 
 def test_shipped_vectors_are_the_generator_output() -> None:
     assert build_vectors() == SHIPPED, (
-        "fusion/vectors/ekf-v2/vectors.json is stale: run python -m suitlink.fusion.vectors")
+        "fusion/vectors/ekf-v3/vectors.json is stale: run python -m suitlink.fusion.vectors")
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS, ids=[s["name"] for s in SCENARIOS])
@@ -101,6 +101,31 @@ def test_the_twins_accelerometer_never_turns_the_heading(native) -> None:
     vec = qt.to_rotvec(qt.mul(q / float(1 << 30), qt.conj(q0)))[0]
     assert vec[0] > 1e-3
     assert abs(vec[2]) < 1e-8
+
+
+@pytest.mark.parametrize("native", [False, True], ids=["python", "c-core"])
+def test_the_twins_tilt_noise_is_the_float_filters(native) -> None:
+    """One predict of a tilted, turning sensor with and without the rate noise (no force, so
+    no update): the twin's P grows by the float filter's (k |ω|)² dt (I − u uᵀ), to a few LSB
+    of its Q15 words."""
+    k, scales = 0.02, SensorScales()
+    lsb = scales.acc_lsb_g
+    tilted = np.round(np.array([[np.sin(0.4), 0.3, np.cos(0.4)]]) / lsb).astype(np.int64)
+    omega = np.array([[1.5, -2.0, 0.7]])
+    counts = np.round(np.degrees(omega) / scales.gyr_lsb_dps).astype(np.int64)
+    lsb_q25 = FixedCoefficients.from_params(EkfParams(), scales).gyr_lsb_q25
+    rate = counts[0] * (lsb_q25 / 2.0**25)  # the rate as the twin reads it, rad/s
+    filters = [EkfFixed(1, EkfParams(tilt_rate_noise=x), native=native) for x in (0.0, k)]
+    for f in filters:
+        f.step(np.zeros((1, 3), np.int64), tilted, None, 10_000)
+        f.step(counts, np.zeros((1, 3), np.int64), None, 10_000)  # no force: no update
+    np.testing.assert_array_equal(filters[1].state.q, filters[0].state.q)
+    unit = 2.0 ** (15 + 2 * ANGLE_UNIT_BITS)
+    diff = (filters[1].state.p[0] - filters[0].state.p[0]) / unit
+    q = filters[1].state.q / float(1 << 30)
+    up = qt.rotate(qt.conj(q), np.array([0.0, 0.0, 1.0]))[0]
+    expect = k**2 * float(rate @ rate) * 0.01 * (np.eye(3) - np.outer(up, up))
+    np.testing.assert_allclose(diff[:3, :3], expect, rtol=0, atol=4 / unit)
 
 
 def wobble(n: int, seed: int) -> np.ndarray:

@@ -441,10 +441,10 @@ def test_the_pelvis_acceleration_by_the_feet_comes_off_every_accelerometer(
     raw = np.array([RawFrame.from_slots(suit.sample(k).counts).to_slots()[0][:, 0:3]
                     for k in range(300, suit.clip.frames)], np.float64)
     moved = np.abs(taken - raw * default_device_info(100).acc_lsb_g * 9.80665).max()
-    if aiding:  # 0.26° here
-        assert moved > 1.0 and rms < 0.5, (moved, rms)  # m/s² taken off; degrees
-    else:  # 1.02°
-        assert moved == 0.0 and rms > 0.8, (moved, rms)
+    if aiding:  # 0.15° here
+        assert moved > 1.0 and rms < 0.3, (moved, rms)  # m/s² taken off; degrees
+    else:  # 0.57° (1.02° with the accelerometer's rate gain at 0.1 and no tilt rate noise)
+        assert moved == 0.0 and rms > 0.4, (moved, rms)
 
 
 def test_a_gyroscope_is_fitted_again_as_the_buffer_holds_more_of_the_routine(

@@ -21,7 +21,7 @@ typedef struct {
     double mag_calibrated_scale, mag_norm_tol, mag_dip_sin_tol, mag_ref_tau_s;
     double mag_accept_after_s, rest_gyr_rad_s, rest_acc_m_s2, rest_time_s;
     double rest_bias_noise_rad_s, init_angle_rad, init_bias_rad_s, max_angle_var, max_bias_var;
-    double reacquire_acc_tol, reacquire_rate_rad_s, mag_rate_gain_s;
+    double reacquire_acc_tol, reacquire_rate_rad_s, mag_rate_gain_s, tilt_rate_noise;
     /* derived: the squares of gyr_noise_rad_s, bias_walk_rad_s2, rest_bias_noise_rad_s,
      * init_angle_rad and init_bias_rad_s (sl_ekf_params_derive fills them) */
     double gyr_var, bias_var, rest_var, init_angle_var, init_bias_var;

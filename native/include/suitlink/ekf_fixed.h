@@ -40,6 +40,7 @@ typedef struct {
     int64_t rest_gyr_sq_q30, rest_acc_q30, rest_us, rest_var_q23;
     int64_t init_angle_var_q15, init_bias_var_q15, max_angle_var_q15, max_bias_var_q15;
     int64_t mag_cal_noise_q30, mag_rate_gain_q30; /* a calibrated magnetometer's heading σ */
+    int64_t tilt_var_q34; /* the tilt's process noise per (rad/s)^2 of rate, Q14 of (2^-10 rad)^2 s */
 } sl_fixed_coef;
 
 /* The coefficients of the default tuning (fusion/ekf.py EkfParams()) for the default scales
