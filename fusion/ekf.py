@@ -97,6 +97,11 @@ class EkfParams:
     #: takes it back, not about earth-up (a heading so loosened lets a disturbed field in)
     tilt_rate_noise: float = 0.02
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.tilt_rate_noise) and self.tilt_rate_noise >= 0):
+            raise ValueError(f"tilt_rate_noise must be a finite number ≥ 0, got "
+                             f"{self.tilt_rate_noise}")
+
 
 @dataclass
 class EkfState:

@@ -113,6 +113,9 @@ class FixedCoefficients:
 
         angle2 = float(1 << (2 * ANGLE_UNIT_BITS))
         bias2 = float(1 << (2 * BIAS_UNIT_BITS))
+        if not p.tilt_rate_noise**2 * angle2 * (1 << 14) < 1 << 31:  # a factor of a wide product
+            raise ValueError(f"tilt_rate_noise {p.tilt_rate_noise} is beyond the fixed-point "
+                             f"filter's range (below {2.0**-1.5:.3f})")
         return cls(
             acc_lsb_q26=q(scales.acc_lsb_g, 26),
             gyr_lsb_q25=q(np.radians(scales.gyr_lsb_dps), 25),

@@ -312,6 +312,12 @@ def test_the_tilt_noise_grows_with_the_rate_and_leaves_the_heading_alone(native:
     assert np.trace(diff) == pytest.approx(2 * k**2 * w2 * DT, rel=1e-9)
 
 
+@pytest.mark.parametrize("bad", [-0.01, float("nan"), float("inf")])
+def test_a_tilt_noise_that_is_no_noise_is_refused_by_name(bad: float) -> None:
+    with pytest.raises(ValueError, match="tilt_rate_noise"):
+        EkfParams(tilt_rate_noise=bad)
+
+
 def test_sensors_are_independent_and_vectorised() -> None:
     rng = np.random.default_rng(8)
     traces = [imu_from_rates(wobble(5, s), DT, qt.normalize(rng.standard_normal(4)),

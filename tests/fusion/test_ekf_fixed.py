@@ -128,6 +128,14 @@ def test_the_twins_tilt_noise_is_the_float_filters(native) -> None:
     np.testing.assert_allclose(diff[:3, :3], expect, rtol=0, atol=4 / unit)
 
 
+def test_the_twin_refuses_a_tilt_noise_beyond_its_range() -> None:
+    """k² is a factor of a product split at bit 30 (it must stay below 2^31 in Q34): a k the
+    integers cannot hold is refused when the coefficients are made, not wrapped at a step."""
+    EkfFixed(1, EkfParams(tilt_rate_noise=0.35))
+    with pytest.raises(ValueError, match=r"tilt_rate_noise 0\.36 is beyond"):
+        EkfFixed(1, EkfParams(tilt_rate_noise=0.36))
+
+
 def wobble(n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     t = np.arange(n) * 0.01
