@@ -7,7 +7,9 @@ small rotation in the *sensor* frame: ``q_true = q ⊗ exp(δθ)``.
 One :meth:`Ekf.step` per sample, with an explicit ``dt_s``:
 
 1. **predict** with the gyroscope: ``q ← normalise(q ⊗ [1 − |v|²/2, v (1 − |v|²/6)])``,
-   ``v = (ω − b)·dt/2`` (the turn's angle right to the fifth order), ``P ← Φ P Φᵀ + Q``;
+   ``v = (ω − b)·dt/2`` (the turn's angle right to the fifth order), ``P ← Φ P Φᵀ + Q``, where
+   ``Q`` has, besides the gyroscope's white noise and bias walk, a term on the two tilt axes
+   that grows with the rate (:attr:`EkfParams.tilt_rate_noise`: a gyroscope's scale errors);
 2. **inclination** from the accelerometer, two *scalar* updates (no matrix inverse): the east
    and north components of the measured gravity direction, which should be zero. The specific
    force is first low-passed in the earth frame, where linear acceleration averages out and

@@ -31,7 +31,9 @@ hold the two to each other on every scenario; ``native=False`` keeps a filter on
 Rounding is half up on every right shift; divisions round to nearest; P is symmetrised and its
 variances capped every step (a row and column above the cap scaled together, D P D); the
 quaternion is renormalised with Newton–Raphson 1/√x every step. The tiny per-step process
-noise of the bias is added through a Q30 carry so that none of it is lost to rounding.
+noise of the bias is added through a Q30 carry so that none of it is lost to rounding; the
+tilt's rate term (:attr:`FixedCoefficients.tilt_var_q34`) is large enough to go in directly,
+capped at the angle's variance cap so that its product with ``I − u uᵀ`` stays in int64.
 """
 
 from __future__ import annotations
