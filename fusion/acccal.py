@@ -59,7 +59,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .calibration import CalibrationError
-from .ekf import GRAVITY_M_S2
+from .ekf import GRAVITY_M_S2, _skew
 from .gyrocal import GyroCalibration
 from .quaternion import from_rotvec, mul, normalize, to_matrix
 
@@ -217,10 +217,7 @@ def fit_gyro_turns(turns: Sequence[Sequence[Turn]], acc: Sequence[AccCalibration
             real[s, k] = True
     g = np.tile(np.eye(3), (sensors, 1, 1))
     w = real[..., None].astype(np.float64) / p.turn_noise_rad  # padding weighs nothing
-    cross = np.zeros((sensors, k_max, 3, 3))  # [up0]×
-    cross[..., 0, 1], cross[..., 0, 2] = -up0[..., 2], up0[..., 1]
-    cross[..., 1, 0], cross[..., 1, 2] = up0[..., 2], -up0[..., 0]
-    cross[..., 2, 0], cross[..., 2, 1] = -up0[..., 1], up0[..., 0]
+    cross = _skew(up0.reshape(-1, 3)).reshape(sensors, k_max, 3, 3)  # [up0]×
     for _ in range(4):
         # each turn integrated with G; Q the rotation so far before each sample
         q = np.tile([1.0, 0.0, 0.0, 0.0], (sensors, k_max, 1))
@@ -261,8 +258,9 @@ def fit_gyro_turns(turns: Sequence[Sequence[Turn]], acc: Sequence[AccCalibration
                                       f" % only (more than {100 * p.max_gyro_sigma:.2f} %): "
                                       "turn about every axis")
         else:
-            turned = float(sum(np.arccos(np.clip(up0[s, k] @ up1[s, k], -1.0, 1.0))
-                               for k in range(n)))
+            # (the real turns come first, the padding after them)
+            turned = float(np.arccos(np.clip(np.einsum("ki,ki->k", up0[s, :n], up1[s, :n]),
+                                             -1.0, 1.0)).sum())
             out[s] = GyroCalibration(g[s].copy(), sigma[s], n, turned, info[s].copy())
     return out
 

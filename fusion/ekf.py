@@ -420,10 +420,11 @@ class Ekf:
         pp = phi @ s.p @ self._phi_t
         pp.reshape(n, 36)[:, _DIAG6] += self._process_noise * dt_s
         rot = _matrix(s.q)  # sensor → earth, used by every update of this step
+        w2 = np.einsum("ni,ni->n", omega, omega)
         if p.tilt_rate_noise > 0:
             # (k |ω|)² dt on the tilt axes: (I − u uᵀ) with u earth-up in the sensor frame
             up = rot[:, 2, :]
-            var = (p.tilt_rate_noise**2 * dt_s) * np.einsum("ni,ni->n", omega, omega)
+            var = (p.tilt_rate_noise**2 * dt_s) * w2
             pp[:, :3, :3] += var[:, None, None] * (_EYE3 - up[:, :, None] * up[:, None, :])
         if sat is not None:  # the clipped rate says little: the attitude is as unknown as allowed
             for j in range(3):
@@ -478,7 +479,7 @@ class Ekf:
         use_acc = upd & (np.abs(g_norm - GRAVITY_M_S2) < p.acc_reject * GRAVITY_M_S2)
         z = g_s / np.maximum(g_norm, 1e-9)[:, None]
         h_up = rot[:, 2, :]  # earth-up seen in the sensor frame
-        w_norm = _norm3(omega)
+        w_norm = np.sqrt(w2)
         sigma = p.acc_noise + p.acc_dynamic_gain * np.abs(a_norm * (1 / GRAVITY_M_S2) - 1.0) + \
             p.acc_rate_gain_s * w_norm
         r_acc = np.minimum(sigma, p.sigma_max) ** 2

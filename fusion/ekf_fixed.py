@@ -63,6 +63,7 @@ __all__ = ["EkfFixed", "FixedCoefficients", "FixedState", "SensorScales"]
 
 I64 = npt.NDArray[np.int64]
 ONE = 1 << 30
+_EYE3_Q30 = np.eye(3, dtype=np.int64) * ONE  #: I in Q30
 ANGLE_UNIT_BITS = 10  # error-state angle unit 2^-10 rad
 BIAS_UNIT_BITS = 13  # error-state bias unit 2^-13 rad/s
 
@@ -442,7 +443,7 @@ class EkfFixed:
                                             mul_shift_wide(dt_q31, w2, 30), 30),
                              c.max_angle_var_q15)  # Q15
             up = rot[:, 2, :]
-            m = np.eye(3, dtype=np.int64) * ONE - rshift(up[:, :, None] * up[:, None, :], 30)
+            m = _EYE3_Q30 - rshift(up[:, :, None] * up[:, None, :], 30)
             p[:, :3, :3] += rshift(var[:, None, None] * m, 30)
         s.p = p
 

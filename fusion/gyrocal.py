@@ -144,9 +144,6 @@ class GyroCalState:
 
     calibration: GyroCalibration | None = None
     source: str = ""  #: "fit" (this run, the field), "turns" (the accelerometer routine) or "file"
-    #: the matrix in use was fitted from the accelerometer routine's turns (in this run, or in
-    #: the one that wrote the calibration file)
-    turns: bool = False
     refused: str = ""  #: why the latest fit was refused (empty: none refused)
 
 
@@ -167,7 +164,9 @@ class OnlineGyroCal:
         self.matrix = np.tile(np.eye(3), (n, 1, 1))  #: (n, 3, 3) in use
         self.inverse = self.matrix.copy()
         self.state = [GyroCalState() for _ in range(n)]
-        self.turns = np.zeros(n, bool)  #: each sensor's :attr:`GyroCalState.turns`
+        #: (n,) the matrix in use was fitted from the accelerometer routine's turns (in this
+        #: run, or in the one that wrote the calibration file)
+        self.turns = np.zeros(n, bool)
 
     def set_rate(self, rate_hz: float) -> None:
         """The device's sample rate (a new one empties the buffer; the matrices stay)."""
@@ -263,5 +262,5 @@ class OnlineGyroCal:
         self.matrix[sensor] = cal.matrix
         self.inverse[sensor] = np.linalg.inv(cal.matrix)
         st = self.state[sensor]
-        st.calibration, st.source, st.refused, st.turns = cal, source, "", turns
+        st.calibration, st.source, st.refused = cal, source, ""
         self.turns[sensor] = turns

@@ -393,10 +393,11 @@ class Daemon:
         # an accelerometer on its own (its routine is another, off the body)
         cals = {s: c for s in sorted(self._cal_pending)
                 if (c := pl.magcal.state[s].calibration) is not None}
-        states = {s: pl.gyrocal.state[s] for s in sorted(self._cal_pending)}
-        gyro = {s: (st.calibration.matrix, st.calibration.sigma_max) for s, st in states.items()
-                if st.calibration is not None and st.source in ("fit", "turns")}  # this run's
-        gyro_from = {s: "turns" if states[s].turns else "field" for s in gyro}
+        gc = pl.gyrocal
+        gyro = {s: (fit.matrix, fit.sigma_max) for s in sorted(self._cal_pending)
+                if (fit := gc.state[s].calibration) is not None and
+                gc.state[s].source in ("fit", "turns")}  # this run's
+        gyro_from = {s: "turns" if gc.turns[s] else "field" for s in gyro}
         acc = {s: a for s in sorted(self._acc_pending)
                if (a := pl.acccal.state[s].calibration) is not None}
         self._cal_pending.clear()

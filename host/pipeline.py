@@ -111,8 +111,10 @@ TURNED_GYR_NOISE_RAD_S = 0.002
 #: fusion.md, step 1) go back to what they were before the EKF had them: no process noise
 #: growing with the rate, the accelerometer's σ growing by 0.1 × |ω| instead of the default
 #: 0.7. A gyroscope known to a few hundredths of a percent has no such errors, and a worn
-#: sensor's accelerometer carries its limb's acceleration (with the defaults' pair the nine
-#: pairs of benchmarks/accuracy_e2e.py --acc-routine went from a causal mean of 0.54° to 0.60°)
+#: sensor's accelerometer carries its limb's acceleration (with the tilt noise dropped but the
+#: rate gain kept at 0.7, the nine pairs of benchmarks/accuracy_e2e.py --acc-routine went from
+#: a causal mean of 0.54° to 0.60°; with a tilt noise of 0.01 and the gain at 0.1, each of the
+#: four pairs run was worse, by 0.03°–0.17°)
 TURNED_ACC_RATE_GAIN_S = 0.1
 GYRO_REFIT_S = 10.0  #: how often a calibrated sensor's gyroscope fit takes in the newer samples
 FIELD_MEAN_S = 1.0  #: time constant of the still field's mean kept for a calibration's pose

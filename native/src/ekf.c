@@ -314,7 +314,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
         const double *graw = gyr + 3 * i, *araw = acc + 3 * i;
         const double *mraw = mag ? mag + 3 * i : NULL;
         double g[3], a[3], omega[3], v[3], *q = s->q[i], *pp = s->p[i], rot[3][3], dx[6] = {0};
-        double a_norm, w_norm, tmp[36], up_s[3], h[6];
+        double a_norm, w2, w_norm, tmp[36], up_s[3], h[6];
         int live = s->initialised[i], acc_fin = finite3(araw), acc_ok, gyr_ok, upd, still;
         for (j = 0; j < 3; j++) a[j] = acc_fin ? araw[j] : 0.0;
         a_norm = norm3(a);
@@ -327,6 +327,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
         for (j = 0; j < 3; j++) v[j] = (0.5 * dt) * omega[j];
         turn_normalise(q, v);
         matrix(q, rot);
+        w2 = omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2];
         {
             /* P <- Phi P Phi^T with Phi = [I - [w dt x], -dt I; 0, I] */
             double w[3], A[3][3];
@@ -354,8 +355,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
             }
             if (p->tilt_rate_noise > 0) {
                 /* (k |w|)^2 dt (I - u u^T), u = earth-up in the sensor frame: the tilt axes */
-                double var = (p->tilt_rate_noise * p->tilt_rate_noise * dt) *
-                             (omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]);
+                double var = (p->tilt_rate_noise * p->tilt_rate_noise * dt) * w2;
                 for (j = 0; j < 3; j++) {
                     for (l = 0; l < 3; l++) {
                         pp[6 * j + l] += var * ((j == l ? 1.0 : 0.0) - rot[2][j] * rot[2][l]);
@@ -392,7 +392,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
             use_acc = upd && fabs(g_norm - G) < p->acc_reject * G;
             for (j = 0; j < 3; j++) z[j] = g_s[j] / fmax(g_norm, 1e-9);
             for (j = 0; j < 3; j++) up_s[j] = rot[2][j];
-            w_norm = norm3(omega);
+            w_norm = sqrt(w2);
             sigma = p->acc_noise + p->acc_dynamic_gain * fabs(a_norm * inv_g - 1.0) +
                     p->acc_rate_gain_s * w_norm;
             r_acc = fmin(sigma, p->sigma_max);
