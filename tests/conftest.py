@@ -25,3 +25,11 @@ if "SUITLINK_TEST_STATE" not in os.environ:
     _state = tempfile.mkdtemp(prefix="suitlink-test-state-")
     os.environ["SUITLINK_TEST_STATE"] = os.environ["XDG_STATE_HOME"] = _state
     atexit.register(shutil.rmtree, _state, True)
+
+
+def pytest_xdist_auto_num_workers(config: object) -> int:
+    """``-n auto``: one worker per core and one more. About a quarter of the suite's worker time
+    is real-time waiting (QEMU, the browser, LSL, the studio's subprocesses on their links), and
+    the extra worker keeps a core busy through it. The real-time tests that judge timing stay
+    on one worker of their own (their xdist_group), so this never puts two of them side by side."""
+    return (os.process_cpu_count() if hasattr(os, "process_cpu_count") else os.cpu_count() or 1) + 1
