@@ -45,8 +45,9 @@ One suit's figures can move by a tenth of a degree with the suit's draw alone (i
 biases, iron, scale and misalignment errors): ``--seeds`` runs several and sums them up, the
 way to judge a change to the fusion. ``--sensor-errors`` is a diagnostic, not a result: the
 same suits with one part of the sensor model changed (``acc_bias_sigma=0``: accelerometers
-with no bias; every other draw of the suit as before, the random streams consumed alike), to
-measure what that error costs the whole flow.
+with no bias; every other draw of the suit as before, the random streams consumed alike;
+``mag_distortion=0``: ideal magnetometer axes, the other kinds' as drawn), to measure what that
+error costs the whole flow.
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ from suitlink.formats.take import load_take
 from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2, EkfParams
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
+from suitlink.fusion.metrics import orientation_errors
 from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
 from suitlink.fusion.skeleton import (
     SEGMENTS,
@@ -175,14 +177,16 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
                           events: list[list[int]] | None = None,
                           fixes: Sequence[tuple[int, int, np.ndarray]] = (),
                           forces: np.ndarray | None = None,
-                          params: EkfParams = SUIT_EKF_PARAMS) -> np.ndarray:
+                          params: EkfParams = SUIT_EKF_PARAMS,
+                          preloaded: Sequence[int] = ()) -> np.ndarray:
     """VQF per sensor (``vqf``, or ``offline-vqf`` over the whole take), our fixed-point twin
     for all 17 (``fixed``), over the tapped samples (in arrival order), given the magnetometer
     and gyroscope samples exactly as the daemon's filter got them (``fixed``, (T, 17, 3) µT,
     ``rates``, (T, 17, 3) rad/s, and ``forces``, (T, 17, 3) m/s², the pelvis's acceleration
     taken off:
     calibrated as the routine went; the twin is also told, before each sample, which
-    magnetometer calibrations the daemon had just accepted, ``events``) and calibrated as
+    magnetometer calibrations the daemon had just accepted, ``events``, and which it had from
+    the calibration file before the first, ``preloaded``) and calibrated as
     the daemon was: at each of ``cal_seqs`` (seq, facing), as an N-pose facing that way, each
     calibration serving the samples after it, its mounts turned from where the daemon turned
     its own (``fixes``: (seq, sensor, the field at the pose), host/pipeline.py), the twin with
@@ -212,6 +216,7 @@ def other_filter_segments(tap: Tap, seqs: list[int], cal_seqs: list[tuple[int, f
         twin = EkfFixed(17, params, SensorScales(info.acc_lsb_g, info.gyr_lsb_dps,
                                                           info.mag_lsb_ut))
         c = counts.astype(np.int64)
+        twin.state.mag_calibrated[list(preloaded)] = True
         for k in range(len(order)):
             if events and events[k]:  # magnetometer calibrations accepted before this sample
                 twin.state.mag_calibrated[events[k]] = True
@@ -291,6 +296,8 @@ def main() -> None:
                             errors=args.sensor_errors)
                 results[seed][j]["second_take_within_range_rmse_deg"] = \
                     again["within_range_rmse_deg"]
+                results[seed][j]["second_take_fixed_within_range_rmse_deg"] = \
+                    again["fixed_within_range_rmse_deg"]
                 results[seed][j]["second_take_calibrated_from"] = \
                     "another take" if other else "the same take"
         for cal in cals:
@@ -320,7 +327,8 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
                    r["fixed_within_range_rmse_deg"],
                    r["offline"]["reprocess"]["within_range_rmse_deg"],
                    r["offline"]["offline_vqf"]["within_range_rmse_deg"],
-                   r.get("second_take_within_range_rmse_deg", float("nan")))
+                   r.get("second_take_within_range_rmse_deg", float("nan")),
+                   r.get("second_take_fixed_within_range_rmse_deg", float("nan")))
             rows.append(row)
             print(f"{seed:>4}  {short:11s}" + "".join(f"{x:>7.2f}" for x in row[:3]) +
                   "".join(f"{x:>9.2f}" for x in row[3:5]) +
@@ -337,7 +345,8 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
     if second:
         print(f"second take, from the first's saved calibrations: causal ≤ 1°: "
               f"{int((a[:, 5] <= 1.0).sum())} of {n} (mean {a[:, 5].mean():.2f}°, worst "
-              f"{a[:, 5].max():.2f}°)")
+              f"{a[:, 5].max():.2f}°); twin within 0.1°: "
+              f"{int((np.abs(a[:, 6] - a[:, 5]) <= 0.1).sum())} of {n}")
 
 
 def accelerometer_routine(path: Path, seed: int, errors: SensorErrors | None) -> None:
@@ -429,6 +438,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     sat: dict[int, np.ndarray] = {}  # per scored pose: which sensors' samples saturated
     est_seq: dict[int, int] = {}
     est_root: dict[int, np.ndarray] = {}  # in the truth's frame (the output frame's yaw undone)
+    preloaded: list[int] | None = None
     t = 0.0
     while t < duration + 1.0:
         t += 0.005
@@ -436,6 +446,11 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
         cable.advance(t)
         before = daemon.last_pose
         daemon.step(t)
+        if preloaded is None and daemon.pipeline.filter_tap:
+            # the magnetometers calibrated from the file before the first sample (the filter
+            # shares the flags; the twin must be told, as of the routine's later fits)
+            preloaded = [int(s) for s in np.flatnonzero(daemon.pipeline.magcal.calibrated)
+                         if s not in daemon.pipeline.filter_tap[0][3]]
         pose = daemon.last_pose
         if pose is None or pose is before or not pose.calibrated:
             continue
@@ -481,7 +496,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     err_vqf = np.degrees(angle_between(q_vqf, q_true))
     rmse_vqf = np.sqrt(np.mean(err_vqf ** 2, axis=0))
     q_fix = other_filter_segments(taps[0], scored, cal_seqs, fed, rates, "fixed",
-                                  events=accepted, fixes=fixes, forces=acc_in,
+                                  events=accepted, preloaded=preloaded or [], fixes=fixes,
+                                  forces=acc_in,
                                   params=daemon.pipeline.ekf.params)
     # offline: suitlink reprocess on the capture the daemon wrote, and offline VQF on the
     # samples its filter got
@@ -518,14 +534,21 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     mx = err.max(axis=0)
     print(f"motion: {name}; {len(idx)} scored poses at {RATE} Hz, the take after the "
           "routine\n")
-    print(f"{'segment':16s}{'RMSE °':>9s}{'max °':>9s}{'VQF RMSE °':>12s}{'VQF max °':>11s}")
+    # ours split into the error about earth-up (heading) and the tilt of it (inclination):
+    # what a magnetometer or the body calibration's facing gets wrong against what the
+    # accelerometer's calibration and the tilt's tracking get wrong
+    _, head, incl = (np.degrees(np.sqrt(np.mean(e ** 2, axis=0)))
+                     for e in orientation_errors(q_est, q_true))
+    print(f"{'segment':16s}{'RMSE °':>9s}{'max °':>9s}{'heading °':>11s}{'incl °':>8s}"
+          f"{'VQF RMSE °':>12s}{'VQF max °':>11s}")
     for s in sensed:
-        print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}{rmse_vqf[s]:>12.2f}"
-              f"{err_vqf[:, s].max():>11.2f}")
+        print(f"{SEGMENTS[s]:16s}{rmse[s]:>9.2f}{mx[s]:>9.2f}{head[s]:>11.2f}{incl[s]:>8.2f}"
+              f"{rmse_vqf[s]:>12.2f}{err_vqf[:, s].max():>11.2f}")
     mean_rmse = float(np.sqrt(np.mean(err[:, sensed] ** 2)))
     vqf_all = float(np.sqrt(np.mean(err_vqf[:, sensed] ** 2)))
-    print(f"{'all sensed':16s}{mean_rmse:>9.2f}{float(mx[sensed].max()):>9.2f}{vqf_all:>12.2f}"
-          f"{float(err_vqf[:, sensed].max()):>11.2f}")
+    head_all, incl_all = (float(np.sqrt(np.mean(x[sensed] ** 2))) for x in (head, incl))
+    print(f"{'all sensed':16s}{mean_rmse:>9.2f}{float(mx[sensed].max()):>9.2f}{head_all:>11.2f}"
+          f"{incl_all:>8.2f}{vqf_all:>12.2f}{float(err_vqf[:, sensed].max()):>11.2f}")
     # Segments whose gyro saturated (the true rate beyond its range) are reported apart, with
     # the time from the end of their last saturated sample until the error is within 5° (first)
     # and stays there to the end of the take.
@@ -593,6 +616,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     return {
             "motion": name, "rmse_deg": {SEGMENTS[s]: float(rmse[s]) for s in sensed},
             "max_deg": {SEGMENTS[s]: float(mx[s]) for s in sensed}, "mean_rmse_deg": mean_rmse,
+            "heading_rmse_deg": {SEGMENTS[s]: float(head[s]) for s in sensed},
+            "inclination_rmse_deg": {SEGMENTS[s]: float(incl[s]) for s in sensed},
             "within_range_rmse_deg": in_range_rmse, "reacquire": reacquire,
             "vqf": {"rmse_deg": {SEGMENTS[s]: float(rmse_vqf[s]) for s in sensed},
                     "all_rmse_deg": vqf_all, "within_range_rmse_deg": vqf_in_range},

@@ -70,6 +70,12 @@ class SensorErrors:
     #: part warming from a table to a body: tenths of a milli-g per kelvin over a few kelvin, an
     #: assumption): what a calibration taken in another session cannot know
     acc_bias_session_sigma: float = 0.01
+    #: diagnostics: each kind's scale and misalignment errors (its matrix less the identity)
+    #: times this, after the draw (1: the model; 0: that kind's axes ideal), so that every
+    #: other draw of the suit stays the same
+    acc_distortion: float = 1.0
+    gyr_distortion: float = 1.0
+    mag_distortion: float = 1.0
 
     @classmethod
     def ideal(cls) -> SensorErrors:
@@ -132,6 +138,9 @@ class Suit:
         self.distortion = np.stack([np.eye(3) + np.diag(rng.normal(0, e.scale_sigma, 3)) +
                                     _skewish(rng, e.misalignment_sigma_rad)
                                     for _ in range(3 * N_SENSORS)]).reshape(N_SENSORS, 3, 3, 3)
+        kinds = np.array([e.acc_distortion, e.gyr_distortion, e.mag_distortion])
+        if np.any(kinds != 1.0):
+            self.distortion = np.eye(3) + kinds[:, None, None] * (self.distortion - np.eye(3))
         self.disturbance_ut = np.zeros((N_SENSORS, 3))  #: set by a magnetic-disturbance fault
         self._walk = np.zeros((N_SENSORS, 3))
         # constants of every sample

@@ -128,3 +128,22 @@ def test_another_session_moves_the_accelerometer_biases_only() -> None:
     no_drift = SensorErrors(acc_bias_session_sigma=0.0)
     assert np.array_equal(Suit(clip, seed=4, errors=no_drift).acc_bias,
                           Suit(clip, seed=4, session=1, errors=no_drift).acc_bias)
+
+
+def test_one_kinds_axes_made_ideal_leave_every_other_draw_alone() -> None:
+    """The diagnostic factors (``acc_distortion``, ``gyr_distortion``, ``mag_distortion``)
+    scale that kind's scale and misalignment errors after the draw: 0 makes its matrix the
+    identity, 0.5 halves its departure from it, and the other kinds, the biases, the iron and
+    the mounts stay the suit's."""
+    clip = move("npose", 1.0, 100.0)
+    base = Suit(clip, seed=9)
+    for k, name in enumerate(("acc_distortion", "gyr_distortion", "mag_distortion")):
+        for factor in (0.0, 0.5):
+            other = Suit(clip, seed=9, errors=SensorErrors(**{name: factor}))
+            expect = np.eye(3) + factor * (base.distortion[:, k] - np.eye(3))
+            np.testing.assert_allclose(other.distortion[:, k], expect, atol=1e-15)
+            rest = [j for j in range(3) if j != k]
+            assert np.array_equal(other.distortion[:, rest], base.distortion[:, rest])
+            for attr in ("mount", "gyr_bias", "acc_bias", "hard_iron"):
+                assert np.array_equal(getattr(other, attr), getattr(base, attr)), attr
+    assert np.abs(base.distortion - np.eye(3)).max() > 1e-3  # the model has errors to remove
