@@ -61,6 +61,7 @@ from .posecal import CalibrationPlan, Stillness, npose_tilts
 
 __all__ = [
     "OFFLINE_EKF_PARAMS",
+    "SMOOTHED_EKF_PARAMS",
     "SUIT_EKF_PARAMS",
     "DeviceInfoError",
     "Pipeline",
@@ -91,6 +92,13 @@ SUIT_EKF_PARAMS = EkfParams()
 #: de-weighted with the rate (chosen on the CMU and procedural takes of
 #: benchmarks/accuracy_e2e.py, against the suit's own parameters)
 OFFLINE_EKF_PARAMS = EkfParams(acc_lowpass_tau_s=1.0, acc_rate_gain_s=0.0, tilt_rate_noise=0.0)
+#: The offline passes' filter (host/reprocess.py) before the smoother runs over it: the
+#: daemon's, its gravity direction trusted eight times less (``acc_noise`` 0.4 for 0.05). A
+#: smoother has every gyroscope sample before and after to hold the tilt, and what the
+#: accelerometer adds then is mostly the swing's acceleration it mistakes for gravity (0.2,
+#: 0.4 and 0.8 replayed on nine recorded captures of benchmarks/accuracy_e2e.py, three suits by
+#: three motions: 0.4 took their mean from 0.69 to 0.67 degrees, all from the inclination)
+SMOOTHED_EKF_PARAMS = replace(SUIT_EKF_PARAMS, acc_noise=0.4)
 #: A calibrated magnetometer's heading is trusted ten times more than an uncalibrated one's at
 #: rest (``mag_calibrated_scale`` 0.1): the gyroscope it corrects carries what is left of the
 #: field fit's scale errors, and a turn's worth of them is more than the field's residual. Once
@@ -547,7 +555,16 @@ class Pipeline:
         for): every sensor rides on the pelvis, and a walking pelvis bounces and sways by a few
         m/s² that its sensors' accelerometers read as tilt. The feet give it without lag (a
         stance foot stays where it is, and the legs' rotations are this sample's), so the
-        filter can take it off the next sample (``pelvis_aiding``)."""
+        filter can take it off the next sample (``pelvis_aiding``).
+
+        Where the lowest point or the anchor passes from one contact point to another (a heel to
+        its ball, one foot to the other) the position's rate of change has a corner, and the
+        second difference across it is one sample of tens of m/s² (up to some 60 g in the
+        CMU take): the velocity's whole change at once. It is kept: it is what makes the
+        accelerations taken off add up to the pelvis's change of velocity, which the filter's
+        low-passed gravity reference needs (dropping such samples left every sensor tilted by
+        some 8° in benchmarks/accuracy_e2e.py, VQF's as much); the filter's update weighs a
+        sample that far from 1 g next to nothing, and its low-pass spreads it over seconds."""
         hist = self._roots
         hist.append((t_us, root_m))  # in the output frame, which is fixed until forgotten
         del hist[:-3]

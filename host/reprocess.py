@@ -4,7 +4,9 @@ take after recording.
 
 1. The capture is replayed through the daemon's own reader, pipeline and calibration logic
    (:func:`~.replay.replay`), with the filter recording every step (:class:`EkfRecord`) and the
-   pipeline noting every fused frame, every body calibration and every raw sample.
+   pipeline noting every fused frame, every body calibration and every raw sample; its filter
+   trusts the accelerometer less than the live one (:data:`~.pipeline.SMOOTHED_EKF_PARAMS`),
+   since the smoother has the gyroscope on both sides of every sample.
 2. :func:`~suitlink.fusion.smoother.rts_smooth` runs backwards over the filter's steps: each
    sensor's orientation from all the samples, before and after.
 3. Every magnetometer and gyroscope is calibrated again on the whole take
@@ -58,7 +60,7 @@ from .bvh_recorder import BvhRecorder
 from .daemon import Daemon
 from .pipeline import (
     OFFLINE_EKF_PARAMS,
-    SUIT_EKF_PARAMS,
+    SMOOTHED_EKF_PARAMS,
     Pose,
     body_in_pose,
     reheaded_stretches,
@@ -242,14 +244,14 @@ def reprocess(capture: Path, out: Path, height_m: float = 1.75,
         except CalibrationFileError as e:
             raise ReprocessError(str(e)) from None
     model = BodyModel.from_height(height_m)
-    take = first = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, keep_samples=recalibrate,
+    take = first = _smoothed_pass(capture, model, SMOOTHED_EKF_PARAMS, keep_samples=recalibrate,
                                   calibration_file=calibration_file)
     fixed = None
     if recalibrate:
         fixed = (sensor_calibrations(first), first.cal_log)
         if save_calibration is not None:
             _save(save_calibration, first.serial, fixed[0])
-        take = _smoothed_pass(capture, model, SUIT_EKF_PARAMS, fixed=fixed)
+        take = _smoothed_pass(capture, model, SMOOTHED_EKF_PARAMS, fixed=fixed)
     if skeleton_pass:
         take = _skeleton_pass(capture, model, take, fixed, calibration_file)
     rate = take.rate_hz
