@@ -59,7 +59,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -153,7 +153,7 @@ class Tap:
         self.frames: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}  # seq → (µs, counts, ok)
 
     def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
-        data = self.link.read(max_bytes, timeout_s)
+        data: bytes = self.link.read(max_bytes, timeout_s)
         for fr in self.decoder.feed(data):
             if isinstance(fr.message, RawFrame):
                 samples, _, present = fr.message.to_slots(17)
@@ -459,11 +459,12 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
             calibrations.append((int(q["device_time_us"]),  # type: ignore[call-overload]
                                  np.radians(float(q["facing_deg"]))))  # type: ignore[arg-type]
         truth = router.truth
-        if len(seq_index) < len(truth["seq"]):
-            for i in range(len(seq_index), len(truth["seq"])):
-                seq_index[int(truth["seq"][i])] = i  # type: ignore[call-overload]
+        seqs, times = (cast("Sequence[int]", truth[k]) for k in ("seq", "time_us"))
+        if len(seq_index) < len(seqs):
+            for j in range(len(seq_index), len(seqs)):
+                seq_index[int(seqs[j])] = j
         i = seq_index.get(pose.seq)
-        if i is None or (pose.device_time_us - int(truth["time_us"][0])) / 1e6 < TAKE_S:
+        if i is None or (pose.device_time_us - int(times[0])) / 1e6 < TAKE_S:
             continue  # the routine is not scored: the take after it is
         est[i] = mul(conj(pose.world), pose.q_global)  # the truth's frame
         est_seq[i] = pose.seq
@@ -478,7 +479,7 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
                  for st in mags.state)
     print(f"daemon's calibration: {sum(mags.calibrated)}/17 magnetometers ({sphere} hard iron "
           "only), body calibrated in the N-pose at " +
-          ", ".join(f"{(us - int(router.truth['time_us'][0])) / 1e6:.2f} s"
+          ", ".join(f"{(us - cast('Sequence[int]', router.truth['time_us'])[0]) / 1e6:.2f} s"
                     for us, _ in calibrations))
     idx = sorted(est)
     q_est = np.array([est[i] for i in idx])
@@ -566,13 +567,14 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     print(f"fixed-point twin (the router's filter) within range: {fix_in_range:.2f}° "
           f"({gap:+.2f}° from the float; target within 0.1°: "
           f"{'met' if abs(gap) <= 0.1 else 'MISSED'})")
-    offline = {}
+    offline: dict[str, dict[str, Any]] = {}
     for label, qq in (("reprocess", q_rts), ("offline_vqf", q_ovqf)):
         e = np.degrees(angle_between(qq, q_true))
         offline[label] = {
             "within_range_rmse_deg": float(np.sqrt(np.mean(e[:, in_range] ** 2))),
             "rmse_deg": {SEGMENTS[s]: float(np.sqrt(np.mean(e[:, s] ** 2))) for s in sensed}}
-    o_ours, o_vqf = (offline[k]["within_range_rmse_deg"] for k in ("reprocess", "offline_vqf"))
+    o_ours, o_vqf = (float(offline[k]["within_range_rmse_deg"])
+                     for k in ("reprocess", "offline_vqf"))
     print(f"offline, within range: suitlink reprocess {o_ours:.2f}°, offline VQF {o_vqf:.2f}° "
           f"(targets: ≤ 0.7°: {'met' if o_ours <= 0.7 else f'MISSED by {o_ours - 0.7:.2f}°'}; "
           f"below offline VQF: {'met' if o_ours < o_vqf else 'MISSED'})")
@@ -588,7 +590,8 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
         # the worst error after the saturation, and when the error first fell to half of it
         peak_i = int(np.argmax(after)) if after.size else 0
         peak = float(after[peak_i]) if after.size else None
-        halved = np.flatnonzero(after[peak_i:] < 0.5 * after[peak_i]) if after.size else []
+        halved = np.flatnonzero(after[peak_i:] < 0.5 * after[peak_i]) if after.size else \
+            np.zeros(0, np.intp)
         half_s = (peak_i + int(halved[0])) / RATE if len(halved) else None
         reacquire[SEGMENTS[seg]] = {
             "saturated_samples": int(saturated[:, k].sum()), "error_2s_after_deg": at_2s,
