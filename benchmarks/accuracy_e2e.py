@@ -603,6 +603,13 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
               f"{r['stays_within_5deg_s']} s; peak {peak:.1f}°, halved {half_s} s after the "
               f"saturation; {at_2s:.1f}° 2 s after (or at the end of the take)")
+    # what the daemon took off every accelerometer as the pelvis's acceleration (docs/daemon.md:
+    # by the feet; at the pelvis's own sensor, the routine's samples included)
+    raw_pelvis = taps[0].counts()[:, 0, 0:3] * (default_device_info(RATE).acc_lsb_g * GRAVITY_M_S2)
+    taken = np.linalg.norm(raw_pelvis - acc_in[:, 0], axis=1)
+    print(f"\npelvis acceleration taken off by the daemon: median {np.median(taken):.2f} m/s², "
+          f"{int((taken > 5 * GRAVITY_M_S2).sum())} of {taken.size} samples above 5 g, peak "
+          f"{taken.max() / GRAVITY_M_S2:.0f} g")
     moved = translation(np.array([est_root[i] for i in idx]),
                         np.array([router.truth["root_m"][i] for i in idx]), q_est, q_true,
                         (np.array([router.truth["time_us"][i] for i in idx]) -
@@ -666,6 +673,24 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
         100 * np.linalg.norm(d_rule[-1, :2] - d_true[-1, :2]) / max(walked[-1], 1e-9))
     print(f"  the rule alone on the truth's rotations: drift "
           f"{out['rule_on_truth_drift_pct']:.2f} %")
+    # and its pelvis acceleration (what the daemon takes off every accelerometer) against the
+    # truth's, over consecutive samples: the rule's corners, and the truth's own pelvis
+    even = np.isclose(np.diff(t_s), 1.0 / RATE)
+    run3 = np.flatnonzero(even[:-1] & even[1:])  # the first of three consecutive samples
+
+    def second_difference(x: np.ndarray) -> np.ndarray:
+        return np.asarray((x[run3 + 2] - 2 * x[run3 + 1] + x[run3]) * RATE ** 2)
+
+    a_true, a_rule = second_difference(true), second_difference(rule)
+    n_true = np.linalg.norm(a_true, axis=1)
+    out["rule_pelvis_acc_median_err_m_s2"] = float(np.median(np.linalg.norm(a_rule - a_true,
+                                                                             axis=1)))
+    out["pelvis_acc_median_m_s2"] = float(np.median(n_true))
+    print(f"  its pelvis acceleration off the truth's by a median "
+          f"{out['rule_pelvis_acc_median_err_m_s2']:.2f} m/s² (taking nothing off: "
+          f"{out['pelvis_acc_median_m_s2']:.2f}); the truth's pelvis: "
+          f"{int((n_true > 5 * GRAVITY_M_S2).sum())} of {n_true.size} samples above 5 g, peak "
+          f"{n_true.max() / GRAVITY_M_S2:.1f} g")
     for phase, a, b in phases:
         w = (t_s >= a) & (t_s < b)
         if not w.any():

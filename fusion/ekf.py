@@ -437,28 +437,23 @@ class Ekf:
         updated = False  # dx is still zero (saves the h·dx term of the first update)
 
         def scalar_update(h: Array, y: Array, r: Array, use: npt.NDArray[np.bool_],
-                          about: Array | None = None, level: Array | None = None) -> None:
-            # One scalar measurement row per sensor: h (N, 6), innovation y (N,), variance r (N,).
-            # The gain may be held off the optimum along one sensor-frame axis (N, 3): with
-            # ``about`` it only rotates about that axis and leaves the bias alone (the heading);
-            # with ``level`` it never rotates about that axis (the inclination: the accelerometer
-            # may not turn the heading through P's tilt-heading correlation). Either way P takes
-            # the Joseph form, which holds for any gain.
+                          axis: Array, heading: bool) -> None:
+            # One scalar measurement row per sensor: h (N, 6), innovation y (N,), variance r (N,),
+            # its gain held off the optimum along a sensor-frame axis (N, 3): for the ``heading``
+            # it only rotates about that axis and leaves the bias alone; otherwise (the
+            # inclination) it never rotates about it, so the accelerometer cannot turn the
+            # heading through P's tilt-heading correlation. P takes the Joseph form, which holds
+            # for any gain.
             ph = np.einsum("nij,nj->ni", s.p, h)
             ss = np.einsum("ni,ni->n", h, ph) + r
             gain = use / ss
             innov = y - np.einsum("ni,ni->n", h, dx) if updated else y
-            if about is not None:
+            if heading:
                 kk = np.zeros((n, 6))
-                kk[:, :3] = about * (np.einsum("ni,ni->n", about, ph[:, :3]) * gain)[:, None]
-            elif level is not None:
-                kk = ph * gain[:, None]
-                kk[:, :3] -= level * np.einsum("ni,ni->n", level, kk[:, :3])[:, None]
+                kk[:, :3] = axis * (np.einsum("ni,ni->n", axis, ph[:, :3]) * gain)[:, None]
             else:
-                k = ph * gain[:, None]
-                dx[:] += k * innov[:, None]
-                s.p -= k[:, :, None] * ph[:, None, :]
-                return
+                kk = ph * gain[:, None]
+                kk[:, :3] -= axis * np.einsum("ni,ni->n", axis, kk[:, :3])[:, None]
             dx[:] += kk * innov[:, None]
             # Joseph form (I − K h)P(I − K h)ᵀ + K r Kᵀ, expanded: P − K phᵀ − ph Kᵀ + S K Kᵀ
             kp = kk[:, :, None] * ph[:, None, :]
@@ -490,11 +485,11 @@ class Ekf:
             z_e = _apply(rot, z)
             h = np.zeros((n, 6))
             h[:, :3] = -rot[:, 1, :]
-            scalar_update(h, z_e[:, 0], r_acc, use_acc, level=h_up)
+            scalar_update(h, z_e[:, 0], r_acc, use_acc, h_up, heading=False)
             updated = True
             h = np.zeros((n, 6))
             h[:, :3] = rot[:, 0, :]
-            scalar_update(h, z_e[:, 1], r_acc, use_acc, level=h_up)
+            scalar_update(h, z_e[:, 1], r_acc, use_acc, h_up, heading=False)
 
         # -- 3. heading --------------------------------------------------------------------------
         if m is not None:
@@ -587,4 +582,4 @@ class Ekf:
                          p.mag_heading_noise_rad * p.mag_calibrated_scale + p.mag_rate_gain_s * w_norm,
                          p.mag_heading_noise_rad)
         r = np.minimum(sigma * norm / np.maximum(horiz, 1e-9), p.sigma_max) ** 2
-        scalar_update(h, -psi, r, use, about=up_s)  # type: ignore[operator]
+        scalar_update(h, -psi, r, use, up_s, heading=True)  # type: ignore[operator]

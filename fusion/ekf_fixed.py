@@ -451,8 +451,10 @@ class EkfFixed:
 
         def update(h: I64, y: I64, r: I64, use: npt.NDArray[np.bool_],
                    about: I64 | None = None, level: I64 | None = None) -> None:
-            # h Q30 (measurement unit per state unit), y Q30, r Q23; ``about`` and ``level``
-            # (Q30 sensor-frame axes) as in the float filter's scalar_update
+            # h Q30 (measurement unit per state unit), y Q30, r Q23; ``about`` (the heading) and
+            # ``level`` (the inclination), Q30 sensor-frame axes, hold the gain off the optimum
+            # as the float filter's scalar_update does; neither (the rest update): the optimal
+            # gain, and P without the Joseph form
             ph = rshift(np.einsum("nij,nj->ni", s.p, h), 30)  # Q15
             ss = rshift(np.einsum("ni,ni->n", h, ph), 22) + r  # Q23
             ss = np.maximum(ss, 1)

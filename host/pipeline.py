@@ -559,12 +559,13 @@ class Pipeline:
 
         Where the lowest point or the anchor passes from one contact point to another (a heel to
         its ball, one foot to the other) the position's rate of change has a corner, and the
-        second difference across it is one sample of tens of m/s² (up to some 60 g in the
-        CMU take): the velocity's whole change at once. It is kept: it is what makes the
-        accelerations taken off add up to the pelvis's change of velocity, which the filter's
-        low-passed gravity reference needs (dropping such samples left every sensor tilted by
-        some 8° in benchmarks/accuracy_e2e.py, VQF's as much); the filter's update weighs a
-        sample that far from 1 g next to nothing, and its low-pass spreads it over seconds."""
+        second difference across it is one sample of tens of m/s² (peaks of 23–62 g on seed 1's
+        takes: benchmarks/accuracy_e2e.py prints them): the velocity's whole change at once. It
+        is kept: it is what makes the accelerations taken off add up to the pelvis's change of
+        velocity, which the filter's low-passed gravity reference needs (dropping such samples
+        left every sensor tilted by some 8° in benchmarks/accuracy_e2e.py, VQF's as much); the
+        filter's update weighs a sample that far from 1 g next to nothing, and its low-pass
+        spreads it over seconds."""
         hist = self._roots
         hist.append((t_us, root_m))  # in the output frame, which is fixed until forgotten
         del hist[:-3]

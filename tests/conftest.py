@@ -30,6 +30,7 @@ if "SUITLINK_TEST_STATE" not in os.environ:
 def pytest_xdist_auto_num_workers(config: object) -> int:
     """``-n auto``: one worker per core and one more. About a quarter of the suite's worker time
     is real-time waiting (QEMU, the browser, LSL, the studio's subprocesses on their links), and
-    the extra worker keeps a core busy through it. The real-time tests that judge timing stay
-    on one worker of their own (their xdist_group), so this never puts two of them side by side."""
+    the extra worker keeps a core busy through it. A test's xdist_group still runs on one worker
+    (the QEMU and browser tests share one, so those two never run side by side); the real-time
+    tests' thresholds are set for a loaded machine."""
     return (os.process_cpu_count() if hasattr(os, "process_cpu_count") else os.cpu_count() or 1) + 1

@@ -196,12 +196,12 @@ static void init_sensor(const sl_ekf_params *p, sl_ekf_state *s, int i, const do
     s->initialised[i] = 1;
 }
 
-/* One scalar measurement row: h, innovation y, variance r (fusion/ekf.py scalar_update). With
- * about (a sensor-frame axis) the gain only rotates about that axis and leaves the bias alone
- * (the heading); with level it never rotates about that axis (the inclination). Either way P
- * takes the Joseph form. */
+/* One scalar measurement row: h, innovation y, variance r (fusion/ekf.py scalar_update), its
+ * gain held off the optimum along a sensor-frame axis: for the heading it only rotates about
+ * that axis and leaves the bias alone; otherwise (the inclination) it never rotates about it.
+ * P takes the Joseph form. */
 static void update(double p[36], double dx[6], const double h[6], double y, double r,
-                   const double *about, const double *level)
+                   const double axis[3], int heading)
 {
     double ph[6], kk[6], ss = 0, gain, hdx = 0, innov, np_[36];
     int i, j;
@@ -215,22 +215,15 @@ static void update(double p[36], double dx[6], const double h[6], double y, doub
     gain = 1.0 / ss;
     for (i = 0; i < 6; i++) hdx += h[i] * dx[i];
     innov = y - hdx;
-    if (about != NULL) {
-        double proj = (about[0] * ph[0] + about[1] * ph[1] + about[2] * ph[2]) * gain;
-        for (i = 0; i < 3; i++) kk[i] = about[i] * proj;
+    if (heading) {
+        double proj = (axis[0] * ph[0] + axis[1] * ph[1] + axis[2] * ph[2]) * gain;
+        for (i = 0; i < 3; i++) kk[i] = axis[i] * proj;
         for (i = 3; i < 6; i++) kk[i] = 0.0;
-    } else if (level != NULL) {
+    } else {
         double proj;
         for (i = 0; i < 6; i++) kk[i] = ph[i] * gain;
-        proj = level[0] * kk[0] + level[1] * kk[1] + level[2] * kk[2];
-        for (i = 0; i < 3; i++) kk[i] -= level[i] * proj;
-    } else {
-        for (i = 0; i < 6; i++) kk[i] = ph[i] * gain;
-        for (i = 0; i < 6; i++) dx[i] += kk[i] * innov;
-        for (i = 0; i < 6; i++) {
-            for (j = 0; j < 6; j++) p[6 * i + j] -= kk[i] * ph[j];
-        }
-        return;
+        proj = axis[0] * kk[0] + axis[1] * kk[1] + axis[2] * kk[2];
+        for (i = 0; i < 3; i++) kk[i] -= axis[i] * proj;
     }
     for (i = 0; i < 6; i++) dx[i] += kk[i] * innov;
     /* P - K ph^T - ph K^T + S K K^T */
@@ -404,9 +397,9 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                     h[j] = -rot[1][j];
                     h[3 + j] = 0.0;
                 }
-                update(pp, dx, h, z_e[0], r_acc, NULL, up_s);
+                update(pp, dx, h, z_e[0], r_acc, up_s, 0);
                 for (j = 0; j < 3; j++) h[j] = rot[0][j];
-                update(pp, dx, h, z_e[1], r_acc, NULL, up_s);
+                update(pp, dx, h, z_e[1], r_acc, up_s, 0);
             }
         }
 
@@ -451,7 +444,7 @@ int sl_ekf_step(const sl_ekf_params *p, sl_ekf_state *s, int n, const double *gy
                                   p->mag_rate_gain_s * w_norm
                             : p->mag_heading_noise_rad;
                 r = fmin(sigma * norm / fmax(horiz, 1e-9), p->sigma_max);
-                update(pp, dx, h, -psi, r * r, up_s, NULL);
+                update(pp, dx, h, -psi, r * r, up_s, 1);
             }
         }
 
