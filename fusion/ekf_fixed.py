@@ -57,6 +57,7 @@ from .fixed import (
     rshift,
     sat32,
     sqrt_wide_q30,
+    sum_squares_rshift,
 )
 
 __all__ = ["EkfFixed", "FixedCoefficients", "FixedState", "SensorScales"]
@@ -301,8 +302,10 @@ _PACK_B = ("initialised", "mag_ref_known", "mag_disturbed", "at_rest", "mag_cali
 
 
 def _counts16(x: npt.ArrayLike, n: int) -> npt.NDArray[np.int16] | None:
-    """(n, 3) int16 counts for the C core, or None if a value does not fit int16 (such a
-    sample takes the Python path, which computes with whatever integers it is given)."""
+    """(n, 3) int16 counts for the C core, or None if a value does not fit int16: such a
+    sample takes the Python path, whose squared norms are exact beyond int16 too
+    (:func:`~.fixed.sum_squares_rshift`; a daemon's corrected input can carry a pelvis-corner
+    sample of 60 g), while a router's int16 counts never leave the C core's ranges."""
     a = np.asarray(x)
     if a.dtype != np.int16:
         w = a.astype(np.int64)
@@ -387,7 +390,7 @@ class EkfFixed:
         dt = int(dt_us)
         dt_q31 = (dt * (1 << 31) + 500_000) // 1_000_000
 
-        a_n2 = rshift(np.sum(acc * acc, axis=1), 22)  # Q30 g²
+        a_n2 = sum_squares_rshift(acc, 22)  # Q30 g², exact beyond int16's ±16 g too
         acc_ok = a_n2 > (1 << 30) // 100  # |a| > 0.1 g
         if not np.all(s.initialised):
             fresh = ~s.initialised & acc_ok
@@ -435,7 +438,7 @@ class EkfFixed:
         s.q_carry = carry - (add << 15)
         p[:, np.arange(6), np.arange(6)] += add
         rot = _matrix(s.q)
-        w2 = rshift(np.sum(omega * omega, axis=1), 20)  # Q30 (rad/s)²
+        w2 = sum_squares_rshift(omega, 20)  # Q30 (rad/s)²
         if c.tilt_var_q34 > 0:
             # (k |ω|)² dt (I − u uᵀ) on the tilt axes, u earth-up in the sensor frame; the
             # variance capped at the angle's cap first, so the product below stays in int64
@@ -489,7 +492,7 @@ class EkfFixed:
             g_s = _apply_t(rot, s.acc_lp)
         else:
             g_s = acc
-        g_n2 = np.maximum(rshift(np.sum(g_s * g_s, axis=1), 22), 1)
+        g_n2 = np.maximum(sum_squares_rshift(g_s, 22), 1)
         g_inv = inv_sqrt_q30(g_n2)
         g_norm = div_round(np.int64(1) << 60, np.maximum(g_inv, 1))  # |g| in Q30
         dev = np.abs(g_norm - ONE)

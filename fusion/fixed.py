@@ -25,6 +25,7 @@ __all__ = [
     "sat32",
     "sqrt_q30",
     "sqrt_wide_q30",
+    "sum_squares_rshift",
 ]
 
 I64 = npt.NDArray[np.int64]
@@ -60,6 +61,21 @@ def mul_shift_wide(a: npt.ArrayLike, b: npt.ArrayLike, n: int) -> I64:
     a = np.asarray(a, np.int64)
     b = np.asarray(b, np.int64)
     out: I64 = a * (b >> n) + rshift(a * (b & ((1 << n) - 1)), n)
+    return out
+
+
+def sum_squares_rshift(x: npt.ArrayLike, n: int) -> I64:
+    """``rshift(Σ x², n)`` over the last axis, exact for |x| < 2^37 and 0 ≤ n ≤ 32 wherever the
+    result fits int64: each x is split at bit 16 (``x = h·2^16 + l``, 0 ≤ l < 2^16), so that no
+    partial sum leaves int64 where the plain sum of squares would (from |x| ≈ 1.75 · 2^31 for
+    three components). Where the plain sum fits, the result is the same to the bit."""
+    if not 0 <= n <= 32:
+        raise ValueError(f"shift must be in 0..32, got {n}")
+    v = np.asarray(x, np.int64)
+    h, lo = v >> 16, v & 0xFFFF
+    high = np.sum(h * h, axis=-1) << (32 - n)
+    low = np.sum(((h * lo) << 17) + lo * lo, axis=-1)
+    out: I64 = high + rshift(low, n)
     return out
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from suitlink.fusion import quaternion as qt
-from suitlink.fusion.ekf import Ekf, EkfParams
+from suitlink.fusion.ekf import GRAVITY_M_S2, Ekf, EkfParams
 from suitlink.fusion.ekf_fixed import ANGLE_UNIT_BITS, EkfFixed, FixedCoefficients, SensorScales
 from suitlink.fusion.metrics import orientation_errors
 from suitlink.fusion.offline import fuse, quantise
@@ -281,3 +281,25 @@ def test_a_calibrated_magnetometer_and_its_relearning_follow_the_float() -> None
         fx.step(g[k], a[k], m[k], 10_000)
         worst = max(worst, float(np.degrees(qt.angle_between(qf, fx.quaternion())).max()))
     assert worst < 0.05  # (0.001° here; without the calibrated flag the twin is 0.2° off)
+
+
+def test_the_python_twin_takes_a_force_beyond_int16_as_the_float_filter_does() -> None:
+    """A 60 g sample (a pelvis-corner sample of the daemon's input, beyond the router's ±16 g)
+    takes the twin's Python path: its squared norm once wrapped int64 there, so the twin
+    skipped the low-pass update the float filter made. Both now move the low-passed force by
+    the same amount."""
+    lsb = SensorScales().acc_lsb_g
+    g = GRAVITY_M_S2
+    twin, ekf = EkfFixed(1, native=False), Ekf(1)
+    up = np.array([[0.0, 0.0, 1.0]])
+    corner = np.array([[34.0, -30.0, 37.0]])  # g; |a| ≈ 58.5 g
+    assert np.linalg.norm(corner) > 45 and np.abs(corner / lsb).max() > 32767
+    for a_g in (up, up, up, corner):
+        counts = np.round(a_g / lsb).astype(np.int64)
+        before = (twin.state.acc_lp[0] / 2.0**26 * g, ekf.state.acc_lp_earth[0].copy())
+        twin.step(np.zeros((1, 3), np.int64), counts, None, 4_000)
+        ekf.step(np.zeros((1, 3)), counts * lsb * g, None, 0.004)
+    moved_twin = twin.state.acc_lp[0] / 2.0**26 * g - before[0]
+    moved_float = ekf.state.acc_lp_earth[0] - before[1]
+    assert np.linalg.norm(moved_float) > 0.5  # the sample moved the float's low-pass
+    np.testing.assert_allclose(moved_twin, moved_float, rtol=0, atol=0.01)

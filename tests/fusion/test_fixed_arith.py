@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -70,3 +71,21 @@ def test_sqrt_wide_q30() -> None:
     got = fixed.sqrt_wide_q30(xi) / 2**30
     np.testing.assert_allclose(got, np.sqrt(xi / 2**30), rtol=3e-7, atol=2e-9)
     assert int(fixed.sqrt_wide_q30(np.int64(0))) == 0
+
+
+@given(st.lists(st.integers(-(2**37) + 1, 2**37 - 1), min_size=3, max_size=3),
+       st.integers(13, 32))  # from 13 on the result fits int64
+def test_sum_squares_rshift_is_exact_beyond_the_plain_products(x: list[int], n: int) -> None:
+    """Against Python's unbounded integers, where the plain int64 sum of squares wraps for any
+    component beyond about 1.75 · 2^31."""
+    expect = (sum(v * v for v in x) + (1 << (n - 1))) >> n
+    assert int(fixed.sum_squares_rshift(np.array(x, np.int64), n)) == expect
+
+
+def test_sum_squares_rshift_keeps_the_bits_of_the_plain_sum() -> None:
+    rng = np.random.default_rng(3)
+    x = rng.integers(-(2**30), 2**30, size=(2000, 3), dtype=np.int64)  # plain sum fits
+    np.testing.assert_array_equal(fixed.sum_squares_rshift(x, 22),
+                                  fixed.rshift(np.sum(x * x, axis=1), 22))
+    with pytest.raises(ValueError, match=r"shift must be in 0\.\.32, got 33"):
+        fixed.sum_squares_rshift(x, 33)

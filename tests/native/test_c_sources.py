@@ -121,7 +121,9 @@ def test_the_harness_catches_a_broken_decoder(tmp_path) -> None:
                            "the gcc sanitizer run above drives the same target")
 def test_libfuzzer_finds_nothing_in_a_short_run(tmp_path) -> None:
     exe = tmp_path / "fuzz_libfuzzer"
-    args = ["clang", *STRICT[:5], f"-I{NATIVE / 'include'}", "-g", "-O1", "-DSL_LIBFUZZER",
+    # -O0: the build takes 1.5 s instead of 7.5 s at -O1 and the 60 000 runs 5 s instead of 1.5,
+    # with the same sanitizers and a little more coverage (nothing inlined away)
+    args = ["clang", *STRICT[:5], f"-I{NATIVE / 'include'}", "-g", "-O0", "-DSL_LIBFUZZER",
             "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
             str(NATIVE / "tests" / "fuzz_decoder.c"), *map(str, CORE), "-lm", "-o", str(exe)]
     build = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
