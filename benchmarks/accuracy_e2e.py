@@ -702,10 +702,22 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
         z = float(np.sqrt(np.mean(err_z ** 2)))
         zmax = float(np.abs(err_z).max())
         foot = float(np.abs((feet[0][w] - feet[0][k]) - (feet[1][w] - feet[1][k])).max())
+        # the rule alone on the true rotations, and the truth's own lowest foot point through
+        # our body model: what of the height error no fusion could remove
+        rule_z = (rule[w, 2] - rule[k, 2]) - (true[w, 2] - true[k, 2])
+        low = feet[1][w].min(axis=1) - feet[1][k].min()
         out[phase] = {"pelvis_height_rmse_m": z, "pelvis_height_max_m": zmax,
-                      "foot_height_max_err_m": foot}
+                      "foot_height_max_err_m": foot,
+                      "rule_on_truth_height_rmse_m": float(np.sqrt(np.mean(rule_z ** 2))),
+                      "rule_on_truth_height_max_m": float(np.abs(rule_z).max()),
+                      "truth_lowest_point_m": [float(low.min()), float(low.max())]}
         print(f"  {phase:9s} pelvis height error RMSE {100 * z:.1f} cm, max {100 * zmax:.1f} cm "
               f"(target ≤ 3 cm); feet's height error max {100 * foot:.1f} cm (target ≤ 2 cm)")
+        print(f"  {'':9s} the rule alone on the truth's rotations: RMSE "
+              f"{100 * out[phase]['rule_on_truth_height_rmse_m']:.1f} cm, max "
+              f"{100 * out[phase]['rule_on_truth_height_max_m']:.1f} cm; the truth's lowest "
+              f"foot point (our body model on its pose and root) from {100 * low.min():+.1f} to "
+              f"{100 * low.max():+.1f} cm")
     return out
 
 
