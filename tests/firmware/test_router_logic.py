@@ -576,7 +576,8 @@ def test_the_power_up_settings_come_from_the_bench_only_before_a_session() -> No
 FUZZ = Path(__file__).resolve().parents[2] / "firmware" / "tests" / "fuzz_router.c"
 
 
-_SANITIZE = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g",
+# -O0: a third of -O1's build time, and nothing optimised out of the sanitizers' sight
+_SANITIZE = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O0", "-g",
              "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-DSL_FIXED_STATE_INT32"]
 
 

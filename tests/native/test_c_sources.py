@@ -79,7 +79,9 @@ def test_generated_tables_are_what_their_generators_write() -> None:
 
 def _sanitizer_build(tmp_path: Path) -> Path:
     exe = tmp_path / "fuzz_decoder"
-    args = [*STRICT, "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+    # -O0: a third of -O1's build time, and nothing optimised out of the sanitizers' sight
+    # (the warnings at -O2 are test_every_core_file_compiles_alone_with_every_warning_an_error's)
+    args = [*STRICT, "-O0", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
             str(NATIVE / "tests" / "fuzz_decoder.c"), *map(str, CORE), "-lm", "-o", str(exe)]
     assert CC is not None
     run = subprocess.run([CC, *args], cwd=tmp_path, capture_output=True, text=True, timeout=180)
@@ -110,7 +112,7 @@ def test_the_harness_catches_a_broken_decoder(tmp_path) -> None:
                       encoding="utf-8")
     exe = tmp_path / "fuzz_broken"
     core = [str(broken) if p.name == "frame.c" else str(p) for p in CORE]
-    _compile([*STRICT, "-O1", str(NATIVE / "tests" / "fuzz_decoder.c"), *core, "-lm", "-o",
+    _compile([*STRICT, "-O0", str(NATIVE / "tests" / "fuzz_decoder.c"), *core, "-lm", "-o",
               str(exe)], tmp_path)
     run = subprocess.run([str(exe), "50", "1"], capture_output=True, text=True, timeout=60)
     assert run.returncode != 0 and "check failed" in run.stderr
@@ -121,8 +123,8 @@ def test_the_harness_catches_a_broken_decoder(tmp_path) -> None:
                            "the gcc sanitizer run above drives the same target")
 def test_libfuzzer_finds_nothing_in_a_short_run(tmp_path) -> None:
     exe = tmp_path / "fuzz_libfuzzer"
-    # -O0: the build takes 1.5 s instead of 7.5 s at -O1 and the 60 000 runs 5 s instead of 1.5,
-    # with the same sanitizers and a little more coverage (nothing inlined away)
+    # -O0 here too: the build takes 1.5 s instead of 7.5 s at -O1 and the 60 000 runs 5 s
+    # instead of 1.5, with the same sanitizers and a little more coverage (nothing inlined away)
     args = ["clang", *STRICT[:5], f"-I{NATIVE / 'include'}", "-g", "-O0", "-DSL_LIBFUZZER",
             "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
             str(NATIVE / "tests" / "fuzz_decoder.c"), *map(str, CORE), "-lm", "-o", str(exe)]
