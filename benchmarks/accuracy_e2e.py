@@ -342,6 +342,14 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
     print(f"offline ≤ 0.7°: {int((a[:, 3] <= 0.7).sum())} of {n} (mean {a[:, 3].mean():.2f}°, "
           f"best {a[:, 3].min():.2f}°); below offline VQF: {int((a[:, 3] < a[:, 4]).sum())} of "
           f"{n}")
+    bursts = [(b["first_within_5deg_s"], b["error_2s_after_deg"]) for takes in results.values()
+              for r in takes for seg in r["reacquire"].values() for b in seg.get("bursts", [])]
+    if bursts:
+        met = sum(t is not None and t <= 2.0 for t, _ in bursts)
+        late = [e for t, e in bursts if (t is None or t > 2.0) and e is not None]
+        print(f"re-acquisition within 5° within 2 s of each saturation burst's end: {met} of "
+              f"{len(bursts)} bursts" + (f" (the others {min(late):.0f}°–{max(late):.0f}° off "
+                                         "2 s after)" if late else ""))
     if second:
         print(f"second take, from the first's saved calibrations: causal ≤ 1°: "
               f"{int((a[:, 5] <= 1.0).sum())} of {n} (mean {a[:, 5].mean():.2f}°, worst "
@@ -603,6 +611,17 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
               f"{r['stays_within_5deg_s']} s; peak {peak:.1f}°, halved {half_s} s after the "
               f"saturation; {at_2s:.1f}° 2 s after (or at the end of the take)")
+        bursts = saturation_bursts(saturated[:, k], err[:, seg])
+        r["bursts"] = bursts  # type: ignore[assignment]
+        for b in bursts:
+            took = b["first_within_5deg_s"]
+            print(f"    burst of {b['samples']} saturated samples ending at sample {b['end']}: "
+                  + (f"within 5° after {took:.2f} s" if took is not None else
+                     f"not within 5° in the {b['until_s']:.2f} s before "
+                     f"{'the next burst' if b['next_burst'] else 'the take ends'}")
+                  + (f", {b['error_2s_after_deg']:.1f}° 2 s after" if
+                     b["error_2s_after_deg"] is not None else "")
+                  + f" (target within 2 s: {'met' if took is not None and took <= 2.0 else 'MISSED'})")
     # what the daemon took off every accelerometer as the pelvis's acceleration (docs/daemon.md:
     # by the feet; at the pelvis's own sensor, the routine's samples included)
     raw_pelvis = taps[0].counts()[:, 0, 0:3] * (default_device_info(RATE).acc_lsb_g * GRAVITY_M_S2)
@@ -634,6 +653,30 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
             "fixed_within_range_rmse_deg": fix_in_range, "translation": moved,
             "offline": offline,
     }
+
+
+def saturation_bursts(saturated: np.ndarray, err: np.ndarray,
+                      merge_s: float = 0.5) -> list[dict[str, Any]]:
+    """Each burst of one segment's saturated samples (runs closer than ``merge_s`` are one
+    burst: one fast movement) and how the filter came back from it: the time from its last
+    saturated sample to the first within 5°, counted only until the next burst starts (a
+    re-acquisition the next saturation interrupted is not one), and the error 2 s after."""
+    idx = np.flatnonzero(saturated)
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > merge_s * RATE)
+    starts, ends = idx[np.r_[0, cut + 1]], idx[np.r_[cut, idx.size - 1]]
+    out: list[dict[str, Any]] = []
+    for j, (a, b) in enumerate(zip(starts, ends, strict=True)):
+        stop = int(starts[j + 1]) if j + 1 < len(starts) else len(err)
+        after = err[b + 1:stop]
+        within = np.flatnonzero(after < 5.0)
+        out.append({"start": int(a), "end": int(b), "samples": int(saturated[a:b + 1].sum()),
+                    "first_within_5deg_s": float(within[0]) / RATE if within.size else None,
+                    "until_s": after.size / RATE, "next_burst": j + 1 < len(starts),
+                    "error_2s_after_deg": float(after[2 * RATE - 1]) if after.size >= 2 * RATE
+                    else None})
+    return out
 
 
 def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np.ndarray,

@@ -85,8 +85,8 @@ class EkfParams:
     init_bias_rad_s: float = np.radians(1.0)
     max_angle_var: float = 0.06  #: clamp of the angle variances, rad² (σ ≈ 14°)
     max_bias_var: float = 3.1e-4  #: clamp of the bias variances, (rad/s)² (σ ≈ 1°/s)
-    #: after a saturation: re-acquire once | |a|/g − 1 | < this (one sample sets the tilt: its
-    #: linear acceleration is a tilt error, 2.9° at 0.05 g)
+    #: after a saturation: re-acquire once | |a|/g − 1 | < this (one sample sets the tilt; the
+    #: test bounds the force's magnitude, not the linear acceleration in it: docs/fusion.md)
     reacquire_acc_tol: float = 0.05
     reacquire_rate_rad_s: float = 3.0  #: ... and |ω| below this
     #: a calibrated magnetometer's heading σ grows by this × |ω| (s): in motion the heading it
