@@ -300,6 +300,7 @@ def main() -> None:
                     again["fixed_within_range_rmse_deg"]
                 results[seed][j]["second_take_calibrated_from"] = \
                     "another take" if other else "the same take"
+                results[seed][j]["second_take_reacquire"] = again["reacquire"]
         for cal in cals:
             if cal is not None:
                 shutil.rmtree(cal.parent)
@@ -342,14 +343,17 @@ def summary(results: dict[int, list[dict[str, Any]]]) -> None:
     print(f"offline ≤ 0.7°: {int((a[:, 3] <= 0.7).sum())} of {n} (mean {a[:, 3].mean():.2f}°, "
           f"best {a[:, 3].min():.2f}°); below offline VQF: {int((a[:, 3] < a[:, 4]).sum())} of "
           f"{n}")
-    bursts = [(b["first_within_5deg_s"], b["error_2s_after_deg"]) for takes in results.values()
-              for r in takes for seg in r["reacquire"].values() for b in seg.get("bursts", [])]
-    if bursts:
-        met = sum(t is not None and t <= 2.0 for t, _ in bursts)
-        late = [e for t, e in bursts if (t is None or t > 2.0) and e is not None]
-        print(f"re-acquisition within 5° within 2 s of each saturation burst's end: {met} of "
-              f"{len(bursts)} bursts" + (f" (the others {min(late):.0f}°–{max(late):.0f}° off "
-                                         "2 s after)" if late else ""))
+    for key, label in (("reacquire", ""), ("second_take_reacquire", "second takes: ")):
+        bursts = [(b["first_within_5deg_s"], b["error_2s_after_deg"])
+                  for takes in results.values() for r in takes
+                  for seg in r.get(key, {}).values() for b in seg.get("bursts", [])]
+        if bursts:
+            met = sum(t is not None and t <= 2.0 for t, _ in bursts)
+            late = [e for t, e in bursts if (t is None or t > 2.0) and e is not None]
+            print(f"{label}re-acquisition within 5° within 2 s of each saturation burst's end: "
+                  f"{met} of {len(bursts)} bursts" +
+                  (f" (the others {min(late):.0f}°–{max(late):.0f}° off 2 s after)"
+                   if late else ""))
     if second:
         print(f"second take, from the first's saved calibrations: causal ≤ 1°: "
               f"{int((a[:, 5] <= 1.0).sum())} of {n} (mean {a[:, 5].mean():.2f}°, worst "
