@@ -26,7 +26,11 @@ the seed system's published figures, which measured forwarding only (the error b
 it sent and the bones Unity showed): max 1.0089°, RMSE 0.3885°.
 TARGETS: ≤ 1° RMSE over the segments whose gyro stays within its range, on every motion, and at
 or below VQF on the same data; offline ≤ 0.7° and below offline VQF; segments that saturated
-are reported apart, with the time to re-acquire within 5° after the saturation ends.
+are reported apart, with the time to re-acquire within 5° after the saturation ends: after the
+last saturated sample, and after each burst on its own (runs closer than 0.5 s are one burst,
+each timed until the next begins; the target, within 2 s, is counted over the bursts). The root
+is scored beside the rotations: drift per metre walked and, per phase, the pelvis's and feet's
+height, with what the placement rule alone gives on the true rotations (what no fusion removes).
 
     python benchmarks/accuracy_e2e.py [--seed N | --seeds 1,11,21] [--second-take | --acc-routine]
                                       [--skeleton-pass] [--sensor-errors FIELD=VALUE,...]
