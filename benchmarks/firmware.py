@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, cast
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -81,7 +82,7 @@ def cost(result: dict[str, object], seconds: float) -> None:
         m3: dict[str, object] = {}
         with tempfile.TemporaryDirectory() as d:
             native_core.cortex_m3(Path(d), m3)
-        anchor = m3.get("m3", {}).get("instructions", {})  # type: ignore[union-attr]
+        anchor = cast("dict[str, Any]", m3.get("m3", {})).get("instructions", {})
     except (ImportError, subprocess.CalledProcessError, KeyError) as e:
         print(f"(the C core's own harness could not run: {e})")
     result["cost"] = {"steps": c.steps, "frames": c.frames, "step_instructions": step,

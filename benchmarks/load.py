@@ -76,9 +76,9 @@ def run(rate: int, seconds: float, load: bool) -> dict[str, object]:
             if now > seconds + 30:
                 raise SystemExit("the daemon never streamed")
     finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
         emu.send_signal(signal.SIGTERM)
         emu.communicate(timeout=30)
         st = daemon.status()

@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import cast
 
 ROOT = Path(__file__).resolve().parents[1]
 NATIVE = ROOT / "native"
@@ -66,7 +67,9 @@ elif op == "fixed":
 
 
 def _run(cmd: list[str], **kw: object) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=900, **kw)  # type: ignore[call-overload]
+    done: subprocess.CompletedProcess[str] = subprocess.run(  # type: ignore[call-overload]
+        cmd, capture_output=True, text=True, check=True, timeout=900, **kw)
+    return done
 
 
 def _callgrind(cmd: list[str], tmp: Path) -> int:
@@ -130,7 +133,7 @@ def host(tmp: Path, result: dict[str, object]) -> None:
     for name, row in counts.items():
         print(f"{name:22s}{row['decode']:>24,.0f}{row['ekf']:>20,.0f}{row['fixed']:>20,.0f}")
     print("\nC core alone, ns on this machine (best of 5): " +
-          ", ".join(f"{k} {v:,.0f}" for k, v in result["host_c_ns"].items()))  # type: ignore[union-attr]
+          ", ".join(f"{k} {v:,.0f}" for k, v in cast("dict[str, float]", result["host_c_ns"]).items()))
 
 
 def cortex_m3(tmp: Path, result: dict[str, object]) -> None:

@@ -32,7 +32,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -48,7 +48,7 @@ def _emulate(truth: Path, seconds: float) -> tuple[subprocess.Popen[str], str]:
 
 
 def run(n: int, seconds: float, work: Path) -> dict[str, object]:
-    import pylsl
+    import pylsl  # type: ignore[import-untyped]
 
     from suitlink.host.native import decode
 
@@ -304,7 +304,7 @@ def main() -> int:
                         for p in row["per_suit"])  # type: ignore[attr-defined]
         print(f"{n} suit(s) at 17 x {RATE} Hz, every output on: "
               f"{'sustained' if row['sustained'] else 'NOT sustained'} — {per}", flush=True)
-        se = row.get("lsl_stamp_error", {})
+        se = cast("dict[str, Any]", row.get("lsl_stamp_error", {}))
         print(f"   LSL latency p50 {row.get('lsl_latency_p50_ms', float('nan')):.2f} ms, p99 "
               f"{row.get('lsl_latency_p99_ms', float('nan')):.2f} ms; time-stamp error vs "
               f"truth median {se.get('median_ms', float('nan')):.3f} ms, p99 "

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from support.browser import browser, missing
+from support.browser import browser, missing  # type: ignore[import-not-found]  # tests/
 
 
 def _cpu_s(pid: int) -> float:
@@ -41,7 +41,7 @@ def _socket_client(url: str, stop: list[bool], lat: list[float]) -> None:
 
     base = url.split("#", 1)[0].rstrip("/")
     origin = base
-    with connect(base.replace("http://", "ws://") + "/ws", origin=origin) as ws:  # type: ignore[arg-type]
+    with connect(base.replace("http://", "ws://") + "/ws", origin=origin) as ws:  # type: ignore[call-overload]
         while not stop[0]:
             try:
                 msg = json.loads(ws.recv(timeout=0.2))
@@ -133,9 +133,9 @@ def run(rate: int, seconds: float, page: bool | str) -> dict[str, object]:
         emu.communicate(timeout=60)
         listener.close()
     final = json.loads(out.strip().splitlines()[-1])
-    lat = final.get("latency") or {}
-    row["daemon_latency_p50_ms"] = lat.get("p50_us", float("nan")) / 1e3
-    row["daemon_latency_p99_ms"] = lat.get("p99_us", float("nan")) / 1e3
+    latency = final.get("latency") or {}
+    row["daemon_latency_p50_ms"] = latency.get("p50_us", float("nan")) / 1e3
+    row["daemon_latency_p99_ms"] = latency.get("p99_us", float("nan")) / 1e3
     row["web"] = final.get("web")
     return row
 
