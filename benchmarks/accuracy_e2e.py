@@ -724,6 +724,23 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
         100 * np.linalg.norm(d_rule[-1, :2] - d_true[-1, :2]) / max(walked[-1], 1e-9))
     print(f"  the rule alone on the truth's rotations: drift "
           f"{out['rule_on_truth_drift_pct']:.2f} %")
+    # how the truth's feet land: where the lowest contact point passes to the other foot, that
+    # point's speed over the sample before (a foot that lands at rest: a few cm/s)
+    pts = contact_points(q_true, model) + true[:, None, :]
+    low = np.argmin(pts[:, :, 2], axis=1)
+    lands = [k for k in np.flatnonzero(low[1:] // 2 != low[:-1] // 2) + 1
+             if np.isclose(t_s[k] - t_s[k - 1], 1.0 / RATE)]
+    if lands:
+        v = np.array([(pts[k, low[k]] - pts[k - 1, low[k]]) * RATE for k in lands])
+        horiz, down = np.linalg.norm(v[:, :2], axis=1), -v[:, 2]
+        out["landing_speed_m_s"] = {"n": len(lands), "horizontal_median": float(np.median(horiz)),
+                                    "horizontal_max": float(horiz.max()),
+                                    "down_median": float(np.median(down)),
+                                    "down_max": float(down.max())}
+        print(f"  the truth's feet: {len(lands)} hand-overs of the lowest point to the other "
+              f"foot, the landing point's speed the sample before: horizontal median "
+              f"{np.median(horiz):.2f} m/s (max {horiz.max():.2f}), down median "
+              f"{np.median(down):.2f} m/s (max {down.max():.2f})")
     # and its pelvis acceleration (what the daemon takes off every accelerometer) against the
     # truth's, over consecutive samples: the rule's corners, and the truth's own pelvis
     even = np.isclose(np.diff(t_s), 1.0 / RATE)
