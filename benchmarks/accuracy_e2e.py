@@ -78,7 +78,7 @@ from suitlink.fusion.calibration import SensorToSegment
 from suitlink.fusion.ekf import GRAVITY_M_S2, EkfParams
 from suitlink.fusion.ekf_fixed import EkfFixed, SensorScales
 from suitlink.fusion.metrics import orientation_errors
-from suitlink.fusion.quaternion import angle_between, conj, mul, rotate
+from suitlink.fusion.quaternion import angle_between, conj, mul, rotate, rotate_inverse
 from suitlink.fusion.skeleton import (
     SEGMENTS,
     SENSOR_SEGMENTS,
@@ -594,7 +594,17 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     print(f"offline, within range: suitlink reprocess {o_ours:.2f}°, offline VQF {o_vqf:.2f}° "
           f"(targets: ≤ 0.7°: {'met' if o_ours <= 0.7 else f'MISSED by {o_ours - 0.7:.2f}°'}; "
           f"below offline VQF: {'met' if o_ours < o_vqf else 'MISSED'})")
-    reacquire: dict[str, dict[str, float | None]] = {}
+    # the filter's re-acquisition test on its own input, each scored sample (docs/fusion.md,
+    # "Saturation"), and how far that sample's force is from the true gravity
+    row_of = {seq: r for r, seq in enumerate(taps[0].frames)}
+    rows = np.array([row_of[s] for s in scored])  # each scored pose's fused frame
+    ep = daemon.pipeline.ekf.params
+    quiet = (np.abs(np.linalg.norm(acc_in[rows], axis=2) / GRAVITY_M_S2 - 1.0) <
+             ep.reacquire_acc_tol) & (np.linalg.norm(rates[rows], axis=2) < ep.reacquire_rate_rad_s)
+    up_true = rotate_inverse(np.array([router.truth["q_sensor"][i] for i in idx]),
+                             np.array([0.0, 0.0, 1.0]))
+    force_off = np.degrees(angle_between_vectors(acc_in[rows], up_true))
+    reacquire: dict[str, dict[str, Any]] = {}
     for k in hit:
         seg = sensed[k]
         last = int(np.flatnonzero(saturated[:, k])[-1])
@@ -619,17 +629,20 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
               f"within 5° after {r['first_within_5deg_s']} s, for good after "
               f"{r['stays_within_5deg_s']} s; peak {peak:.1f}°, halved {half_s} s after the "
               f"saturation; {at_2s:.1f}° 2 s after (or at the end of the take)")
-        bursts = saturation_bursts(saturated[:, k], err[:, seg])
-        r["bursts"] = bursts  # type: ignore[assignment]
+        bursts = saturation_bursts(saturated[:, k], err[:, seg], quiet[:, k], force_off[:, k])
+        r["bursts"] = bursts
         for b in bursts:
-            took = b["first_within_5deg_s"]
+            took, q_s = b["first_within_5deg_s"], b["first_quiet_s"]
             print(f"    burst of {b['samples']} saturated samples ending at sample {b['end']}: "
                   + (f"within 5° after {took:.2f} s" if took is not None else
                      f"not within 5° in the {b['until_s']:.2f} s before "
                      f"{'the next burst' if b['next_burst'] else 'the take ends'}")
                   + (f", {b['error_2s_after_deg']:.1f}° 2 s after" if
                      b["error_2s_after_deg"] is not None else "")
-                  + f" (target within 2 s: {'met' if took is not None and took <= 2.0 else 'MISSED'})")
+                  + f" (target within 2 s: {'met' if took is not None and took <= 2.0 else 'MISSED'})"
+                  + ("; the re-acquisition test first passed after "
+                     f"{q_s:.2f} s, on a force {b['first_quiet_force_deg']:.1f}° from gravity"
+                     if q_s is not None else "; the re-acquisition test never passed"))
     # what the daemon took off every accelerometer as the pelvis's acceleration (docs/daemon.md:
     # by the feet; at the pelvis's own sensor, the routine's samples included)
     raw_pelvis = taps[0].counts()[:, 0, 0:3] * (default_device_info(RATE).acc_lsb_g * GRAVITY_M_S2)
@@ -663,12 +676,22 @@ def run(source: Callable[[float], MotionClip], name: str, seed: int, height_m: f
     }
 
 
-def saturation_bursts(saturated: np.ndarray, err: np.ndarray,
-                      merge_s: float = 0.5) -> list[dict[str, Any]]:
+def angle_between_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The angle (rad) between vectors along the last axis."""
+    c = np.einsum("...i,...i", a, b) / np.maximum(
+        np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.asarray(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def saturation_bursts(saturated: np.ndarray, err: np.ndarray, quiet: np.ndarray,
+                      force_off_deg: np.ndarray, merge_s: float = 0.5) -> list[dict[str, Any]]:
     """Each burst of one segment's saturated samples (runs closer than ``merge_s`` are one
     burst: one fast movement) and how the filter came back from it: the time from its last
     saturated sample to the first within 5°, counted only until the next burst starts (a
-    re-acquisition the next saturation interrupted is not one), and the error 2 s after."""
+    re-acquisition the next saturation interrupted is not one), the error 2 s after, and the
+    first sample after it that passes the re-acquisition test (``quiet``) with how far its
+    force is from the true gravity (``force_off_deg``): the sample the filter starts again
+    from."""
     idx = np.flatnonzero(saturated)
     if idx.size == 0:
         return []
@@ -679,7 +702,11 @@ def saturation_bursts(saturated: np.ndarray, err: np.ndarray,
         stop = int(starts[j + 1]) if j + 1 < len(starts) else len(err)
         after = err[b + 1:stop]
         within = np.flatnonzero(after < 5.0)
+        passed = np.flatnonzero(quiet[b + 1:stop])
         out.append({"start": int(a), "end": int(b), "samples": int(saturated[a:b + 1].sum()),
+                    "first_quiet_s": float(passed[0]) / RATE if passed.size else None,
+                    "first_quiet_force_deg": float(force_off_deg[b + 1 + passed[0]])
+                    if passed.size else None,
                     "first_within_5deg_s": float(within[0]) / RATE if within.size else None,
                     "until_s": after.size / RATE, "next_burst": j + 1 < len(starts),
                     "error_2s_after_deg": float(after[2 * RATE - 1]) if after.size >= 2 * RATE
@@ -703,10 +730,11 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
     walked = np.interp(np.arange(len(true)), np.arange(0, len(true), step),
                        np.concatenate([[0.0], np.cumsum(path)]))
     err_xy = np.linalg.norm(d_est[:, :2] - d_true[:, :2], axis=1)
-    feet = []
-    for q, root in ((q_est, est), (q_true, true)):
-        pts = contact_points(q, model) + root[:, None, :]
-        feet.append(np.stack([pts[:, 0:2, 2].min(axis=1), pts[:, 2:4, 2].min(axis=1)], axis=1))
+    # the contact points in the earth frame, (T, 4, 3): our pose on our root, the truth's on its
+    pts_est = contact_points(q_est, model) + est[:, None, :]
+    pts_true = contact_points(q_true, model) + true[:, None, :]
+    # each foot's lowest point, (T, 2)
+    feet = [p[:, :, 2].reshape(-1, 2, 2).min(axis=2) for p in (pts_est, pts_true)]
     out: dict[str, Any] = {"walked_m": float(walked[-1]),
                            "drift_m": float(err_xy[-1]),
                            "drift_pct": float(100 * err_xy[-1] / max(walked[-1], 1e-9))}
@@ -726,23 +754,22 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
           f"{out['rule_on_truth_drift_pct']:.2f} %")
     # how the truth's feet land: where the lowest contact point passes to the other foot, that
     # point's speed over the sample before (a foot that lands at rest: a few cm/s)
-    pts = contact_points(q_true, model) + true[:, None, :]
-    low = np.argmin(pts[:, :, 2], axis=1)
-    lands = [k for k in np.flatnonzero(low[1:] // 2 != low[:-1] // 2) + 1
-             if np.isclose(t_s[k] - t_s[k - 1], 1.0 / RATE)]
-    if lands:
-        v = np.array([(pts[k, low[k]] - pts[k - 1, low[k]]) * RATE for k in lands])
+    lowest = np.argmin(pts_true[:, :, 2], axis=1)
+    lands = np.flatnonzero(lowest[1:] // 2 != lowest[:-1] // 2) + 1
+    lands = lands[np.isclose(t_s[lands] - t_s[lands - 1], 1.0 / RATE)]
+    if lands.size:
+        v = (pts_true[lands, lowest[lands]] - pts_true[lands - 1, lowest[lands]]) * RATE
         horiz, down = np.linalg.norm(v[:, :2], axis=1), -v[:, 2]
-        out["landing_speed_m_s"] = {"n": len(lands), "horizontal_median": float(np.median(horiz)),
+        out["landing_speed_m_s"] = {"n": int(lands.size), "horizontal_median": float(np.median(horiz)),
                                     "horizontal_max": float(horiz.max()),
                                     "down_median": float(np.median(down)),
                                     "down_max": float(down.max())}
-        print(f"  the truth's feet: {len(lands)} hand-overs of the lowest point to the other "
+        print(f"  the truth's feet: {lands.size} hand-overs of the lowest point to the other "
               f"foot, the landing point's speed the sample before: horizontal median "
               f"{np.median(horiz):.2f} m/s (max {horiz.max():.2f}), down median "
               f"{np.median(down):.2f} m/s (max {down.max():.2f})")
-    # and its pelvis acceleration (what the daemon takes off every accelerometer) against the
-    # truth's, over consecutive samples: the rule's corners, and the truth's own pelvis
+    # the rule's pelvis acceleration (what the daemon takes off every accelerometer) against
+    # the truth's, over consecutive samples: the rule's corners, and the truth's own pelvis
     even = np.isclose(np.diff(t_s), 1.0 / RATE)
     run3 = np.flatnonzero(even[:-1] & even[1:])  # the first of three consecutive samples
 
@@ -773,19 +800,19 @@ def translation(est: np.ndarray, true: np.ndarray, q_est: np.ndarray, q_true: np
         # the rule alone on the true rotations, and the truth's own lowest foot point through
         # our body model: what of the height error no fusion could remove
         rule_z = (rule[w, 2] - rule[k, 2]) - (true[w, 2] - true[k, 2])
-        low = feet[1][w].min(axis=1) - feet[1][k].min()
+        low_true = feet[1][w].min(axis=1) - feet[1][k].min()
         out[phase] = {"pelvis_height_rmse_m": z, "pelvis_height_max_m": zmax,
                       "foot_height_max_err_m": foot,
                       "rule_on_truth_height_rmse_m": float(np.sqrt(np.mean(rule_z ** 2))),
                       "rule_on_truth_height_max_m": float(np.abs(rule_z).max()),
-                      "truth_lowest_point_m": [float(low.min()), float(low.max())]}
+                      "truth_lowest_point_m": [float(low_true.min()), float(low_true.max())]}
         print(f"  {phase:9s} pelvis height error RMSE {100 * z:.1f} cm, max {100 * zmax:.1f} cm "
               f"(target ≤ 3 cm); feet's height error max {100 * foot:.1f} cm (target ≤ 2 cm)")
         print(f"  {'':9s} the rule alone on the truth's rotations: RMSE "
               f"{100 * out[phase]['rule_on_truth_height_rmse_m']:.1f} cm, max "
               f"{100 * out[phase]['rule_on_truth_height_max_m']:.1f} cm; the truth's lowest "
-              f"foot point (our body model on its pose and root) from {100 * low.min():+.1f} to "
-              f"{100 * low.max():+.1f} cm")
+              f"foot point (our body model on its pose and root) from {100 * low_true.min():+.1f} "
+              f"to {100 * low_true.max():+.1f} cm")
     return out
 
 

@@ -250,8 +250,8 @@ def _cross(a: I64, b: I64, n: int) -> I64:
 
 
 def _unit(v: I64, q_in: int) -> I64:
-    """v / |v| in Q30, for v in Q(q_in) whose components stay below 2^30."""
-    n2 = rshift(np.sum(v * v, axis=1), 2 * q_in - 30)
+    """v / |v| in Q30, for v in Q(q_in) (the squared norm exact beyond int16's range too)."""
+    n2 = sum_squares_rshift(v, 2 * q_in - 30)
     return rshift(v * inv_sqrt_q30(n2)[:, None], q_in)
 
 
@@ -558,7 +558,7 @@ class EkfFixed:
     def _heading(self, mag: I64, rot: I64, up_s: I64, live: npt.NDArray[np.bool_], dt: int,
                  w_norm: I64, update: object) -> None:
         s, c, n = self.state, self.c, self.n
-        m2 = rshift(np.sum(mag * mag, axis=1), 6)  # Q30 µT²
+        m2 = sum_squares_rshift(mag, 6)  # Q30 µT²
         ok = live & (m2 > 0)
         inv = inv_sqrt_q30(np.maximum(m2, 1))  # Q30 1/µT
         norm16 = div_round(np.int64(1) << 46, np.maximum(inv, 1))  # |m| in Q16 µT
